@@ -1,0 +1,369 @@
+"""Sliding-mode friction compensation (Eqs. 28-30, Figs. 7-8) in several variants.
+
+Sliding variable (Eq. 28): ``s = v - v_hat`` (measured minus reference velocity).
+Relay (Eq. 29): ``gamma = Gamma sign(s)``. Mechanism input (Eq. 30): ``F_sys = F_in - gamma``;
+the text's ``F_sys = F_in + F_comp`` and Eq. 43 are consistent with it only for
+``F_comp = -gamma`` (docs/paper-errata.md), which is the convention used here.
+
+The paper never states the exact structure of Fig. 8 ("filtering as shown in Figure 8 or by
+generating an estimated equivalent compensating term [39]"). The variants, all behind one
+interface:
+
+``relay``
+    ``F_comp[k] = -Gamma sign(s[k])``: the ideal relay of Eqs. 29-30, unfiltered.
+``plain``
+    ``F_comp = -LPF_relay(Gamma sign(s))``: "relay, then low-pass", bounded by Gamma. With the
+    paper's Gamma = 0.5 N it can never exceed the 1.68 N breakaway force, so it cannot be what the
+    paper ran (its joystick moves); kept for comparison.
+``eqest`` (default)
+    Equivalent-control estimator: the low-passed *compensation* is fed back and the relay is added
+    on top, ``y[k] = a y[k-1] + b F_comp[k-1]``, ``F_comp[k] = y[k] - Gamma sign(s[k])``. Its
+    continuous equivalent is ``-Gamma (1 + 1/(T_f s)) sign(s)``: a PI on sign(s) whose integral part
+    tracks the equivalent control (Eq. 17-18) while the relay only corrects "the change in the
+    equivalent control signal between two switches" (Sect. 4.2), and F_comp needs "a ramp-up
+    time" (Sect. 6). It reproduces the paper's Figs. 10-23; see docs/paper-errata.md.
+``boundary``
+    ``eqest`` with ``sign(s)`` replaced by ``sat(s/phi)`` (boundary layer phi).
+``super_twisting``
+    Second-order sliding mode: ``F_comp = -lambda sqrt|s| sign(s) + w``, ``w' = -alpha sign(s)``,
+    continuous in F_comp (chattering only through the sampling). Defaults: ``alpha`` equals the
+    eqest integrator slope ``Gamma (1 - a)/Ts``, ``lambda = Gamma / sqrt(phi)``.
+
+Everything is vectorised over ``n_axes`` (translations in N, rotations in N m), with a
+plain-float single-axis twin (``AxisModelFollowing``) for the 2.5 kHz single-axis loops, where
+numpy call overhead would dominate; tests check that the two agree sample by sample.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers._checks import as_axes, check_positive
+from controllers.filters import zoh_first_order
+from controllers.reference_model import ReferenceModelParams, reference_model_coefficients
+
+__all__ = [
+    "COMPENSATOR_VARIANTS",
+    "CompensatorParams",
+    "SlidingModeCompensator",
+    "ModelFollowingCompensator",
+    "AxisModelFollowing",
+    "SLIDING_WINDOW_STEPS",
+]
+
+#: A step counts as "in sliding mode" when sign(s) changed within this many samples (the state is
+#: being held at the surface by switching) -- for ``boundary`` also when |s| <= phi.
+SLIDING_WINDOW_STEPS: int = 8
+
+COMPENSATOR_VARIANTS = ("relay", "plain", "eqest", "boundary", "super_twisting")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CompensatorParams:
+    """Sliding-mode compensator settings (Eqs. 28-30, Fig. 8), one axis.
+
+    Variants (see ``controllers.sliding_mode``):
+        ``relay``: F_comp = -Gamma sign(s) (Eq. 29-30 literally, no filter).
+        ``plain``: F_comp = -LPF(Gamma sign(s)) (Fig. 8 read literally: relay, then low-pass).
+        ``eqest``: relay plus the low-passed compensation fed back, an equivalent-control estimator
+            (reconstruction; the default, see docs/paper-errata.md).
+        ``boundary``: ``eqest`` with sign(s) replaced by sat(s/phi).
+        ``super_twisting``: second-order sliding mode, chattering-free.
+    """
+
+    variant: str = "eqest"
+    """One of ``relay``, ``plain``, ``eqest``, ``boundary``, ``super_twisting``."""
+    switching_gain_n: float = 0.5
+    """Relay amplitude Gamma [N] (Eq. 29). Appendix A ``gamma=0.5`` is used, not Table 2's 0.7:
+    Appendix A is the script the simulation ran; both are simulated in docs/paper-errata.md."""
+    relay_filter_tau_s: float = 1.0e-3
+    """Relay low-pass time constant T_f,relay [s] (Table 2, Appendix A)."""
+    velocity_filter_tau_s: float = 1.0e-4
+    """Velocity low-pass time constant T_f,vx [s] (Table 2, Appendix A)."""
+    boundary_layer_m_per_s: float = 5.0e-3
+    """Boundary-layer width phi [m/s] for the ``boundary`` variant."""
+    velocity_filter_stages: int = 1
+    """Number of identical first-order velocity filters in series (Sect. 4.2 mentions three; one
+    reproduces the paper, see docs/paper-errata.md)."""
+    super_twisting_gain: float = 0.0
+    """Integral gain of the super-twisting law [N/s per sqrt(m/s)]; 0 picks a default from Gamma."""
+
+    def __post_init__(self) -> None:
+        if self.variant not in COMPENSATOR_VARIANTS:
+            raise ValueError(
+                f"unknown compensator variant {self.variant!r}; choose one of {', '.join(COMPENSATOR_VARIANTS)}"
+            )
+        check_positive("switching_gain_n (Gamma)", self.switching_gain_n, allow_zero=True)
+        check_positive("relay_filter_tau_s", self.relay_filter_tau_s)
+        check_positive("velocity_filter_tau_s", self.velocity_filter_tau_s)
+        check_positive("boundary_layer_m_per_s", self.boundary_layer_m_per_s)
+        check_positive("super_twisting_gain", self.super_twisting_gain, allow_zero=True)
+        if not isinstance(self.velocity_filter_stages, int) or not 1 <= self.velocity_filter_stages <= 5:
+            raise ValueError(f"velocity_filter_stages must be an int in 1..5, got {self.velocity_filter_stages!r}")
+
+    def replace(self, **changes) -> "CompensatorParams":
+        """Return a copy with ``changes`` applied (validated)."""
+        values = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        values.update(changes)
+        return CompensatorParams(**values)
+
+
+
+_CODES = {name: i for i, name in enumerate(COMPENSATOR_VARIANTS)}
+
+
+def _common_variant(plist: list[CompensatorParams]) -> str:
+    variants = {p.variant for p in plist}
+    if len(variants) != 1:
+        raise ValueError(f"all axes must use one compensator variant, got {sorted(variants)}")
+    return variants.pop()
+
+
+def _gains(p: CompensatorParams, dt_s: float) -> tuple[float, float, float, float]:
+    """(b, a, lambda, alpha) of one axis: relay filter ZOH and super-twisting gains."""
+    b, a = zoh_first_order(p.relay_filter_tau_s, dt_s)
+    lam = p.switching_gain_n / math.sqrt(p.boundary_layer_m_per_s)
+    alpha = p.super_twisting_gain if p.super_twisting_gain > 0.0 else p.switching_gain_n * b / dt_s
+    return b, a, lam, alpha
+
+
+class SlidingModeCompensator:
+    """The switching part of Fig. 8 over ``n_axes`` axes: ``s -> F_comp``.
+
+    Args:
+        params: one ``CompensatorParams`` for all axes or a sequence of ``n_axes`` (one variant).
+        dt_s: sampling period [s].
+        n_axes: number of axes.
+    """
+
+    __slots__ = (
+        "variant", "code", "dt_s", "n_axes", "gamma", "b", "a", "phi", "lam", "alpha",
+        "_y", "_f", "_w", "_last_sign", "_since", "sliding",
+    )
+
+    def __init__(self, params, dt_s: float, n_axes: int = 1) -> None:
+        check_positive("dt_s", dt_s)
+        plist = list(params) if isinstance(params, (list, tuple)) else [params] * n_axes
+        if len(plist) != n_axes:
+            raise ValueError(f"expected {n_axes} compensator parameter sets, got {len(plist)}")
+        self.variant = _common_variant(plist)
+        self.code = _CODES[self.variant]
+        self.dt_s = dt_s
+        self.n_axes = n_axes
+        g = [_gains(p, dt_s) for p in plist]
+        self.gamma = np.array([p.switching_gain_n for p in plist])
+        self.phi = np.array([p.boundary_layer_m_per_s for p in plist])
+        self.b = np.array([x[0] for x in g])
+        self.a = np.array([x[1] for x in g])
+        self.lam = np.array([x[2] for x in g])
+        self.alpha = np.array([x[3] for x in g])
+        self._y = np.zeros(n_axes)
+        self._f = np.zeros(n_axes)
+        self._w = np.zeros(n_axes)
+        self._last_sign = np.zeros(n_axes)
+        self._since = np.full(n_axes, SLIDING_WINDOW_STEPS)
+        self.sliding = np.zeros(n_axes, dtype=bool)
+        """Per axis: is the state held at the sliding surface this sample (see SLIDING_WINDOW_STEPS)."""
+
+    def reset(self) -> None:
+        """Zero all internal state."""
+        self._y[:] = 0.0
+        self._f[:] = 0.0
+        self._w[:] = 0.0
+        self._last_sign[:] = 0.0
+        self._since[:] = SLIDING_WINDOW_STEPS
+        self.sliding[:] = False
+
+    @property
+    def force(self) -> np.ndarray:
+        """The last F_comp, shape (n_axes,) [N or N m]."""
+        return self._f
+
+    def step(self, s: np.ndarray) -> np.ndarray:
+        """Advance one sample with sliding variable ``s = v - v_hat`` (n_axes,) [m/s]; return F_comp."""
+        sg = np.sign(s)
+        code = self.code
+        f = self._f
+        if code == 0:  # relay
+            np.multiply(-self.gamma, sg, out=f)
+        elif code == 1:  # plain: low-pass of the relay
+            self._y *= self.a
+            self._y += self.b * (-self.gamma * self._last_sign)
+            f[:] = self._y
+        elif code == 2:  # eqest
+            self._y *= self.a
+            self._y += self.b * f
+            f[:] = self._y - self.gamma * sg
+        elif code == 3:  # boundary
+            self._y *= self.a
+            self._y += self.b * f
+            f[:] = self._y - self.gamma * np.clip(s / self.phi, -1.0, 1.0)
+        else:  # super-twisting
+            self._w -= self.alpha * self.dt_s * sg
+            f[:] = self._w - self.lam * np.sqrt(np.abs(s)) * sg
+        switched = (sg != self._last_sign) & (sg != 0.0)
+        self._since += 1
+        self._since[switched] = 0
+        np.less(self._since, SLIDING_WINDOW_STEPS, out=self.sliding)
+        if code == 3:
+            self.sliding |= np.abs(s) <= self.phi
+        self._last_sign[:] = sg
+        return f
+
+
+class ModelFollowingCompensator:
+    """Fig. 7/8 over ``n_axes`` axes: ``(F_in, x) -> F_sys = F_in + F_comp``.
+
+    Per sample k: velocity estimate from x[k] (``EncoderVelocity``), reference velocity from the
+    reference model (Eq. 41 corrected), ``s = v - v_hat`` (Eq. 28), ``F_comp`` from the sliding-mode
+    law, ``F_sys = F_in + F_comp`` (Eq. 30). The caller applies F_sys over [k, k+1) (ZOH).
+
+    Args:
+        compensator: ``CompensatorParams`` (one, or one per axis).
+        reference: ``ReferenceModelParams`` (one, or one per axis).
+        dt_s: sampling period [s].
+        n_axes: number of axes.
+    """
+
+    __slots__ = ("n_axes", "velocity", "reference", "switching", "v_meas", "v_ref", "s", "f_sys")
+
+    def __init__(self, compensator, reference, dt_s: float, n_axes: int = 1) -> None:
+        from controllers.reference_model import ReferenceModel
+        from controllers.velocity import EncoderVelocity
+
+        clist = list(compensator) if isinstance(compensator, (list, tuple)) else [compensator] * n_axes
+        if len({(c.velocity_filter_tau_s, c.velocity_filter_stages) for c in clist}) != 1:
+            raise ValueError("all axes must share one velocity filter (tau and stages)")
+        self.n_axes = n_axes
+        self.velocity = EncoderVelocity(
+            dt_s, clist[0].velocity_filter_tau_s, clist[0].velocity_filter_stages, n_axes
+        )
+        self.reference = ReferenceModel(reference, dt_s, n_axes)
+        self.switching = SlidingModeCompensator(clist, dt_s, n_axes)
+        self.v_meas = np.zeros(n_axes)
+        self.v_ref = np.zeros(n_axes)
+        self.s = np.zeros(n_axes)
+        self.f_sys = np.zeros(n_axes)
+
+    def reset(self) -> None:
+        """Return every block to rest."""
+        self.velocity.reset()
+        self.reference.reset()
+        self.switching.reset()
+        for arr in (self.v_meas, self.v_ref, self.s, self.f_sys):
+            arr[:] = 0.0
+
+    @property
+    def f_comp(self) -> np.ndarray:
+        """The last compensation force F_comp (n_axes,) [N or N m]."""
+        return self.switching.force
+
+    @property
+    def sliding(self) -> np.ndarray:
+        """Per-axis sliding flag of the last sample."""
+        return self.switching.sliding
+
+    def step(self, force_in_n, pos) -> np.ndarray:
+        """One sample: operator-side force F_in[k] (n_axes,) and measured position x[k] -> F_sys[k]."""
+        self.v_meas[:] = self.velocity.step(pos)
+        self.v_ref[:] = self.reference.step(force_in_n)
+        np.subtract(self.v_meas, self.v_ref, out=self.s)
+        f_comp = self.switching.step(self.s)
+        np.add(force_in_n, f_comp, out=self.f_sys)
+        return self.f_sys
+
+
+class AxisModelFollowing:
+    """Single-axis ``ModelFollowingCompensator`` in plain floats (same maths, ~5x cheaper).
+
+    Args:
+        compensator: ``CompensatorParams``.
+        reference: ``ReferenceModelParams``.
+        dt_s: sampling period [s].
+    """
+
+    __slots__ = (
+        "code", "dt_s", "gamma", "b", "a", "phi", "lam", "alpha", "rb", "ra", "vb", "va", "stages",
+        "_x_prev", "_started", "_vy", "_vu", "_fin_prev", "_y", "_w", "_last_sign", "_since",
+        "v_meas", "v_ref", "s", "f_comp", "f_sys", "sliding",
+    )
+
+    def __init__(self, compensator: CompensatorParams, reference: ReferenceModelParams, dt_s: float) -> None:
+        check_positive("dt_s", dt_s)
+        self.code = _CODES[compensator.variant]
+        self.dt_s = dt_s
+        self.gamma = compensator.switching_gain_n
+        self.phi = compensator.boundary_layer_m_per_s
+        self.b, self.a, self.lam, self.alpha = _gains(compensator, dt_s)
+        self.rb, self.ra = reference_model_coefficients(reference, dt_s)
+        self.vb, self.va = zoh_first_order(compensator.velocity_filter_tau_s, dt_s)
+        self.stages = compensator.velocity_filter_stages
+        self.reset()
+
+    def reset(self) -> None:
+        """Return every block to rest."""
+        self._x_prev = 0.0
+        self._started = False
+        self._vy = [0.0] * self.stages
+        self._vu = [0.0] * self.stages
+        self._fin_prev = 0.0
+        self._y = 0.0
+        self._w = 0.0
+        self._last_sign = 0.0
+        self._since = SLIDING_WINDOW_STEPS
+        self.v_meas = 0.0
+        self.v_ref = 0.0
+        self.s = 0.0
+        self.f_comp = 0.0
+        self.f_sys = 0.0
+        self.sliding = False
+
+    def step(self, force_in_n: float, pos: float) -> float:
+        """One sample: F_in[k] [N] and position x[k] [m] -> F_sys[k] [N]."""
+        if not self._started:
+            self._x_prev = pos
+            self._started = True
+        u = (pos - self._x_prev) / self.dt_s
+        self._x_prev = pos
+        va, vb, vy, vu = self.va, self.vb, self._vy, self._vu
+        for i in range(self.stages):
+            y = va * vy[i] + vb * vu[i]
+            vy[i] = y
+            vu[i] = u
+            u = y
+        v = u
+        vr = self.ra * self.v_ref + self.rb * self._fin_prev
+        self._fin_prev = force_in_n
+        s = v - vr
+        sg = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+        code = self.code
+        if code == 0:
+            f = -self.gamma * sg
+        elif code == 1:
+            self._y = self.a * self._y - self.b * self.gamma * self._last_sign
+            f = self._y
+        elif code == 2:
+            self._y = self.a * self._y + self.b * self.f_comp
+            f = self._y - self.gamma * sg
+        elif code == 3:
+            self._y = self.a * self._y + self.b * self.f_comp
+            r = s / self.phi
+            f = self._y - self.gamma * (1.0 if r > 1.0 else (-1.0 if r < -1.0 else r))
+        else:
+            self._w -= self.alpha * self.dt_s * sg
+            f = self._w - self.lam * math.sqrt(abs(s)) * sg
+        if sg != 0.0 and sg != self._last_sign:
+            self._since = 0
+        else:
+            self._since += 1
+        self.sliding = self._since < SLIDING_WINDOW_STEPS or (code == 3 and abs(s) <= self.phi)
+        self._last_sign = sg
+        self.v_meas = v
+        self.v_ref = vr
+        self.s = s
+        self.f_comp = f
+        self.f_sys = force_in_n + f
+        return self.f_sys

@@ -1,0 +1,5 @@
+import sys
+
+from haptic.cli import main
+
+sys.exit(main())

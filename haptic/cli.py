@@ -1,0 +1,67 @@
+"""The ``haptic`` command line (``python -m haptic``).
+
+Each sub-command lives in its own module, which exposes ``register(subparsers)``; this file only
+lists them. A module's ``register`` adds its parser and sets ``func`` (``args -> int`` exit code).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+__all__ = ["main", "build_parser"]
+
+#: Modules that contribute sub-commands, in help order.
+COMMAND_MODULES: tuple[str, ...] = (
+    "haptic.experiments.pulses",  # haptic pulses
+    "haptic.analysis",  # haptic analyze
+    "haptic.bench",  # haptic bench
+    "haptic.experiments.table1",  # haptic table1
+    "haptic.experiments.calibrate",  # haptic calibrate
+    "haptic.experiments.contact",  # haptic contact
+    "haptic.drivers.cli",  # haptic device-emulator, haptic run
+    "viewer.cli",  # haptic serve
+)
+
+
+class CliError(Exception):
+    """A user error: printed as ``haptic: error: ...`` with exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="haptic",
+        description="Simulated 6-DOF haptic master with sliding-mode friction compensation.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            # A command module that is not part of this checkout (yet); anything else is a bug.
+            if exc.name is not None and name.startswith(exc.name):
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (CliError, ValueError, FileNotFoundError) as exc:
+        print(f"haptic: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("haptic: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

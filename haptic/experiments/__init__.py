@@ -1,0 +1,1 @@
+"""Headless experiments that reproduce the paper (pulses, Table 1, contact)."""

@@ -1,0 +1,189 @@
+"""Physical and control parameters, each number with its source.
+
+Conventions: SI units in every name; per-axis parameters are given for one degree of freedom
+(translations in N, m, kg; rotations in N m, rad, kg m^2 with the *same* field names, documented
+as "force or torque").
+
+Sources:
+    * Appendix A of the paper (`fromAI` vector, MATLAB) -- the identified X axis.
+    * Table 2 / Eq. 1 -- the reference model 20/(s+8).
+    * `shared/notes/control-and-physics.md` section 10 -- proposed Y, Z and rotational axes, which the
+      Table 1 issue calibrates on the "no controller" row. They are marked ``assumed`` here.
+
+Where the paper contradicts itself the value used is stated once, in the field's docstring, and
+listed in ``docs/paper-errata.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from controllers.reference_model import ReferenceModelParams
+from controllers.sliding_mode import CompensatorParams
+from controllers._checks import check_finite, check_positive
+
+__all__ = [
+    "AxisPlantParams",
+    "ReferenceModelParams",
+    "CompensatorParams",
+    "X_AXIS_IDENTIFIED",
+    "Y_AXIS_ASSUMED",
+    "Z_AXIS_ASSUMED",
+    "ROT_AXIS_ASSUMED",
+    "MASTER_AXES",
+    "AXIS_NAMES",
+    "REFERENCE_TRANSLATION",
+    "REFERENCE_ROTATION",
+    "REFERENCE_AXES",
+    "PAPER_COMPENSATOR",
+    "ROBUST_COMPENSATOR",
+    "COMPENSATOR_PRESETS",
+    "CONTROL_PERIOD_S",
+    "check_positive",
+    "check_finite",
+]
+
+#: Controller sampling period Ts = 0.4 ms (2.5 kHz), Section 5 and Appendix A ``Ts``.
+CONTROL_PERIOD_S: float = 4.0e-4
+
+#: Axis order used everywhere in the project (handle frame = world frame at the home pose).
+AXIS_NAMES: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class AxisPlantParams:
+    """Equivalent 1-DOF dynamics of one master axis (Eqs. 25, 27, 42).
+
+    ``m dv/dt = F_sys + F_off - damping*v - F_nlf(v)`` with
+    ``F_nlf(v) = sg(v) * (F_C + F_S / (1 + (v/v_s)^2))``.
+    For rotational axes read force as torque [N m], mass as inertia [kg m^2], velocity as rad/s.
+    """
+
+    name: str
+    """Axis label, e.g. ``"x"``."""
+    mass_kg: float
+    """Equivalent moving mass m_eq [kg] (or inertia [kg m^2]) seen at the handle."""
+    damping_n_s_per_m: float
+    """Viscous friction coefficient nu_e [N s/m] (or [N m s/rad])."""
+    coulomb_n: float
+    """Coulomb friction level F_C [N] (or [N m]), Eq. 42."""
+    stribeck_n: float
+    """Stribeck excess F_S [N] (or [N m]) added at zero speed, Eq. 42 (Lorentzian decay)."""
+    stribeck_velocity_m_per_s: float
+    """Stribeck velocity v_s [m/s] (or [rad/s]), Eq. 42."""
+    offset_n: float = 0.0
+    """Electronics offset F_off [N] added to the actuator channel (Fig. 9, Appendix A)."""
+    source: str = ""
+    """Where the numbers come from."""
+
+    def __post_init__(self) -> None:
+        check_positive(f"{self.name}.mass_kg", self.mass_kg)
+        check_positive(f"{self.name}.damping_n_s_per_m", self.damping_n_s_per_m, allow_zero=True)
+        check_positive(f"{self.name}.coulomb_n", self.coulomb_n, allow_zero=True)
+        check_positive(f"{self.name}.stribeck_n", self.stribeck_n, allow_zero=True)
+        check_positive(f"{self.name}.stribeck_velocity_m_per_s", self.stribeck_velocity_m_per_s)
+        check_finite(f"{self.name}.offset_n", self.offset_n)
+
+    @property
+    def breakaway_n(self) -> float:
+        """Static friction level F_C + F_S [N] for an ideal sign function (Eq. 43)."""
+        return self.coulomb_n + self.stribeck_n
+
+    @property
+    def time_constant_s(self) -> float:
+        """Mechanical time constant m/nu [s] (inf without damping)."""
+        return self.mass_kg / self.damping_n_s_per_m if self.damping_n_s_per_m > 0 else math.inf
+
+
+# Appendix A: fromAI = [2.553179, 0.883589, 0.069683, 0.359320, 1.325010, 0.002617]
+#             = [nu_e, m_eq, F_off_eq, F_c_eq, F_str_eq, v_s].
+X_AXIS_IDENTIFIED = AxisPlantParams(
+    name="x",
+    mass_kg=0.883589,  # Appendix A fromAI(2); Table 2 0.8836
+    damping_n_s_per_m=2.553179,  # Appendix A fromAI(1); Table 2's "v_eq 2.8896" is nu/m (erratum 4)
+    coulomb_n=0.359320,  # Appendix A fromAI(4); Table 2 0.3593
+    stribeck_n=1.325010,  # Appendix A fromAI(5); Table 2 1.3250
+    stribeck_velocity_m_per_s=0.002617,  # Appendix A fromAI(6); Table 2 0.0026
+    # Appendix A 0.069683 is used, not Table 2's 0.03: Appendix A is the vector the simulation ran
+    # with and is printed to six digits, Table 2 rounds everything else to four (erratum 5).
+    offset_n=0.069683,
+    source="paper Appendix A (identified by machine learning on the real X axis)",
+)
+
+# Assumed: base axis carrying the Z and X carriages, ~3.2x the X mass. Calibrated on Table 1,
+# "no controller" row (notes section 10), never on the PD or PD+SM rows.
+Y_AXIS_ASSUMED = AxisPlantParams(
+    name="y",
+    mass_kg=2.80,
+    damping_n_s_per_m=8.0,
+    coulomb_n=1.10,
+    stribeck_n=4.00,
+    stribeck_velocity_m_per_s=0.0026,
+    offset_n=0.0,
+    source="assumed; calibrated on Table 1 row 'no controller' (notes section 10)",
+)
+
+Z_AXIS_ASSUMED = AxisPlantParams(
+    name="z",
+    mass_kg=1.25,
+    damping_n_s_per_m=3.6,
+    coulomb_n=0.50,
+    stribeck_n=1.90,
+    stribeck_velocity_m_per_s=0.0026,
+    offset_n=0.0,
+    source="assumed, counterbalanced vertical axis; calibrated on Table 1 row 'no controller'",
+)
+
+ROT_AXIS_ASSUMED = AxisPlantParams(
+    name="rot",
+    mass_kg=2.0e-3,  # inertia [kg m^2]
+    damping_n_s_per_m=5.0e-3,  # [N m s/rad]
+    coulomb_n=4.0e-3,  # [N m]
+    stribeck_n=1.0e-2,  # [N m]
+    stribeck_velocity_m_per_s=0.05,  # [rad/s]
+    offset_n=0.0,
+    source="assumed gimbal axis (the paper gives no rotational parameters)",
+)
+
+
+def _rot(name: str) -> AxisPlantParams:
+    return AxisPlantParams(
+        name=name,
+        mass_kg=ROT_AXIS_ASSUMED.mass_kg,
+        damping_n_s_per_m=ROT_AXIS_ASSUMED.damping_n_s_per_m,
+        coulomb_n=ROT_AXIS_ASSUMED.coulomb_n,
+        stribeck_n=ROT_AXIS_ASSUMED.stribeck_n,
+        stribeck_velocity_m_per_s=ROT_AXIS_ASSUMED.stribeck_velocity_m_per_s,
+        offset_n=0.0,
+        source=ROT_AXIS_ASSUMED.source,
+    )
+
+
+#: Per-axis plant parameters in ``AXIS_NAMES`` order.
+MASTER_AXES: tuple[AxisPlantParams, ...] = (
+    X_AXIS_IDENTIFIED,
+    Y_AXIS_ASSUMED,
+    Z_AXIS_ASSUMED,
+    _rot("roll"),
+    _rot("pitch"),
+    _rot("yaw"),
+)
+
+
+#: Eq. 1 / Table 2 reference model 20/(s+8).
+REFERENCE_TRANSLATION = ReferenceModelParams(mass_kg=0.05, damping_n_s_per_m=0.4)
+#: Assumed rotational reference: same pole (8 1/s), inertia 1e-4 kg m^2 (20x lighter than the gimbal).
+REFERENCE_ROTATION = ReferenceModelParams(mass_kg=1.0e-4, damping_n_s_per_m=8.0e-4)
+#: Reference model per axis in ``AXIS_NAMES`` order.
+REFERENCE_AXES: tuple[ReferenceModelParams, ...] = (REFERENCE_TRANSLATION,) * 3 + (REFERENCE_ROTATION,) * 3
+
+#: The paper's simulation settings (Appendix A): Gamma 0.5 N, T_f 1 ms, T_v 0.1 ms.
+PAPER_COMPENSATOR = CompensatorParams()
+#: Slower relay filter that tolerates true stiction without stick-slip hunting (notes section 4).
+ROBUST_COMPENSATOR = CompensatorParams(relay_filter_tau_s=5.0e-3)
+
+COMPENSATOR_PRESETS: dict[str, CompensatorParams] = {
+    "paper": PAPER_COMPENSATOR,
+    "robust": ROBUST_COMPENSATOR,
+}
