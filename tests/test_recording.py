@@ -1,0 +1,137 @@
+"""viewer.recording: .rrd files hold every full-rate sample and the paper-like blueprint."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rerun")
+
+from rerun.chunk import RrdReader  # noqa: E402
+
+from viewer.recording import Recorder, entity_path, save_run  # noqa: E402
+from viewer.ring import SignalRing, minmax_decimate  # noqa: E402
+
+DT_S = 4e-4
+
+
+def _scalars(path, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    """All (sim_time [s], scalars (n, k)) rows of one entity, in time order."""
+    t_parts, y_parts = [], []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        rb = chunk.to_record_batch()
+        if "Scalars:scalars" not in rb.schema.names:
+            continue
+        t = rb.column("sim_time").cast("int64").to_numpy() * 1e-9
+        y = np.array(rb.column("Scalars:scalars").to_pylist(), dtype=float)
+        t_parts.append(t)
+        y_parts.append(y)
+    t = np.concatenate(t_parts)
+    y = np.concatenate(y_parts)
+    order = np.argsort(t, kind="stable")
+    return t[order], y[order]
+
+
+def _blueprint_entities(path) -> set[str]:
+    reader = RrdReader(path)
+    (bp,) = reader.blueprints()
+    return {c.entity_path for c in reader.stream(store=bp)}
+
+
+def _static_components(path, entity: str) -> dict:
+    out = {}
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == entity and chunk.is_static:
+            rb = chunk.to_record_batch()
+            for name in rb.schema.names:
+                out[name] = rb.column(name).to_pylist()
+    return out
+
+
+def test_save_run_round_trip(tmp_path):
+    n = 2500  # 1 s at 2.5 kHz
+    t = np.arange(n) * DT_S
+    chatter = 0.5 * np.sign(np.sin(2 * np.pi * 90 * t))
+    signals = {
+        "v_m_per_s": np.sin(t),
+        "v_ref_m_per_s": np.cos(t),
+        "f_in_n": np.full(n, 0.1),
+        "f_sys_n": 1.7 + chatter,
+        "f_felt_n": np.c_[t, 2 * t, 3 * t],
+        "pos_m": np.c_[t, -t, t * t],
+    }
+    out = save_run(tmp_path / "run.rrd", signals, t, params={"mode": "PD+SM", "Gamma [N]": 0.5})
+    assert out.is_file()
+    tt, y = _scalars(out, entity_path("f_sys_n"))
+    assert tt.shape == (n,)  # every full-rate sample, none decimated
+    np.testing.assert_allclose(tt, t, atol=1e-9)
+    np.testing.assert_allclose(y[:, 0], signals["f_sys_n"])
+    tt, y = _scalars(out, entity_path("f_felt_n"))
+    assert y.shape == (n, 3)
+    np.testing.assert_allclose(y, signals["f_felt_n"])
+    static = _static_components(out, entity_path("f_sys_n"))
+    from rerun.components import AggregationPolicy
+
+    assert static["SeriesLines:aggregation_policy"] == [[AggregationPolicy.MinMax.value]]
+    # The blueprint is saved in the file: a container holding the 3-D and time-series views.
+    bp = _blueprint_entities(out)
+    assert "/viewport" in bp
+    assert sum(p.startswith("/view/") for p in bp) >= 6
+    summary = RrdReader(out).store().summary()
+    assert "/world/handle" in summary and "/force_space/f_felt" in summary
+
+
+def test_save_run_prefixes_and_errors(tmp_path):
+    t = np.arange(10) * DT_S
+    out = save_run(tmp_path / "t1.rrd", {"none/f_felt_n": np.ones((10, 3)), "pd_sm/f_felt_n": np.zeros((10, 3))}, t)
+    summary = RrdReader(out).store().summary()
+    assert "/plots/felt/none/f_felt_n" in summary and "/plots/felt/pd_sm/f_felt_n" in summary
+    with pytest.raises(ValueError, match="shape"):
+        save_run(tmp_path / "bad.rrd", {"f_in_n": np.ones(9)}, t)
+    with pytest.raises(ValueError):
+        save_run(tmp_path / "bad.rrd", {}, t)
+
+
+def test_recorder_flushes_everything_on_close(tmp_path):
+    path = tmp_path / "live.rrd"
+    rec = Recorder(path, {"v_m_per_s": 1, "v_ref_m_per_s": 1, "f_felt_n": 3}, flush_hz=50.0)
+    row = np.zeros(5)
+    n = 3000
+    for k in range(n):
+        row[0] = k
+        row[1] = -k
+        row[2:] = (k, 2 * k, 3 * k)
+        rec.append(k * DT_S, row)
+    rec.close()  # what Ctrl-C triggers: the buffered tail is sent before the file closes
+    rec.close()  # idempotent
+    assert rec.samples_written == n and rec.samples_lost == 0
+    t, y = _scalars(path, entity_path("v_m_per_s"))
+    np.testing.assert_array_equal(y[:, 0], np.arange(n))
+    t, y = _scalars(path, entity_path("f_felt_n"))
+    np.testing.assert_array_equal(y[:, 2], 3 * np.arange(n))
+    assert "/viewport" in _blueprint_entities(path)
+
+
+def test_ring_read_since_and_overflow():
+    ring = SignalRing(2, 8)
+    for k in range(5):
+        ring.append(k, np.array([k, -k]))
+    t, rows, nxt, lost = ring.read_since(0)
+    assert list(t) == [0, 1, 2, 3, 4] and nxt == 5 and lost == 0
+    for k in range(5, 20):
+        ring.append(k, np.array([k, -k]))
+    t, rows, nxt, lost = ring.read_since(nxt)
+    assert lost == 7 and list(t) == list(range(12, 20)) and nxt == 20
+    t, rows = ring.latest(3)
+    assert list(rows[:, 1]) == [-17, -18, -19]
+
+
+def test_minmax_decimate_keeps_chatter_band():
+    t = np.arange(10_000) * DT_S
+    y = (0.5 * np.sign(np.sin(2 * np.pi * 90 * t)))[:, None]
+    td, yd = minmax_decimate(t, y, 600)
+    assert yd.shape[0] <= 600 and td.shape[0] == yd.shape[0]
+    assert yd.max() == 0.5 and yd.min() == -0.5  # a stride would alias; min/max keeps the band
+    assert td[-1] == t[-1]
