@@ -1,0 +1,439 @@
+"""Square-pulse experiments of the paper (Sect. 5-6, Figs. 10-23).
+
+The operator-side force F_in is a square wave of +/-A (default period 2 s, so 1 s = 8 reference
+time constants per sign, 3 periods); F_in feeds the reference model 20/(s+8) and the sliding-mode
+compensator produces F_sys = F_in + F_comp for the mechanism (Fig. 7). Without compensation the
+mechanism gets F_sys = F_in.
+
+Metrics (per run):
+    ``steady_velocity_m_per_s``: mean of v*sign(F_in) over the last 40 % of every half-period after
+        the first period (the "steady velocity" of Figs. 10-19).
+    ``reference_velocity_m_per_s``: the same statistic of the reference model's velocity.
+    ``tracking_error_rms_rel``: RMS(v - v_hat) over t > one period, divided by 2.5 A (the reference
+        model's steady velocity), so 1.0 means an error as large as the signal.
+    ``f_sys_peak_n``: max |F_sys| after the first period; ``f_sys_steady_pos_n``/``_neg_n``: mean
+        F_sys over the steady windows of the +A and -A half-periods.
+    ``chatter_rms_m_per_s``: RMS of v - v_hat inside the steady windows (the limit cycle).
+    ``sliding_fraction``: share of control steps in sliding mode (``controllers.SLIDING_WINDOW_STEPS``).
+    ``moved``: the handle travelled more than 1 mm peak to peak.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from controllers import AxisModelFollowing, CompensatorParams
+from haptic.friction import FRICTION_LAWS
+from haptic.params import (
+    COMPENSATOR_PRESETS,
+    CONTROL_PERIOD_S,
+    REFERENCE_TRANSLATION,
+    X_AXIS_IDENTIFIED,
+    ReferenceModelParams,
+    check_positive,
+)
+
+__all__ = [
+    "PulseRun",
+    "PULSE_AMPLITUDES_N",
+    "square_wave",
+    "run_pulse",
+    "make_plant",
+    "run_pulse_suite",
+    "register",
+]
+
+#: Amplitudes of Figs. 10-23 [N].
+PULSE_AMPLITUDES_N: tuple[float, ...] = (0.1, 0.01, 0.005, 0.001)
+#: Share of each half-period (at its end) treated as steady state.
+STEADY_SHARE: float = 0.4
+#: Default plant-specific settings: (friction law, compensator preset) and why.
+PLANT_DEFAULTS: dict[str, tuple[str, str]] = {
+    # The paper's own simulation law and its Appendix A settings: reproduces Figs. 10-15.
+    "1dof": ("smooth", "paper"),
+    # True stiction (MuJoCo frictionloss): the physical model of a geared drive. With T_f = 1 ms the
+    # eqest integrator hunts in stick-slip on true stiction (docs/paper-errata.md), 5 ms does not.
+    "mujoco": ("stiction", "robust"),
+}
+
+
+def square_wave(t_s: float, amplitude_n: float, period_s: float) -> float:
+    """+A during the first half of each period, -A during the second."""
+    return amplitude_n if (t_s % period_s) < 0.5 * period_s else -amplitude_n
+
+
+@dataclass(slots=True)
+class PulseRun:
+    """One pulse run: settings, metrics and (optionally) the full-rate signals."""
+
+    plant: str
+    compensator: str
+    friction: str
+    amplitude_n: float
+    control_period_s: float
+    steady_velocity_m_per_s: float
+    reference_velocity_m_per_s: float
+    ideal_velocity_m_per_s: float
+    tracking_error_rms_rel: float
+    chatter_rms_m_per_s: float
+    f_sys_peak_n: float
+    f_sys_steady_pos_n: float
+    f_sys_steady_neg_n: float
+    f_sys_over_f_in: float
+    sliding_fraction: float
+    moved: bool
+    follows: bool
+    travel_m: float
+    wall_s: float
+    note: str = ""
+    signals: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    def summary(self) -> dict:
+        d = asdict(self)
+        d.pop("signals")
+        return d
+
+
+def run_pulse(
+    plant,
+    amplitude_n: float,
+    *,
+    compensator: CompensatorParams | None,
+    reference: ReferenceModelParams = REFERENCE_TRANSLATION,
+    period_s: float = 2.0,
+    n_periods: int = 3,
+    friction: str = "",
+    keep_signals: bool = True,
+) -> PulseRun:
+    """Run one square-pulse experiment on ``plant`` (a ``PulsePlant``).
+
+    Args:
+        plant: object with ``dt_s``, ``reset()``, ``step(force_n) -> x`` and ``velocity_m_per_s``.
+        amplitude_n: pulse amplitude A [N], > 0.
+        compensator: sliding-mode settings, or None for "no compensation" (F_sys = F_in).
+        reference: reference model (default Eq. 1).
+        period_s: square-wave period [s].
+        n_periods: number of periods (>= 2: the first is skipped by the metrics).
+        friction: label of the plant's friction law, for the report.
+        keep_signals: keep the full-rate arrays in ``PulseRun.signals``.
+    """
+    check_positive("amplitude_n", amplitude_n)
+    check_positive("period_s", period_s)
+    if n_periods < 2:
+        raise ValueError(f"n_periods must be >= 2 (the first period is skipped), got {n_periods!r}")
+    dt = plant.dt_s
+    n = int(round(n_periods * period_s / dt))
+    t = np.arange(n) * dt
+    v = np.empty(n)
+    v_ref = np.empty(n)
+    x_log = np.empty(n)
+    f_in = np.empty(n)
+    f_sys = np.empty(n)
+    f_comp = np.empty(n)
+    s_log = np.empty(n)
+    sliding = np.zeros(n, dtype=bool)
+    plant.reset()
+    ctrl = AxisModelFollowing(compensator, reference, dt) if compensator is not None else None
+    # The uncompensated run still evaluates the reference model, to measure the error against it.
+    ref_only = AxisModelFollowing(CompensatorParams(switching_gain_n=0.0), reference, dt) if ctrl is None else None
+    x = 0.0
+    half = 0.5 * period_s
+    t0 = time.perf_counter()
+    step = plant.step
+    try:
+        for k in range(n):
+            fin = amplitude_n if (k * dt) % period_s < half else -amplitude_n
+            if ctrl is not None:
+                fs = ctrl.step(fin, x)
+                v_ref[k] = ctrl.v_ref
+                f_comp[k] = ctrl.f_comp
+                s_log[k] = ctrl.s
+                sliding[k] = ctrl.sliding
+            else:
+                ref_only.step(fin, x)
+                fs = fin
+                v_ref[k] = ref_only.v_ref
+                f_comp[k] = 0.0
+                s_log[k] = ref_only.s
+            x_log[k] = x
+            f_in[k] = fin
+            f_sys[k] = fs
+            x = step(fs)
+            v[k] = plant.velocity_m_per_s
+    except KeyboardInterrupt:
+        n = k  # keep what ran; metrics cover the completed part
+        t, v, v_ref, x_log, f_in, f_sys, f_comp, s_log, sliding = (
+            a[:n] for a in (t, v, v_ref, x_log, f_in, f_sys, f_comp, s_log, sliding)
+        )
+    wall = time.perf_counter() - t0
+    # v[k] is the velocity at t_{k+1}; compare it with v_ref at the same instant.
+    v_ref_next = np.append(v_ref[1:], v_ref[-1]) if n else v_ref
+    metrics = _metrics(t, v, v_ref_next, f_in, f_sys, sliding, x_log, amplitude_n, period_s, reference, dt)
+    run = PulseRun(
+        plant=getattr(plant, "name", "plant"),
+        compensator=compensator.variant if compensator is not None else "none",
+        friction=friction,
+        amplitude_n=amplitude_n,
+        control_period_s=dt,
+        wall_s=wall,
+        **metrics,
+    )
+    if keep_signals:
+        run.signals = {
+            "time_s": t, "velocity_m_per_s": v, "reference_velocity_m_per_s": v_ref_next,
+            "position_m": x_log, "f_in_n": f_in, "f_sys_n": f_sys, "f_comp_n": f_comp,
+            "sliding_variable_m_per_s": s_log, "sliding": sliding.astype(np.float64),
+        }
+    return run
+
+
+def _metrics(t, v, v_ref, f_in, f_sys, sliding, x, amplitude, period, reference, dt) -> dict:
+    half = 0.5 * period
+    phase = (t % half) / half
+    steady = (t >= period) & (phase >= 1.0 - STEADY_SHARE)
+    after = t >= period
+    sgn = np.sign(f_in)
+    ideal = amplitude * reference.dc_gain_m_per_s_per_n
+    vs = float(np.mean(v[steady] * sgn[steady])) if steady.any() else math.nan
+    vr = float(np.mean(v_ref[steady] * sgn[steady])) if steady.any() else math.nan
+    err = v - v_ref
+    rel = float(np.sqrt(np.mean(err[after] ** 2)) / ideal) if after.any() else math.nan
+    chatter = float(np.sqrt(np.mean(err[steady] ** 2))) if steady.any() else math.nan
+    pos = steady & (sgn > 0)
+    neg = steady & (sgn < 0)
+    fpos = float(np.mean(f_sys[pos])) if pos.any() else math.nan
+    fneg = float(np.mean(f_sys[neg])) if neg.any() else math.nan
+    travel = float(np.ptp(x)) if x.size else 0.0
+    return {
+        "steady_velocity_m_per_s": vs,
+        "reference_velocity_m_per_s": vr,
+        "ideal_velocity_m_per_s": ideal,
+        "tracking_error_rms_rel": rel,
+        "chatter_rms_m_per_s": chatter,
+        "f_sys_peak_n": float(np.max(np.abs(f_sys[after]))) if after.any() else math.nan,
+        "f_sys_steady_pos_n": fpos,
+        "f_sys_steady_neg_n": fneg,
+        "f_sys_over_f_in": float(np.mean(np.abs(f_sys[steady])) / amplitude) if steady.any() else math.nan,
+        "sliding_fraction": float(np.mean(sliding)) if sliding.size else 0.0,
+        "moved": travel > 1.0e-3,
+        "follows": bool(abs(vs - vr) <= 0.05 * abs(vr)) if vr == vr and vr != 0 else False,
+        "travel_m": travel,
+    }
+
+
+def make_plant(kind: str, *, friction: str, dt_s: float = CONTROL_PERIOD_S):
+    """Build a pulse plant: ``"1dof"`` (paper model, X axis) or ``"mujoco"`` (X axis of the MJCF master)."""
+    if friction not in FRICTION_LAWS:
+        raise ValueError(f"unknown friction law {friction!r}; choose one of {', '.join(FRICTION_LAWS)}")
+    if kind == "1dof":
+        from haptic.plant import OneDofPlant
+
+        sub = 1.0e-5 if friction == "smooth" else 1.0e-5
+        return OneDofPlant(X_AXIS_IDENTIFIED, friction=friction, dt_s=dt_s, substep_s=sub)
+    if kind == "mujoco":
+        from haptic.experiments.plants import MasterAxisPlant
+
+        return MasterAxisPlant(axis=0, friction=friction, control_period_s=dt_s)
+    raise ValueError(f"unknown plant {kind!r}; choose '1dof' or 'mujoco'")
+
+
+def run_pulse_suite(
+    plants: list[str],
+    amplitudes: list[float],
+    *,
+    friction: str | None = None,
+    compensator: CompensatorParams | None = None,
+    period_s: float = 2.0,
+    n_periods: int = 3,
+    dt_s: float = CONTROL_PERIOD_S,
+    compare_dt_s: float = 1.0e-4,
+    compare_below_n: float = 0.0075,
+    keep_signals: bool = True,
+    device_plant=None,
+) -> list[PulseRun]:
+    """All runs of ``haptic pulses``: per plant and amplitude, without and with compensation,
+    plus the compensated run at ``compare_dt_s`` for amplitudes below ``compare_below_n``."""
+    runs: list[PulseRun] = []
+    for kind in plants:
+        law = friction or PLANT_DEFAULTS[kind][0]
+        comp = compensator or COMPENSATOR_PRESETS[PLANT_DEFAULTS[kind][1]]
+        plant = device_plant if kind == "device" else make_plant(kind, friction=law, dt_s=dt_s)
+        for a in amplitudes:
+            for c in (None, comp):
+                runs.append(run_pulse(plant, a, compensator=c, period_s=period_s, n_periods=n_periods,
+                                      friction=law, keep_signals=keep_signals))
+        if compare_dt_s and kind != "device":
+            fast = make_plant(kind, friction=law, dt_s=compare_dt_s)
+            for a in amplitudes:
+                if a < compare_below_n:
+                    r = run_pulse(fast, a, compensator=comp, period_s=period_s, n_periods=n_periods,
+                                  friction=law, keep_signals=keep_signals)
+                    runs.append(r)
+            fast.close()
+        if kind != "device":
+            plant.close()
+    _annotate(runs)
+    return runs
+
+
+def _annotate(runs: list[PulseRun]) -> None:
+    """Explain degraded tracking with the measured chatter and the faster-sampling rerun."""
+    for r in runs:
+        if r.compensator == "none":
+            if not r.moved or r.steady_velocity_m_per_s < 0.05 * r.reference_velocity_m_per_s:
+                brk = X_AXIS_IDENTIFIED.breakaway_n
+                r.note = f"does not follow: F_in {r.amplitude_n:g} N is below breakaway (~{brk:.2f} N ideal sign)"
+            continue
+        if r.tracking_error_rms_rel > 0.10:
+            chatter_mm = r.chatter_rms_m_per_s * 1e3
+            signal_mm = r.ideal_velocity_m_per_s * 1e3
+            if r.chatter_rms_m_per_s < 0.5 * r.tracking_error_rms_rel * r.ideal_velocity_m_per_s:
+                note = (f"degraded by reversal transients (steady chatter only {chatter_mm:.2f} mm/s RMS "
+                        f"vs signal {signal_mm:.2f} mm/s)")
+            else:
+                note = f"degraded: limit-cycle chatter {chatter_mm:.2f} mm/s RMS vs signal {signal_mm:.2f} mm/s"
+            for f in runs:
+                if (f.plant == r.plant and f.amplitude_n == r.amplitude_n and f.compensator == r.compensator
+                        and f.control_period_s < r.control_period_s):
+                    note += (f"; at Ts = {f.control_period_s * 1e3:g} ms the error is "
+                             f"{f.tracking_error_rms_rel * 100:.1f} % (sampling-rate limit)")
+            r.note = note
+
+
+def format_table(runs: list[PulseRun]) -> str:
+    hdr = (f"{'plant':<10} {'friction':<8} {'comp':<7} {'Ts ms':>5} {'F_in N':>7} {'v_ss m/s':>10} {'v_ref m/s':>10} "
+           f"{'rel.err':>8} {'F_sys pk N':>10} {'F_sys/F_in':>10} {'sliding':>7} {'moved':>5}  note")
+    lines = [hdr, "-" * len(hdr)]
+    for r in runs:
+        lines.append(
+            f"{r.plant:<10} {r.friction:<8} {r.compensator:<7} {r.control_period_s * 1e3:5.2f} {r.amplitude_n:7.3f} "
+            f"{r.steady_velocity_m_per_s:10.5f} {r.reference_velocity_m_per_s:10.5f} "
+            f"{r.tracking_error_rms_rel * 100:7.1f}% {r.f_sys_peak_n:10.3f} {r.f_sys_over_f_in:10.1f} "
+            f"{r.sliding_fraction * 100:6.1f}% {'yes' if r.moved else 'no':>5}  {r.note}"
+        )
+    return "\n".join(lines)
+
+
+def plot_runs(runs: list[PulseRun], plot_dir: Path) -> list[Path]:
+    """Paper-style figures per plant and amplitude: velocity vs reference, F_sys vs F_in."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plot_dir.mkdir(parents=True, exist_ok=True)
+    out = []
+    keys = sorted({(r.plant, r.amplitude_n, r.control_period_s) for r in runs if r.signals},
+                  key=lambda k: (k[0], -k[1], -k[2]))
+    for plant, amp, dt in keys:
+        group = [r for r in runs if (r.plant, r.amplitude_n, r.control_period_s) == (plant, amp, dt) and r.signals]
+        fig, (ax_v, ax_f) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for r in group:
+            sig = r.signals
+            label = "compensated" if r.compensator != "none" else "no compensation"
+            ax_v.plot(sig["time_s"], sig["velocity_m_per_s"], lw=0.8, label=f"v ({label})")
+            if r.compensator != "none":
+                ax_v.plot(sig["time_s"], sig["reference_velocity_m_per_s"], "k--", lw=1.0, label="v_ref (reference model)")
+                ax_f.plot(sig["time_s"], sig["f_sys_n"], lw=0.6, label="F_sys")
+                ax_f.plot(sig["time_s"], sig["f_in_n"], "k", lw=1.2, label="F_in")
+        ax_v.set_ylabel("velocity [m/s]")
+        ax_v.set_title(f"{plant}: alternating {amp:g} N pulses, Ts = {dt * 1e3:g} ms (cf. Figs. 10-23)")
+        ax_v.legend(fontsize=7, loc="upper right")
+        ax_f.set_ylabel("force [N]")
+        ax_f.set_xlabel("time [s]")
+        ax_f.legend(fontsize=7, loc="upper right")
+        fig.tight_layout()
+        p = plot_dir / f"pulses_{plant}_{amp:g}N_Ts{dt * 1e3:g}ms.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        out.append(p)
+    return out
+
+
+def _compensator_from_args(args) -> CompensatorParams | None:
+    if args.preset is None and args.variant is None and args.gamma_n is None and args.relay_tau_s is None:
+        return None
+    base = COMPENSATOR_PRESETS[args.preset or "paper"]
+    changes = {}
+    if args.variant is not None:
+        changes["variant"] = args.variant
+    if args.gamma_n is not None:
+        changes["switching_gain_n"] = args.gamma_n
+    if args.relay_tau_s is not None:
+        changes["relay_filter_tau_s"] = args.relay_tau_s
+    return base.replace(**changes)
+
+
+def _cmd(args) -> int:
+    for a in args.amplitudes:
+        if not (math.isfinite(a) and a > 0):
+            raise ValueError(f"--amplitudes must be positive and finite, got {a!r}")
+    comp = _compensator_from_args(args)
+    plants = ["1dof", "mujoco"] if args.plant == "both" else [args.plant]
+    device_plant = None
+    if args.device:
+        from haptic.drivers import pulse_plant_from_url
+
+        device_plant = pulse_plant_from_url(args.device, axis=0)
+        plants = ["device"]
+        PLANT_DEFAULTS.setdefault("device", ("stiction", "robust"))
+    try:
+        runs = run_pulse_suite(
+            plants, list(args.amplitudes), friction=args.friction, compensator=comp,
+            period_s=args.period_s, n_periods=args.periods, dt_s=args.ts_s, compare_dt_s=args.compare_ts_s,
+            keep_signals=bool(args.plot_dir or args.save), device_plant=device_plant,
+        )
+    finally:
+        if device_plant is not None:
+            stats = getattr(device_plant, "stats", None)
+            if callable(stats):
+                print("link statistics:", json.dumps(stats(), default=float))
+            device_plant.close()
+    print(format_table(runs))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"runs": [r.summary() for r in runs]}, indent=2))
+        print(f"wrote {args.json}")
+    if args.plot_dir:
+        for p in plot_runs(runs, Path(args.plot_dir)):
+            print(f"wrote {p}")
+    if args.save:
+        from viewer.recording import save_pulse_runs
+
+        save_pulse_runs(args.save, runs)
+        print(f"wrote {args.save}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("pulses", help="square-pulse experiments (Figs. 10-23)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--plant", choices=["1dof", "mujoco", "both"], default="both",
+                   help="the paper's 1-DOF model, the X axis of the MuJoCo master, or both (default)")
+    p.add_argument("--amplitudes", type=float, nargs="+", default=list(PULSE_AMPLITUDES_N), metavar="N",
+                   help="pulse amplitudes [N] (default 0.1 0.01 0.005 0.001)")
+    p.add_argument("--period-s", type=float, default=2.0, help="square-wave period [s]")
+    p.add_argument("--periods", type=int, default=3, help="number of periods (first one skipped by metrics)")
+    p.add_argument("--ts-s", type=float, default=CONTROL_PERIOD_S, help="control period [s] (paper 4e-4)")
+    p.add_argument("--compare-ts-s", type=float, default=1.0e-4,
+                   help="rerun amplitudes < 7.5 mN at this control period (0 disables)")
+    p.add_argument("--friction", choices=list(FRICTION_LAWS), default=None,
+                   help="friction law (default: smooth on 1dof, stiction on mujoco)")
+    p.add_argument("--preset", choices=sorted(COMPENSATOR_PRESETS), default=None,
+                   help="compensator preset (default: paper on 1dof, robust on mujoco)")
+    p.add_argument("--variant", default=None, help="compensator variant: relay, plain, eqest, boundary, super_twisting")
+    p.add_argument("--gamma-n", type=float, default=None, help="switching gain Gamma [N]")
+    p.add_argument("--relay-tau-s", type=float, default=None, help="relay filter time constant [s]")
+    p.add_argument("--device", default=None, help="run on a driver instead, e.g. udp://127.0.0.1:7700 or sim://")
+    p.add_argument("--json", default=None, metavar="PATH", help="write the runs as JSON")
+    p.add_argument("--plot-dir", default=None, metavar="DIR", help="write paper-style PNG figures")
+    p.add_argument("--save", default=None, metavar="FILE.rrd", help="record every signal to a rerun file")
+    p.set_defaults(func=_cmd)
