@@ -1,0 +1,190 @@
+"""Controllers against slow, obviously correct oracles (scipy c2d / dlsim, closed forms)."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import signal
+
+from controllers import (
+    COMPENSATOR_VARIANTS,
+    AxisModelFollowing,
+    CompensatorParams,
+    EncoderVelocity,
+    LowPass,
+    ModelFollowingCompensator,
+    PDForceController,
+    PDParams,
+    ReferenceModel,
+    ReferenceModelParams,
+    SlidingModeCompensator,
+    reference_model_coefficients,
+    zoh_first_order,
+)
+
+TS = 4e-4
+
+
+def c2d_first_order(num, den):
+    numd, dend, _ = signal.cont2discrete((num, den), TS, method="zoh")
+    numd = np.ravel(numd)
+    return numd[-1], -dend[-1]  # b/(z - a)
+
+
+@pytest.mark.parametrize("tau, paper_b, paper_a", [(1e-3, 0.3297, 0.6703), (1e-4, 0.9817, 0.01832)])
+def test_low_pass_coefficients_match_scipy_and_paper(tau, paper_b, paper_a):
+    b, a = zoh_first_order(tau, TS)
+    sb, sa = c2d_first_order([1.0], [tau, 1.0])
+    assert b == pytest.approx(sb, abs=1e-12) and a == pytest.approx(sa, abs=1e-12)
+    assert b == pytest.approx(paper_b, abs=5e-5) and a == pytest.approx(paper_a, abs=5e-5)
+
+
+def test_reference_model_is_eq41_with_corrected_pole():
+    b, a = reference_model_coefficients(ReferenceModelParams(), TS)
+    sb, sa = c2d_first_order([20.0], [1.0, 8.0])
+    assert (b, a) == pytest.approx((sb, sa), abs=1e-12)
+    assert b == pytest.approx(0.007987, abs=5e-7)
+    assert a == pytest.approx(0.9968, abs=5e-5)  # the paper prints -0.9968 (sign typo)
+    assert b / (1 - a) == pytest.approx(2.5, rel=1e-12)  # DC gain 2.5 m/s per N
+
+
+def test_reference_model_matches_dlsim_and_steady_state():
+    ref = ReferenceModel(ReferenceModelParams(), TS, n_axes=1)
+    n = 5000
+    u = np.where(np.arange(n) < 2500, 0.1, -0.05)
+    y = np.array([ref.step(np.array([ui]))[0] for ui in u])
+    b, a = reference_model_coefficients(ReferenceModelParams(), TS)
+    _, yd = signal.dlsim(([b], [1.0, -a], TS), u)
+    np.testing.assert_allclose(y, np.ravel(yd), atol=1e-12)
+    assert y[2499] == pytest.approx(0.25, rel=1e-3)  # 0.1 N -> 0.25 m/s ("2.5 m/s" is erratum 2)
+
+
+def test_low_pass_matches_dlsim():
+    lp = LowPass(1e-3, TS, n_axes=2)
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(300, 2))
+    y = np.array([lp.step(ui).copy() for ui in u])
+    b, a = zoh_first_order(1e-3, TS)
+    for j in range(2):
+        _, yd = signal.dlsim(([b], [1.0, -a], TS), u[:, j])
+        np.testing.assert_allclose(y[:, j], np.ravel(yd), atol=1e-12)
+
+
+def test_encoder_velocity_of_a_ramp_settles_to_the_slope():
+    est = EncoderVelocity(TS, 1e-4, stages=1)
+    for k in range(20):
+        v = est.step(np.array([0.3 * k * TS]))
+    assert v[0] == pytest.approx(0.3, rel=1e-9)
+
+
+def test_three_velocity_filters_add_delay():
+    one, three = EncoderVelocity(TS, 1e-3, 1), EncoderVelocity(TS, 1e-3, 3)
+    outs1, outs3 = [], []
+    for k in range(40):
+        x = np.array([0.1 * k * TS])
+        outs1.append(one.step(x)[0])
+        outs3.append(three.step(x)[0])
+    assert outs3[5] < outs1[5] < 0.1
+
+
+def test_pd_controller_proportional_and_derivative():
+    pd = PDForceController(PDParams(kp=7.0, kd_s=0.0), TS, n_axes=3)
+    out = pd.step(np.array([1.0, -2.0, 0.0]))
+    np.testing.assert_allclose(out, [7.0, -14.0, 0.0])
+    pdd = PDForceController(PDParams(kp=0.0, kd_s=0.01, derivative_tau_s=1e-4), TS)
+    # Ramp error of slope 10 N/s: derivative term settles to kd*10 = 0.1 N.
+    for k in range(200):
+        out = pdd.step(np.array([10.0 * k * TS]))
+    assert out[0] == pytest.approx(0.1, rel=1e-6)
+
+
+@pytest.mark.parametrize("variant", COMPENSATOR_VARIANTS)
+def test_scalar_and_vector_compensators_agree(variant):
+    cp = CompensatorParams(variant=variant, switching_gain_n=0.7, relay_filter_tau_s=2e-3)
+    ref = ReferenceModelParams()
+    vec = ModelFollowingCompensator(cp, ref, TS, n_axes=1)
+    sca = AxisModelFollowing(cp, ref, TS)
+    rng = np.random.default_rng(1)
+    x = 0.0
+    for k in range(500):
+        f_in = 0.1 if (k // 100) % 2 == 0 else -0.1
+        x += rng.normal(scale=1e-5) + 2e-5
+        a = vec.step(np.array([f_in]), np.array([x]))[0]
+        b = sca.step(f_in, x)
+        assert a == pytest.approx(b, abs=1e-12), (variant, k)
+        assert bool(vec.sliding[0]) == sca.sliding
+
+
+def test_relay_sign_convention_opposes_excess_velocity():
+    sm = SlidingModeCompensator(CompensatorParams(variant="relay", switching_gain_n=0.5), TS, n_axes=2)
+    f = sm.step(np.array([0.01, -0.01]))  # s = v - v_hat: too fast on axis 0, too slow on axis 1
+    np.testing.assert_allclose(f, [-0.5, 0.5])
+
+
+def test_plain_relay_output_is_bounded_by_gamma():
+    sm = SlidingModeCompensator(CompensatorParams(variant="plain", switching_gain_n=0.5), TS)
+    out = [abs(sm.step(np.array([-1.0]))[0]) for _ in range(2000)]
+    assert max(out) <= 0.5 + 1e-12 and out[-1] == pytest.approx(0.5, rel=1e-6)
+
+
+def test_eqest_integrates_beyond_gamma_like_a_pi_on_sign():
+    cp = CompensatorParams(variant="eqest", switching_gain_n=0.5, relay_filter_tau_s=1e-3)
+    sm = SlidingModeCompensator(cp, TS)
+    b, a = zoh_first_order(1e-3, TS)
+    y = f = 0.0
+    outs = []
+    for _ in range(10):
+        out = sm.step(np.array([-1.0]))[0]
+        y = a * y + b * f  # oracle: the recursion written out
+        f = y + 0.5
+        assert out == pytest.approx(f, abs=1e-12)
+        outs.append(out)
+    assert np.all(np.diff(outs) > 0) and outs[-1] > 2 * 0.5  # unlike "plain", it is not bounded by Gamma
+
+
+def test_super_twisting_has_no_relay_jump_at_the_surface():
+    cp = CompensatorParams(variant="super_twisting", switching_gain_n=0.5, super_twisting_gain=1e-9)
+    sm = SlidingModeCompensator(cp, TS)
+    outs = [sm.step(np.array([s]))[0] for s in np.linspace(1e-4, -1e-4, 201)]
+    assert max(abs(np.diff(outs))) < 0.05  # a relay would jump by 2 Gamma = 1 N at s = 0
+    relay = SlidingModeCompensator(CompensatorParams(variant="relay", switching_gain_n=0.5), TS)
+    routs = [relay.step(np.array([s]))[0] for s in np.linspace(1e-4, -1e-4, 201)]
+    assert max(abs(np.diff(routs))) == pytest.approx(1.0)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(0.01, 5.0), st.floats(1e-4, 0.05))
+def test_compensator_params_accept_valid_values(gamma, tau):
+    cp = CompensatorParams(switching_gain_n=gamma, relay_filter_tau_s=tau)
+    assert cp.replace(variant="plain").variant == "plain"
+
+
+@pytest.mark.parametrize(
+    "kwargs, needle",
+    [
+        (dict(switching_gain_n=math.nan), "switching_gain_n"),
+        (dict(switching_gain_n=-1.0), "switching_gain_n"),
+        (dict(relay_filter_tau_s=0.0), "relay_filter_tau_s"),
+        (dict(relay_filter_tau_s=-1e-3), "relay_filter_tau_s"),
+        (dict(variant="bangbang"), "bangbang"),
+        (dict(velocity_filter_stages=0), "velocity_filter_stages"),
+    ],
+)
+def test_bad_compensator_params_name_the_value(kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        CompensatorParams(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs", [dict(mass_kg=-0.05), dict(mass_kg=0.0), dict(damping_n_s_per_m=math.nan)])
+def test_bad_reference_params(kwargs):
+    with pytest.raises(ValueError, match="reference"):
+        ReferenceModelParams(**kwargs)
+
+
+def test_bad_time_constant_names_value():
+    with pytest.raises(ValueError, match="tau_s"):
+        zoh_first_order(-1.0, TS)
+    with pytest.raises(ValueError, match="dt_s"):
+        zoh_first_order(1e-3, math.nan)

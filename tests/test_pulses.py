@@ -1,0 +1,70 @@
+"""Square-pulse experiment (Figs. 10-23) on the paper's 1-DOF model: the issue's must-show list."""
+
+import json
+
+import pytest
+
+from haptic.cli import main
+from haptic.experiments.pulses import make_plant, run_pulse, run_pulse_suite
+from haptic.params import PAPER_COMPENSATOR
+
+
+@pytest.fixture(scope="module")
+def runs_1dof():
+    return run_pulse_suite(["1dof"], [0.1, 0.01], n_periods=2, keep_signals=False)
+
+
+def _get(runs, amp, comp):
+    return next(r for r in runs if r.amplitude_n == amp and (r.compensator != "none") == comp
+                and r.control_period_s == 4e-4)
+
+
+@pytest.mark.parametrize("amp", [0.1, 0.01])
+def test_compensated_1dof_tracks_reference(runs_1dof, amp):
+    r = _get(runs_1dof, amp, True)
+    assert r.reference_velocity_m_per_s == pytest.approx(2.5 * amp, rel=0.01)
+    assert abs(r.steady_velocity_m_per_s - r.reference_velocity_m_per_s) <= 0.05 * r.reference_velocity_m_per_s
+    assert r.moved and 0.0 < r.sliding_fraction <= 1.0
+
+
+@pytest.mark.parametrize("amp", [0.1, 0.01])
+def test_uncompensated_1dof_does_not_follow(runs_1dof, amp):
+    r = _get(runs_1dof, amp, False)
+    assert r.steady_velocity_m_per_s < 0.05 * r.reference_velocity_m_per_s
+    assert "below breakaway" in r.note
+
+
+def test_f_sys_is_an_order_of_magnitude_above_f_in(runs_1dof):
+    assert _get(runs_1dof, 0.01, True).f_sys_over_f_in >= 10.0
+
+
+def test_faster_sampling_improves_the_small_pulse():
+    slow = run_pulse(make_plant("1dof", friction="smooth", dt_s=4e-4), 0.001, compensator=PAPER_COMPENSATOR,
+                     n_periods=2, keep_signals=False)
+    fast = run_pulse(make_plant("1dof", friction="smooth", dt_s=1e-4), 0.001, compensator=PAPER_COMPENSATOR,
+                     n_periods=2, keep_signals=False)
+    assert fast.tracking_error_rms_rel < 0.5 * slow.tracking_error_rms_rel
+
+
+def test_cli_writes_json_and_plots(tmp_path, capsys):
+    out = tmp_path / "p.json"
+    rc = main(["pulses", "--plant", "1dof", "--amplitudes", "0.1", "--periods", "2", "--compare-ts-s", "0",
+               "--json", str(out), "--plot-dir", str(tmp_path / "plots")])
+    assert rc == 0
+    data = json.loads(out.read_text())
+    keys = {"plant", "compensator", "amplitude_n", "steady_velocity_m_per_s", "reference_velocity_m_per_s",
+            "tracking_error_rms_rel", "f_sys_peak_n", "sliding_fraction", "moved"}
+    assert len(data["runs"]) == 2 and keys <= set(data["runs"][0])
+    assert list((tmp_path / "plots").glob("*.png"))
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [(["pulses", "--amplitudes", "nan"], "amplitudes"),
+     (["pulses", "--plant", "1dof", "--gamma-n", "nan"], "switching_gain_n"),
+     (["pulses", "--plant", "1dof", "--variant", "bangbang"], "bangbang"),
+     (["pulses", "--plant", "1dof", "--relay-tau-s", "-1"], "relay_filter_tau_s")],
+)
+def test_cli_bad_input_is_a_clear_error(argv, needle, capsys):
+    assert main(argv) == 2
+    assert needle in capsys.readouterr().err
