@@ -1,0 +1,388 @@
+"""The MuJoCo master joystick behind a small step API (docs/architecture.md, ``MasterSim``).
+
+One control period ``Ts`` (0.4 ms, 2.5 kHz) per :meth:`MasterSim.step`, with the motor command held
+(ZOH) over ``Ts / h`` physics substeps. The friction law of every axis is chosen by name
+(:mod:`haptic.friction`):
+
+``"stiction"`` (physical default)
+    MuJoCo ``frictionloss`` constraint with ``solreffriction = 2h`` and ``solimpfriction = 0.9999
+    0.9999 0.001 0.5 2`` (true stiction, implicit; notes section 6, option A). Its level is the
+    Stribeck curve ``F_C + F_S / (1 + (v/v_s)^2)`` (Eq. 42) evaluated once per control step from
+    the velocity at the start of the step and held over the substeps.
+``"smooth"``
+    The paper's simulation law, Eq. A1: ``-tanh(500 v) (F_C + F_S / (1 + (v/v_s)^2))`` written to
+    ``qfrc_applied`` before every physics substep (explicit, so it needs h <= 40 us; notes section 9).
+``"none"``
+    Viscous damping only.
+
+Viscous friction ``nu v`` is the joint damping (implicit in ``implicitfast``). The electronics offset
+``F_off`` is added in the actuator channel before the motor limit, as on the real device.
+
+Axis order is ``AXIS_NAMES`` = (x, y, z, roll, pitch, yaw); the MJCF's dof order (kinematic tree) is
+(y, z, x, yaw, pitch, roll). The mapping is resolved once in ``__init__``: the hot path has no name
+lookups, dicts or allocations.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from haptic.assets import load_model
+from haptic.friction import SMOOTH_SIGN_SLOPE_S_PER_M, check_law
+from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S, MASTER_AXES, AxisPlantParams
+
+__all__ = ["MasterSim", "DEFAULT_TIMESTEP_S", "STICTION_SOLIMP"]
+
+#: Default physics timestep per friction law: 0.1 ms (4 substeps) with frictionloss, whose result
+#: does not depend on h; 40 us (10 substeps) for the explicit smooth law (notes section 9 table).
+DEFAULT_TIMESTEP_S: dict[str, float] = {"stiction": 1.0e-4, "none": 1.0e-4, "smooth": 4.0e-5}
+
+#: solimpfriction for true stiction; 0.99 instead creeps at 8 um/s under 1 N (notes section 6).
+STICTION_SOLIMP: tuple[float, ...] = (0.9999, 0.9999, 0.001, 0.5, 2.0)
+
+_LAW_STICTION, _LAW_SMOOTH, _LAW_NONE = 0, 1, 2
+_LAW_CODE = {"stiction": _LAW_STICTION, "smooth": _LAW_SMOOTH, "none": _LAW_NONE}
+
+
+def _find_id(model, obj: mujoco.mjtObj, name: str, what: str, source: str) -> int:
+    """Id of element ``name``, or of the unique element named ``<prefix>/name`` (an attached device)."""
+    i = mujoco.mj_name2id(model, obj, name)
+    if i >= 0:
+        return i
+    count = {
+        mujoco.mjtObj.mjOBJ_JOINT: model.njnt,
+        mujoco.mjtObj.mjOBJ_ACTUATOR: model.nu,
+        mujoco.mjtObj.mjOBJ_SENSOR: model.nsensor,
+        mujoco.mjtObj.mjOBJ_BODY: model.nbody,
+        mujoco.mjtObj.mjOBJ_SITE: model.nsite,
+    }[obj]
+    hits = [j for j in range(count) if (mujoco.mj_id2name(model, obj, j) or "").endswith("/" + name)]
+    if len(hits) != 1:
+        raise ValueError(f"{source}: expected one {what} named {name!r} (or '<prefix>/{name}'), found {len(hits)}")
+    return hits[0]
+
+
+class MasterSim:
+    """The 6-DOF master in MuJoCo, stepped one control period at a time.
+
+    Example::
+
+        sim = MasterSim(friction="stiction")
+        sim.reset()
+        sim.set_motor_force(np.array([0.5, 0, 0, 0, 0, 0]))
+        sim.step()
+        x_m = sim.pos[0]
+
+    Fast path for single-axis experiments: :meth:`step_axis` sets one axis' motor force from a
+    Python float, steps, and returns that axis' position as a float, skipping the 6-vector
+    validation and copies (the friction law still acts on all six axes).
+
+    Args:
+        friction: ``"stiction"``, ``"smooth"`` or ``"none"`` (see the module docstring).
+        control_period_s: control period Ts [s]; the motor command is held over it.
+        physics_timestep_s: MuJoCo timestep h [s]; must divide ``control_period_s``. ``None`` picks
+            :data:`DEFAULT_TIMESTEP_S` for the law.
+        scene: bundled MJCF name (``"scene_master.xml"``) or a path. Element names are the plain ones
+            of ``master.xml`` or the same with one prefix (``"master/x"``, from ``<attach>``).
+        axes: per-axis parameters in ``AXIS_NAMES`` order; friction levels, joint damping and
+            ``F_off`` are taken from them (default :data:`haptic.params.MASTER_AXES`). The
+            equivalent masses are the MJCF's (bodies + armature * gear^2).
+
+    Raises:
+        FileNotFoundError: the scene file does not exist.
+        ValueError: unknown friction law, bad timestep, malformed MJCF, or an MJCF without the
+            master's joints, motors, sensors or grip body.
+    """
+
+    n_axes: int = 6
+
+    def __init__(
+        self,
+        friction: str = "stiction",
+        control_period_s: float = CONTROL_PERIOD_S,
+        physics_timestep_s: float | None = None,
+        scene: str | Path = "scene_master.xml",
+        *,
+        axes: Sequence[AxisPlantParams] = MASTER_AXES,
+    ) -> None:
+        self.friction = check_law(friction)
+        if not (isinstance(control_period_s, (int, float)) and math.isfinite(control_period_s) and control_period_s > 0):
+            raise ValueError(f"control_period_s must be a positive finite number, got {control_period_s!r}")
+        h = DEFAULT_TIMESTEP_S[friction] if physics_timestep_s is None else physics_timestep_s
+        if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
+            raise ValueError(f"physics_timestep_s must be a positive finite number, got {physics_timestep_s!r}")
+        n_sub = round(control_period_s / h)
+        if n_sub < 1 or abs(n_sub * h - control_period_s) > 1e-9 * control_period_s:
+            raise ValueError(
+                f"physics_timestep_s {h!r} must divide control_period_s {control_period_s!r} "
+                "into a whole number of substeps"
+            )
+        axes = tuple(axes)
+        if len(axes) != self.n_axes:
+            raise ValueError(f"axes must hold {self.n_axes} AxisPlantParams (AXIS_NAMES order), got {len(axes)}")
+
+        model = load_model(scene)
+        source = str(scene)
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.axes: tuple[AxisPlantParams, ...] = axes
+        self.control_period_s = float(control_period_s)
+        self.physics_timestep_s = float(control_period_s) / n_sub
+        self.n_substeps = int(n_sub)
+        model.opt.timestep = self.physics_timestep_s
+
+        J = mujoco.mjtObj
+        jnt = [_find_id(model, J.mjOBJ_JOINT, n, "joint", source) for n in AXIS_NAMES]
+        act = [_find_id(model, J.mjOBJ_ACTUATOR, "motor_" + n, "actuator", source) for n in AXIS_NAMES]
+        self._grip_id = _find_id(model, J.mjOBJ_BODY, "grip", "body", source)
+        site = _find_id(model, J.mjOBJ_SITE, "ft", "site", source)
+        f_sens = _find_id(model, J.mjOBJ_SENSOR, "ft_force", "sensor", source)
+        t_sens = _find_id(model, J.mjOBJ_SENSOR, "ft_torque", "sensor", source)
+
+        dof = np.array([model.jnt_dofadr[j] for j in jnt])
+        qadr = np.array([model.jnt_qposadr[j] for j in jnt])
+        lo = int(dof.min())
+        # The hot path works on contiguous views of the six dofs (one subtree, so they are
+        # contiguous in any sane scene) and on a contiguous ctrl block in AXIS_NAMES order.
+        if sorted(dof - lo) != list(range(6)) or sorted(qadr - int(qadr.min())) != list(range(6)):
+            raise ValueError(f"{source}: the master's six joints must be one chain of 1-dof joints")
+        if list(np.diff(act)) != [1] * 5 or any(model.actuator_trnid[a, 0] != j for a, j in zip(act, jnt)):
+            raise ValueError(f"{source}: motors motor_x..motor_yaw must be consecutive, in AXIS_NAMES order")
+        self._axis_to_dof = dof - lo  # AXIS_NAMES index -> position in the dof block
+        q_lo = int(qadr.min())
+        self._axis_to_qpos = qadr - q_lo
+        d = self.data
+        self._qpos_block = d.qpos[q_lo : q_lo + 6]
+        self._qvel_block = d.qvel[lo : lo + 6]
+        self._qfrc_applied_block = d.qfrc_applied[lo : lo + 6]
+        self._frictionloss_block = model.dof_frictionloss[lo : lo + 6]
+        a0 = int(act[0])
+        self._ctrl = d.ctrl[a0 : a0 + 6]
+        self._ctrl_index = [a0 + i for i in range(6)]
+        self._qpos_index = [q_lo + int(i) for i in self._axis_to_qpos]
+        self._qvel_index = [lo + int(i) for i in self._axis_to_dof]
+        self._xfrc_grip = d.xfrc_applied[self._grip_id]
+        self._site_xmat = d.site_xmat[site]
+        fa = int(model.sensor_adr[f_sens])
+        ta = int(model.sensor_adr[t_sens])
+        self._ft_force = d.sensordata[fa : fa + 3]
+        self._ft_torque = d.sensordata[ta : ta + 3]
+        self._key_home = mujoco.mj_name2id(model, J.mjOBJ_KEY, "home")
+
+        gear = model.actuator_gear[act, 0].copy()
+        if not (gear > 0).all():
+            raise ValueError(f"{source}: motor gears must be positive, got {gear}")
+        # Motor limit at the joint: forcerange (motor side) times gear; an unlimited actuator is
+        # still bounded by ctrlrange, and MuJoCo applies both.
+        lim = np.full(6, np.inf)
+        for i, a in enumerate(act):
+            if model.actuator_forcelimited[a]:
+                lim[i] = min(-model.actuator_forcerange[a, 0], model.actuator_forcerange[a, 1])
+            if model.actuator_ctrllimited[a]:
+                lim[i] = min(lim[i], -model.actuator_ctrlrange[a, 0], model.actuator_ctrlrange[a, 1])
+        self.motor_limit = lim * gear
+        self.motor_limit.flags.writeable = False
+        self._neg_motor_limit = -self.motor_limit
+        self._inv_gear = 1.0 / gear
+        self._offset_n = np.array([p.offset_n for p in axes])
+
+        # Per-dof friction parameters (dof-block order, so the law works on qvel without a gather).
+        def per_dof(values):
+            out = np.empty(6)
+            out[self._axis_to_dof] = values
+            return out
+
+        self._coulomb_n = per_dof([p.coulomb_n for p in axes])
+        self._stribeck_n = per_dof([p.stribeck_n for p in axes])
+        self._neg_stribeck_n = -self._stribeck_n
+        self._inv_vs = per_dof([1.0 / p.stribeck_velocity_m_per_s for p in axes])
+        model.dof_damping[lo : lo + 6] = per_dof([p.damping_n_s_per_m for p in axes])
+        self._law = _LAW_CODE[friction]
+        if self._law == _LAW_STICTION:
+            # refsafe clamps the friction time constant to >= 2h; 2h is the stiffest allowed.
+            model.dof_solref[lo : lo + 6, 0] = 2.0 * self.physics_timestep_s
+            model.dof_solref[lo : lo + 6, 1] = 1.0
+            model.dof_solimp[lo : lo + 6] = STICTION_SOLIMP
+            self._frictionloss_block[:] = self._coulomb_n + self._stribeck_n
+        else:
+            # No frictionloss rows at all: the smooth law is a force, "none" is damping only.
+            self._frictionloss_block[:] = 0.0
+
+        # Grip weight in the world frame: the F/T sensor reads it even with gravcomp (notes sec. 9).
+        self._grip_weight_n = float(model.body_mass[self._grip_id]) * model.opt.gravity.copy()
+
+        # Preallocated work and output arrays.
+        self._tmp_a = np.empty(6)
+        self._tmp_b = np.empty(6)
+        self._cmd_n = np.zeros(6)
+        self._motor_n = np.zeros(6)
+        self._pos = np.zeros(6)
+        self._vel = np.zeros(6)
+        self._rot = np.empty((3, 3))
+        self._f3 = np.empty(3)
+        self._wrench = np.empty(6)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Reset to the ``home`` keyframe (zero velocity, zero operator wrench, zero command + F_off)."""
+        m, d = self.model, self.data
+        if self._key_home >= 0:
+            mujoco.mj_resetDataKeyframe(m, d, self._key_home)
+        else:
+            mujoco.mj_resetData(m, d)
+        if self._law == _LAW_STICTION:
+            self._frictionloss_block[:] = self._coulomb_n + self._stribeck_n
+        d.qfrc_applied[:] = 0.0
+        d.xfrc_applied[:] = 0.0
+        self.set_motor_force(np.zeros(6))
+        # Make sensors, site frames and handle_wrench valid before the first step.
+        mujoco.mj_forward(m, d)
+
+    @property
+    def time_s(self) -> float:
+        """Simulation time [s]."""
+        return self.data.time
+
+    @property
+    def pos(self) -> np.ndarray:
+        """(6,) joint positions [m, rad], AXIS_NAMES order. A reused buffer: copy it to keep it."""
+        return np.take(self._qpos_block, self._axis_to_qpos, out=self._pos)
+
+    @property
+    def vel(self) -> np.ndarray:
+        """(6,) joint velocities [m/s, rad/s], AXIS_NAMES order. A reused buffer: copy it to keep it."""
+        return np.take(self._qvel_block, self._axis_to_dof, out=self._vel)
+
+    # ------------------------------------------------------------------ inputs
+    def set_motor_force(self, force_n) -> None:
+        """Command the motors, held until the next call (ZOH).
+
+        Args:
+            force_n: (6,) generalized force per axis at the joint [N for x, y, z; N m for roll,
+                pitch, yaw], AXIS_NAMES order. ``F_off`` is added, then the sum is clipped to
+                :attr:`motor_limit` (the motor's ``forcerange`` times its gear).
+
+        Raises:
+            ValueError: wrong shape, or a NaN / Inf entry.
+        """
+        f = np.asarray(force_n, dtype=float)
+        if f.shape != (6,):
+            raise ValueError(f"force_n must have shape (6,), got {f.shape}")
+        if not np.isfinite(f).all():
+            raise ValueError(f"force_n must be finite, got {f!r}")
+        np.add(f, self._offset_n, out=self._motor_n)
+        np.clip(self._motor_n, self._neg_motor_limit, self.motor_limit, out=self._motor_n)
+        np.multiply(self._motor_n, self._inv_gear, out=self._ctrl)
+
+    def set_operator_wrench(self, wrench) -> None:
+        """Set the operator's force and torque on the grip, held until the next call.
+
+        Args:
+            wrench: (6,) ``[F_x, F_y, F_z, T_x, T_y, T_z]`` [N, N m], world frame, acting at the grip
+                (the gimbal centre, site ``ft``).
+
+        Raises:
+            ValueError: wrong shape, or a NaN / Inf entry.
+        """
+        w = np.asarray(wrench, dtype=float)
+        if w.shape != (6,):
+            raise ValueError(f"wrench must have shape (6,), got {w.shape}")
+        if not np.isfinite(w).all():
+            raise ValueError(f"wrench must be finite, got {w!r}")
+        self._xfrc_grip[:] = w
+
+    # ------------------------------------------------------------------ stepping
+    def step(self) -> None:
+        """Advance one control period: all physics substeps with the friction law."""
+        m, d = self.model, self.data
+        law = self._law
+        if law == _LAW_STICTION:
+            # Stribeck level from the velocity at the start of the period, held for its substeps
+            # (once per control step; the notes' breakaway/creep numbers were measured this way).
+            b = self._tmp_b
+            np.multiply(self._qvel_block, self._inv_vs, out=b)
+            np.multiply(b, b, out=b)
+            b += 1.0
+            np.divide(self._stribeck_n, b, out=b)
+            np.add(b, self._coulomb_n, out=self._frictionloss_block)
+            mujoco.mj_step(m, d, self.n_substeps)
+        elif law == _LAW_NONE:
+            mujoco.mj_step(m, d, self.n_substeps)
+        else:
+            # Eq. A1 is explicit: re-evaluate it from the current velocity before every substep.
+            v = self._qvel_block
+            a, b, out = self._tmp_a, self._tmp_b, self._qfrc_applied_block
+            half_slope = 0.5 * SMOOTH_SIGN_SLOPE_S_PER_M
+            for _ in range(self.n_substeps):
+                np.multiply(v, half_slope, out=a)
+                np.tanh(a, out=a)
+                np.multiply(v, self._inv_vs, out=b)
+                np.multiply(b, b, out=b)
+                b += 1.0
+                np.divide(self._neg_stribeck_n, b, out=b)
+                b -= self._coulomb_n
+                np.multiply(a, b, out=out)
+                mujoco.mj_step(m, d)
+
+    def step_axis(self, axis_index: int, force_n: float) -> float:
+        """Single-axis fast path: set one motor force, step one control period, return its position.
+
+        Equivalent to changing entry ``axis_index`` of the last :meth:`set_motor_force` command and
+        calling :meth:`step`; the other axes keep their commands.
+
+        Args:
+            axis_index: index into ``AXIS_NAMES`` (0 = x).
+            force_n: generalized force at the joint [N or N m]; ``F_off`` added, clipped to the limit.
+
+        Returns:
+            The axis' position after the step [m or rad].
+
+        Raises:
+            ValueError: ``force_n`` is NaN or infinite.
+        """
+        if not math.isfinite(force_n):
+            raise ValueError(f"force_n must be finite, got {force_n!r}")
+        f = force_n + self._offset_n[axis_index]
+        lim = self.motor_limit[axis_index]
+        f = lim if f > lim else (-lim if f < -lim else f)
+        self._motor_n[axis_index] = f
+        self._ctrl[axis_index] = f * self._inv_gear[axis_index]
+        self.step()
+        return self.data.qpos[self._qpos_index[axis_index]]
+
+    def axis_velocity(self, axis_index: int) -> float:
+        """Velocity of one axis [m/s or rad/s] as a float (companion of :meth:`step_axis`)."""
+        return self.data.qvel[self._qvel_index[axis_index]]
+
+    # ------------------------------------------------------------------ outputs
+    def motor_force(self) -> np.ndarray:
+        """(6,) applied motor force per axis at the joint after offset and clipping [N, N m]."""
+        return self._motor_n.copy()
+
+    def handle_wrench(self) -> np.ndarray:
+        """(6,) force and torque the operator exerts on the grip, world frame [N, N m].
+
+        From the grip's F/T sensor: it reads the handle-on-grip wrench in the site frame, so the
+        operator's wrench is ``-R_world_site @ reading`` minus the grip's weight (which the sensor
+        sees even with gravcomp). The 1 g grip's inertia is not removed: like a real sensor, the
+        reading is off by ``m_grip * a`` (0.07 N at the 60 N / 0.88 kg peak acceleration of X).
+        The sensor is sampled during the last substep of :meth:`step`.
+
+        Returns:
+            A new array ``[F_x, F_y, F_z, T_x, T_y, T_z]``.
+        """
+        R = self._rot
+        R.flat[:] = self._site_xmat
+        w = self._wrench
+        np.dot(R, self._ft_force, out=self._f3)
+        np.negative(self._f3, out=w[:3])
+        w[:3] -= self._grip_weight_n
+        np.dot(R, self._ft_torque, out=self._f3)
+        np.negative(self._f3, out=w[3:])
+        return w.copy()
