@@ -38,8 +38,10 @@ from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S, MASTER_AXES, AxisPlantPa
 
 __all__ = ["MasterSim", "DEFAULT_TIMESTEP_S", "STICTION_SOLIMP"]
 
-#: Default physics timestep per friction law: 0.1 ms (4 substeps) with frictionloss, whose result
-#: does not depend on h; 40 us (10 substeps) for the explicit smooth law (notes section 9 table).
+#: Largest default physics timestep per friction law: 0.1 ms (4 substeps at Ts = 0.4 ms) with
+#: frictionloss, whose result does not depend on h; 40 us (10 substeps) for the explicit smooth law,
+#: which a coarser step makes look better than it is (notes section 9 table). The default h is the
+#: largest step not above this that divides the control period (Ts = 0.1 ms, smooth: 33.3 us).
 DEFAULT_TIMESTEP_S: dict[str, float] = {"stiction": 1.0e-4, "none": 1.0e-4, "smooth": 4.0e-5}
 
 #: solimpfriction for true stiction; 0.99 instead creeps at 8 um/s under 1 N (notes section 6).
@@ -85,8 +87,8 @@ class MasterSim:
     Args:
         friction: ``"stiction"``, ``"smooth"`` or ``"none"`` (see the module docstring).
         control_period_s: control period Ts [s]; the motor command is held over it.
-        physics_timestep_s: MuJoCo timestep h [s]; must divide ``control_period_s``. ``None`` picks
-            :data:`DEFAULT_TIMESTEP_S` for the law.
+        physics_timestep_s: MuJoCo timestep h [s]; must divide ``control_period_s``. ``None``: the
+            largest step up to :data:`DEFAULT_TIMESTEP_S` of the law that divides it.
         scene: bundled MJCF name (``"scene_master.xml"``) or a path. Element names are the plain ones
             of ``master.xml`` or the same with one prefix (``"master/x"``, from ``<attach>``).
         axes: per-axis parameters in ``AXIS_NAMES`` order; friction levels, joint damping and
@@ -113,7 +115,11 @@ class MasterSim:
         self.friction = check_law(friction)
         if not (isinstance(control_period_s, (int, float)) and math.isfinite(control_period_s) and control_period_s > 0):
             raise ValueError(f"control_period_s must be a positive finite number, got {control_period_s!r}")
-        h = DEFAULT_TIMESTEP_S[friction] if physics_timestep_s is None else physics_timestep_s
+        if physics_timestep_s is None:
+            h_max = DEFAULT_TIMESTEP_S[friction]
+            h = control_period_s / math.ceil(control_period_s / h_max * (1.0 - 1e-9))
+        else:
+            h = physics_timestep_s
         if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
             raise ValueError(f"physics_timestep_s must be a positive finite number, got {physics_timestep_s!r}")
         n_sub = round(control_period_s / h)
