@@ -16,16 +16,18 @@ class MasterAxisPlant:
         friction: MasterSim friction law.
         control_period_s: control period [s].
         physics_timestep_s: MuJoCo timestep (None: MasterSim's default for the law).
+        axes: per-axis parameters (default ``MASTER_AXES``).
     """
 
     def __init__(self, axis: int = 0, *, friction: str = "stiction", control_period_s: float = CONTROL_PERIOD_S,
-                 physics_timestep_s: float | None = None) -> None:
+                 physics_timestep_s: float | None = None, axes=None) -> None:
         from haptic.master import MasterSim
+        from haptic.params import MASTER_AXES
 
         if not 0 <= axis < len(AXIS_NAMES):
             raise ValueError(f"axis must be in 0..{len(AXIS_NAMES) - 1}, got {axis!r}")
         self.sim = MasterSim(friction=friction, control_period_s=control_period_s,
-                             physics_timestep_s=physics_timestep_s)
+                             physics_timestep_s=physics_timestep_s, axes=axes or MASTER_AXES)
         self.axis = axis
         self.dt_s = self.sim.control_period_s
         self.name = f"mujoco-{AXIS_NAMES[axis]}"

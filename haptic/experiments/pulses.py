@@ -229,19 +229,34 @@ def _metrics(t, v, v_ref, f_in, f_sys, sliding, x, amplitude, period, reference,
     }
 
 
-def make_plant(kind: str, *, friction: str, dt_s: float = CONTROL_PERIOD_S):
-    """Build a pulse plant: ``"1dof"`` (paper model, X axis) or ``"mujoco"`` (X axis of the MJCF master)."""
+def make_plant(kind: str, *, friction: str, dt_s: float = CONTROL_PERIOD_S, offset_n: float | None = None,
+               physics_dt_s: float | None = None):
+    """Build a pulse plant: ``"1dof"`` (paper model, X axis) or ``"mujoco"`` (X axis of the MJCF master).
+
+    Args:
+        kind: ``"1dof"`` or ``"mujoco"``.
+        friction: friction law.
+        dt_s: control period [s].
+        offset_n: override the X axis' F_off [N] (Table 2 says 0.03, Appendix A 0.069683).
+        physics_dt_s: MuJoCo timestep (None: MasterSim's default) or the 1-DOF substep.
+    """
     if friction not in FRICTION_LAWS:
         raise ValueError(f"unknown friction law {friction!r}; choose one of {', '.join(FRICTION_LAWS)}")
+    x = X_AXIS_IDENTIFIED
+    if offset_n is not None:
+        from dataclasses import replace
+
+        x = replace(x, offset_n=offset_n)
     if kind == "1dof":
         from haptic.plant import OneDofPlant
 
-        sub = 1.0e-5 if friction == "smooth" else 1.0e-5
-        return OneDofPlant(X_AXIS_IDENTIFIED, friction=friction, dt_s=dt_s, substep_s=sub)
+        return OneDofPlant(x, friction=friction, dt_s=dt_s, substep_s=physics_dt_s or 1.0e-5)
     if kind == "mujoco":
         from haptic.experiments.plants import MasterAxisPlant
+        from haptic.params import MASTER_AXES
 
-        return MasterAxisPlant(axis=0, friction=friction, control_period_s=dt_s)
+        return MasterAxisPlant(axis=0, friction=friction, control_period_s=dt_s, physics_timestep_s=physics_dt_s,
+                               axes=(x,) + MASTER_AXES[1:])
     raise ValueError(f"unknown plant {kind!r}; choose '1dof' or 'mujoco'")
 
 
@@ -258,6 +273,8 @@ def run_pulse_suite(
     compare_below_n: float = 0.0075,
     keep_signals: bool = True,
     device_plant=None,
+    offset_n: float | None = None,
+    physics_dt_s: float | None = None,
 ) -> list[PulseRun]:
     """All runs of ``haptic pulses``: per plant and amplitude, without and with compensation,
     plus the compensated run at ``compare_dt_s`` for amplitudes below ``compare_below_n``."""
@@ -265,13 +282,15 @@ def run_pulse_suite(
     for kind in plants:
         law = friction or PLANT_DEFAULTS[kind][0]
         comp = compensator or COMPENSATOR_PRESETS[PLANT_DEFAULTS[kind][1]]
-        plant = device_plant if kind == "device" else make_plant(kind, friction=law, dt_s=dt_s)
+        plant = device_plant if kind == "device" else make_plant(
+            kind, friction=law, dt_s=dt_s, offset_n=offset_n, physics_dt_s=physics_dt_s)
         for a in amplitudes:
             for c in (None, comp):
                 runs.append(run_pulse(plant, a, compensator=c, period_s=period_s, n_periods=n_periods,
                                       friction=law, keep_signals=keep_signals))
         if compare_dt_s and kind != "device":
-            fast = make_plant(kind, friction=law, dt_s=compare_dt_s)
+            fast = make_plant(kind, friction=law, dt_s=compare_dt_s, offset_n=offset_n,
+                              physics_dt_s=physics_dt_s if physics_dt_s and physics_dt_s <= compare_dt_s else None)
             for a in amplitudes:
                 if a < compare_below_n:
                     r = run_pulse(fast, a, compensator=comp, period_s=period_s, n_periods=n_periods,
@@ -359,7 +378,8 @@ def plot_runs(runs: list[PulseRun], plot_dir: Path) -> list[Path]:
 
 
 def _compensator_from_args(args) -> CompensatorParams | None:
-    if args.preset is None and args.variant is None and args.gamma_n is None and args.relay_tau_s is None:
+    if (args.preset is None and args.variant is None and args.gamma_n is None and args.relay_tau_s is None
+            and args.velocity_stages is None):
         return None
     base = COMPENSATOR_PRESETS[args.preset or "paper"]
     changes = {}
@@ -369,6 +389,8 @@ def _compensator_from_args(args) -> CompensatorParams | None:
         changes["switching_gain_n"] = args.gamma_n
     if args.relay_tau_s is not None:
         changes["relay_filter_tau_s"] = args.relay_tau_s
+    if args.velocity_stages is not None:
+        changes["velocity_filter_stages"] = args.velocity_stages
     return base.replace(**changes)
 
 
@@ -390,6 +412,7 @@ def _cmd(args) -> int:
             plants, list(args.amplitudes), friction=args.friction, compensator=comp,
             period_s=args.period_s, n_periods=args.periods, dt_s=args.ts_s, compare_dt_s=args.compare_ts_s,
             keep_signals=bool(args.plot_dir or args.save), device_plant=device_plant,
+            offset_n=args.offset_n, physics_dt_s=args.physics_dt_s,
         )
     finally:
         if device_plant is not None:
@@ -432,6 +455,11 @@ def register(sub) -> None:
     p.add_argument("--variant", default=None, help="compensator variant: relay, plain, eqest, boundary, super_twisting")
     p.add_argument("--gamma-n", type=float, default=None, help="switching gain Gamma [N]")
     p.add_argument("--relay-tau-s", type=float, default=None, help="relay filter time constant [s]")
+    p.add_argument("--velocity-stages", type=int, default=None,
+                   help="identical velocity filters in series (Sect. 4.2 says three; default one)")
+    p.add_argument("--offset-n", type=float, default=None, help="override F_off of the X axis [N] (Table 2: 0.03)")
+    p.add_argument("--physics-dt-s", type=float, default=None,
+                   help="MuJoCo timestep or 1-DOF integration substep [s] (default: per friction law)")
     p.add_argument("--device", default=None, help="run on a driver instead, e.g. udp://127.0.0.1:7700 or sim://")
     p.add_argument("--json", default=None, metavar="PATH", help="write the runs as JSON")
     p.add_argument("--plot-dir", default=None, metavar="DIR", help="write paper-style PNG figures")
