@@ -68,3 +68,18 @@ def test_cli_writes_json_and_plots(tmp_path, capsys):
 def test_cli_bad_input_is_a_clear_error(argv, needle, capsys):
     assert main(argv) == 2
     assert needle in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def runs_mujoco():
+    return run_pulse_suite(["mujoco"], [0.1, 0.01], n_periods=2, compare_dt_s=0, keep_signals=False)
+
+
+@pytest.mark.parametrize("amp", [0.1, 0.01])
+def test_mujoco_master_x_axis_tracks_with_compensation_and_sticks_without(runs_mujoco, amp):
+    comp, bare = _get(runs_mujoco, amp, True), _get(runs_mujoco, amp, False)
+    assert comp.plant == "mujoco-x" and comp.friction == "stiction"
+    assert abs(comp.steady_velocity_m_per_s - comp.reference_velocity_m_per_s) <= 0.05 * comp.reference_velocity_m_per_s
+    assert bare.steady_velocity_m_per_s < 0.05 * bare.reference_velocity_m_per_s and not bare.moved
+    if amp == 0.01:
+        assert comp.f_sys_over_f_in >= 10.0
