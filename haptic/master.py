@@ -159,9 +159,11 @@ class MasterSim:
             raise ValueError(f"{source}: the master's six joints must be one chain of 1-dof joints")
         if list(np.diff(act)) != [1] * 5 or any(model.actuator_trnid[a, 0] != j for a, j in zip(act, jnt)):
             raise ValueError(f"{source}: motors motor_x..motor_yaw must be consecutive, in AXIS_NAMES order")
-        self._axis_to_dof = dof - lo  # AXIS_NAMES index -> position in the dof block
+        # AXIS_NAMES index -> position in the dof / qpos block. intp: fancy indexing with it is
+        # ~10x faster than np.take(..., out=) or int32 indices for 6-vectors.
+        self._axis_to_dof = (dof - lo).astype(np.intp)
         q_lo = int(qadr.min())
-        self._axis_to_qpos = qadr - q_lo
+        self._axis_to_qpos = (qadr - q_lo).astype(np.intp)
         d = self.data
         self._qpos_block = d.qpos[q_lo : q_lo + 6]
         self._qvel_block = d.qvel[lo : lo + 6]
@@ -205,8 +207,10 @@ class MasterSim:
 
         self._coulomb_n = per_dof([p.coulomb_n for p in axes])
         self._stribeck_n = per_dof([p.stribeck_n for p in axes])
-        self._neg_stribeck_n = -self._stribeck_n
-        self._inv_vs = per_dof([1.0 / p.stribeck_velocity_m_per_s for p in axes])
+        # Eq. 42 as F_C + (F_S v_s^2) / (v_s^2 + v^2): one numpy call fewer per evaluation.
+        self._vs2 = per_dof([p.stribeck_velocity_m_per_s**2 for p in axes])
+        self._fs_vs2 = self._stribeck_n * self._vs2
+        self._neg_fs_vs2 = -self._fs_vs2
         model.dof_damping[lo : lo + 6] = per_dof([p.damping_n_s_per_m for p in axes])
         self._law = _LAW_CODE[friction]
         if self._law == _LAW_STICTION:
@@ -227,8 +231,6 @@ class MasterSim:
         self._tmp_b = np.empty(6)
         self._cmd_n = np.zeros(6)
         self._motor_n = np.zeros(6)
-        self._pos = np.zeros(6)
-        self._vel = np.zeros(6)
         self._rot = np.empty((3, 3))
         self._f3 = np.empty(3)
         self._wrench = np.empty(6)
@@ -257,13 +259,13 @@ class MasterSim:
 
     @property
     def pos(self) -> np.ndarray:
-        """(6,) joint positions [m, rad], AXIS_NAMES order. A reused buffer: copy it to keep it."""
-        return np.take(self._qpos_block, self._axis_to_qpos, out=self._pos)
+        """(6,) joint positions [m, rad], AXIS_NAMES order, after the last step (a new array)."""
+        return self._qpos_block[self._axis_to_qpos]
 
     @property
     def vel(self) -> np.ndarray:
-        """(6,) joint velocities [m/s, rad/s], AXIS_NAMES order. A reused buffer: copy it to keep it."""
-        return np.take(self._qvel_block, self._axis_to_dof, out=self._vel)
+        """(6,) joint velocities [m/s, rad/s], AXIS_NAMES order, after the last step (a new array)."""
+        return self._qvel_block[self._axis_to_dof]
 
     # ------------------------------------------------------------------ inputs
     def set_motor_force(self, force_n) -> None:
@@ -283,7 +285,9 @@ class MasterSim:
         if not np.isfinite(f).all():
             raise ValueError(f"force_n must be finite, got {f!r}")
         np.add(f, self._offset_n, out=self._motor_n)
-        np.clip(self._motor_n, self._neg_motor_limit, self.motor_limit, out=self._motor_n)
+        # minimum + maximum: np.clip costs ~3x more on a 6-vector.
+        np.minimum(self._motor_n, self.motor_limit, out=self._motor_n)
+        np.maximum(self._motor_n, self._neg_motor_limit, out=self._motor_n)
         np.multiply(self._motor_n, self._inv_gear, out=self._ctrl)
 
     def set_operator_wrench(self, wrench) -> None:
@@ -311,11 +315,10 @@ class MasterSim:
         if law == _LAW_STICTION:
             # Stribeck level from the velocity at the start of the period, held for its substeps
             # (once per control step; the notes' breakaway/creep numbers were measured this way).
-            b = self._tmp_b
-            np.multiply(self._qvel_block, self._inv_vs, out=b)
-            np.multiply(b, b, out=b)
-            b += 1.0
-            np.divide(self._stribeck_n, b, out=b)
+            b, v = self._tmp_b, self._qvel_block
+            np.multiply(v, v, out=b)
+            b += self._vs2
+            np.divide(self._fs_vs2, b, out=b)
             np.add(b, self._coulomb_n, out=self._frictionloss_block)
             mujoco.mj_step(m, d, self.n_substeps)
         elif law == _LAW_NONE:
@@ -328,10 +331,9 @@ class MasterSim:
             for _ in range(self.n_substeps):
                 np.multiply(v, half_slope, out=a)
                 np.tanh(a, out=a)
-                np.multiply(v, self._inv_vs, out=b)
-                np.multiply(b, b, out=b)
-                b += 1.0
-                np.divide(self._neg_stribeck_n, b, out=b)
+                np.multiply(v, v, out=b)
+                b += self._vs2
+                np.divide(self._neg_fs_vs2, b, out=b)
                 b -= self._coulomb_n
                 np.multiply(a, b, out=out)
                 mujoco.mj_step(m, d)

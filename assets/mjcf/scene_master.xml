@@ -6,11 +6,12 @@
   smooth law of Eq. A1, which needs h <= 40 us) and rescales solreffriction to 2h.
   implicitfast: joint damping is integrated implicitly (unconditionally stable for any damping).
   Contacts are disabled: the device's geoms are visual only and contact detection costs time
-  in the 2.5 kHz loop.
+  in the 2.5 kHz loop. Constraint islands are disabled too: the device is one kinematic chain,
+  so island discovery finds a single island every step and only adds ~10 % to mj_step.
 -->
 <mujoco model="scene_master">
   <option timestep="1e-4" integrator="implicitfast">
-    <flag contact="disable"/>
+    <flag contact="disable" island="disable"/>
   </option>
 
   <include file="master.xml"/>
