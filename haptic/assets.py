@@ -11,14 +11,14 @@ def mjcf_dir() -> Path:
     """Directory holding the MJCF files.
 
     In a source checkout (or editable install) it is ``<repo>/assets/mjcf``; in a wheel the same
-    files are shipped as the package ``haptic.assets``.
+    files are shipped as the package ``haptic._assets``.
     """
     repo = Path(__file__).resolve().parent.parent / "assets" / "mjcf"
     if repo.is_dir():
         return repo
     from importlib.resources import files
 
-    return Path(str(files("haptic.assets") / "mjcf"))
+    return Path(str(files("haptic._assets") / "mjcf"))
 
 
 def mjcf_path(name: str) -> Path:
