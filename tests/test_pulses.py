@@ -83,3 +83,14 @@ def test_mujoco_master_x_axis_tracks_with_compensation_and_sticks_without(runs_m
     assert bare.steady_velocity_m_per_s < 0.05 * bare.reference_velocity_m_per_s and not bare.moved
     if amp == 0.01:
         assert comp.f_sys_over_f_in >= 10.0
+
+
+def test_mujoco_master_with_the_paper_law_matches_the_1dof_model():
+    # Cross-check of the MJCF X axis (mass, damping, friction, offset) against the paper's own model.
+    one = run_pulse(make_plant("1dof", friction="smooth"), 0.1, compensator=PAPER_COMPENSATOR, n_periods=2,
+                    keep_signals=False)
+    mj = run_pulse(make_plant("mujoco", friction="smooth"), 0.1, compensator=PAPER_COMPENSATOR, n_periods=2,
+                   keep_signals=False)
+    assert mj.steady_velocity_m_per_s == pytest.approx(one.steady_velocity_m_per_s, rel=2e-3)
+    assert mj.f_sys_steady_pos_n == pytest.approx(one.f_sys_steady_pos_n, abs=0.03)
+    assert mj.f_sys_steady_neg_n == pytest.approx(one.f_sys_steady_neg_n, abs=0.03)
