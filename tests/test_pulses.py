@@ -94,3 +94,43 @@ def test_mujoco_master_with_the_paper_law_matches_the_1dof_model():
     assert mj.steady_velocity_m_per_s == pytest.approx(one.steady_velocity_m_per_s, rel=2e-3)
     assert mj.f_sys_steady_pos_n == pytest.approx(one.f_sys_steady_pos_n, abs=0.03)
     assert mj.f_sys_steady_neg_n == pytest.approx(one.f_sys_steady_neg_n, abs=0.03)
+
+
+class _InterruptingPlant:
+    """A 1-DOF plant whose user presses Ctrl-C after ``after`` steps."""
+
+    def __init__(self, after):
+        from haptic.plant import OneDofPlant
+
+        self.inner, self.after, self.count = OneDofPlant(), after, 0
+        self.dt_s, self.name = self.inner.dt_s, "interrupted"
+
+    def reset(self):
+        self.inner.reset()
+
+    def step(self, f):
+        self.count += 1
+        if self.count > self.after:
+            raise KeyboardInterrupt
+        return self.inner.step(f)
+
+    @property
+    def velocity_m_per_s(self):
+        return self.inner.v
+
+    def close(self):
+        pass
+
+
+def test_ctrl_c_keeps_the_completed_part_of_a_run():
+    r = run_pulse(_InterruptingPlant(6000), 0.1, compensator=PAPER_COMPENSATOR, n_periods=3)
+    assert r.interrupted and len(r.signals["time_s"]) == 6000
+    assert r.steady_velocity_m_per_s == pytest.approx(0.2488, rel=0.01)  # metrics of the part that ran
+
+
+def test_save_writes_rrd_files(tmp_path, capsys):
+    out = tmp_path / "pulses.rrd"
+    assert main(["pulses", "--plant", "1dof", "--amplitudes", "0.1", "0.001", "--periods", "2",
+                 "--save", str(out)]) == 0
+    assert out.stat().st_size > 10_000
+    assert (tmp_path / "pulses_Ts0.1ms.rrd").is_file()

@@ -94,6 +94,7 @@ class PulseRun:
     travel_m: float
     wall_s: float
     note: str = ""
+    interrupted: bool = False
     signals: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     def summary(self) -> dict:
@@ -146,6 +147,8 @@ def run_pulse(
     ref_only = AxisModelFollowing(CompensatorParams(switching_gain_n=0.0), reference, dt) if ctrl is None else None
     x = 0.0
     half = 0.5 * period_s
+    interrupted = False
+    k = 0
     t0 = time.perf_counter()
     step = plant.step
     try:
@@ -169,6 +172,7 @@ def run_pulse(
             x = step(fs)
             v[k] = plant.velocity_m_per_s
     except KeyboardInterrupt:
+        interrupted = True
         n = k  # keep what ran; metrics cover the completed part
         t, v, v_ref, x_log, f_in, f_sys, f_comp, s_log, sliding = (
             a[:n] for a in (t, v, v_ref, x_log, f_in, f_sys, f_comp, s_log, sliding)
@@ -184,6 +188,7 @@ def run_pulse(
         amplitude_n=amplitude_n,
         control_period_s=dt,
         wall_s=wall,
+        interrupted=interrupted,
         **metrics,
     )
     if keep_signals:
@@ -288,6 +293,9 @@ def run_pulse_suite(
             for c in (None, comp):
                 runs.append(run_pulse(plant, a, compensator=c, period_s=period_s, n_periods=n_periods,
                                       friction=law, keep_signals=keep_signals))
+                if runs[-1].interrupted:
+                    _annotate(runs)
+                    return runs
         if compare_dt_s and kind != "device":
             fast = make_plant(kind, friction=law, dt_s=compare_dt_s, offset_n=offset_n,
                               physics_dt_s=physics_dt_s if physics_dt_s and physics_dt_s <= compare_dt_s else None)
@@ -296,6 +304,9 @@ def run_pulse_suite(
                     r = run_pulse(fast, a, compensator=comp, period_s=period_s, n_periods=n_periods,
                                   friction=law, keep_signals=keep_signals)
                     runs.append(r)
+                    if r.interrupted:
+                        _annotate(runs)
+                        return runs
             fast.close()
         if kind != "device":
             plant.close()
@@ -429,11 +440,44 @@ def _cmd(args) -> int:
         for p in plot_runs(runs, Path(args.plot_dir)):
             print(f"wrote {p}")
     if args.save:
-        from viewer.recording import save_pulse_runs
-
-        save_pulse_runs(args.save, runs)
-        print(f"wrote {args.save}")
+        for p in save_rrd(args.save, runs):
+            print(f"wrote {p}")
+    if any(r.interrupted for r in runs):
+        print("haptic: interrupted; the runs completed so far were written", file=sys.stderr)
+        return 130
     return 0
+
+
+#: Pulse signal names -> the names ``viewer.recording`` lays out like the paper's figures.
+RRD_NAMES = {"velocity_m_per_s": "v_m_per_s", "reference_velocity_m_per_s": "v_ref_m_per_s", "f_in_n": "f_in_n",
+             "f_sys_n": "f_sys_n", "f_comp_n": "f_comp_n", "sliding_variable_m_per_s": "s_m_per_s",
+             "position_m": "pos_m", "sliding": "sliding_flag"}
+
+
+def save_rrd(path: str | Path, runs: list[PulseRun]) -> list[Path]:
+    """Record every signal of ``runs`` at full rate to rerun files (one per control period).
+
+    The runs at the first run's control period go to ``path``; runs at another period (the
+    Ts-comparison reruns) to ``<stem>_Ts<ms>ms.rrd`` beside it, since one file has one time base
+    per entity set.
+    """
+    from viewer.recording import save_run  # composition root: see docs/architecture.md
+
+    path = Path(path)
+    written = []
+    for dt in sorted({r.control_period_s for r in runs if r.signals}, reverse=True):
+        group = [r for r in runs if r.signals and r.control_period_s == dt]
+        n = min(len(r.signals["time_s"]) for r in group)
+        signals = {}
+        for r in group:
+            prefix = f"{r.plant}_{r.amplitude_n:g}N_{r.compensator}".replace(".", "p")
+            for key, name in RRD_NAMES.items():
+                signals[f"{prefix}/{name}"] = r.signals[key][:n]
+        target = path if not written else path.with_name(f"{path.stem}_Ts{dt * 1e3:g}ms{path.suffix}")
+        params = {"experiment": "square pulses", "control_period_s": dt,
+                  "runs": ", ".join(f"{r.plant}/{r.friction}/{r.compensator}/{r.amplitude_n:g} N" for r in group)}
+        written.append(save_run(target, signals, group[0].signals["time_s"][:n], params=params))
+    return written
 
 
 def register(sub) -> None:
