@@ -123,8 +123,8 @@ class _InterruptingPlant:
 
 
 def test_ctrl_c_keeps_the_completed_part_of_a_run():
-    r = run_pulse(_InterruptingPlant(6000), 0.1, compensator=PAPER_COMPENSATOR, n_periods=3)
-    assert r.interrupted and len(r.signals["time_s"]) == 6000
+    r = run_pulse(_InterruptingPlant(7000), 0.1, compensator=PAPER_COMPENSATOR, n_periods=3)
+    assert r.interrupted and len(r.signals["time_s"]) == 7000
     assert r.steady_velocity_m_per_s == pytest.approx(0.2488, rel=0.01)  # metrics of the part that ran
 
 
