@@ -19,8 +19,9 @@ Viscous friction ``nu v`` is the joint damping (implicit in ``implicitfast``). T
 ``F_off`` is added in the actuator channel before the motor limit, as on the real device.
 
 Axis order is ``AXIS_NAMES`` = (x, y, z, roll, pitch, yaw); the MJCF's dof order (kinematic tree) is
-(y, z, x, yaw, pitch, roll). The mapping is resolved once in ``__init__``: the hot path has no name
-lookups, dicts or allocations.
+(y, z, x, yaw, pitch, roll). The mapping is resolved once in ``__init__``: ``step`` has no name
+lookups, dicts or allocations (``pos`` / ``vel`` return fresh 6-vectors: intp fancy indexing costs
+0.2 us, less than filling a buffer).
 """
 
 from __future__ import annotations
@@ -171,7 +172,6 @@ class MasterSim:
         self._frictionloss_block = model.dof_frictionloss[lo : lo + 6]
         a0 = int(act[0])
         self._ctrl = d.ctrl[a0 : a0 + 6]
-        self._ctrl_index = [a0 + i for i in range(6)]
         self._qpos_index = [q_lo + int(i) for i in self._axis_to_qpos]
         self._qvel_index = [lo + int(i) for i in self._axis_to_dof]
         self._xfrc_grip = d.xfrc_applied[self._grip_id]
@@ -394,3 +394,41 @@ class MasterSim:
         np.dot(R, self._ft_torque, out=self._f3)
         np.negative(self._f3, out=w[3:])
         return w.copy()
+
+
+def benchmark_step_us(n_steps: int = 5000, rounds: int = 3) -> dict[str, dict[str, float]]:
+    """Microseconds per control step for each friction law (minimum over ``rounds``; noisy machines).
+
+    Returns:
+        ``{law: {"bare_mj_step_us": ..., "step_us": ..., "step_axis_us": ..., "n_substeps": ...}}``,
+        where ``bare_mj_step_us`` is ``mj_step`` over the same substeps without the friction law.
+    """
+    import time
+
+    out: dict[str, dict[str, float]] = {}
+    for law in ("stiction", "none", "smooth"):
+        sim = MasterSim(friction=law)
+        m, d, k = sim.model, sim.data, sim.n_substeps
+        n = max(1, n_steps // 4) if law == "smooth" else n_steps
+        best = {"bare_mj_step_us": math.inf, "step_us": math.inf, "step_axis_us": math.inf}
+        for _ in range(rounds):
+            for key, fn in (
+                ("bare_mj_step_us", lambda: mujoco.mj_step(m, d, k)),
+                ("step_us", sim.step),
+                ("step_axis_us", lambda: sim.step_axis(0, 0.5)),
+            ):
+                sim.reset()
+                t0 = time.perf_counter()
+                for _ in range(n):
+                    fn()
+                best[key] = min(best[key], (time.perf_counter() - t0) / n * 1e6)
+        out[law] = {**best, "n_substeps": k}
+    return out
+
+
+if __name__ == "__main__":  # python -m haptic.master: print the per-step cost of each law
+    for law, r in benchmark_step_us().items():
+        print(
+            f"{law:9s} {r['n_substeps']:2d} substeps: bare mj_step {r['bare_mj_step_us']:6.1f} us, "
+            f"MasterSim.step {r['step_us']:6.1f} us, step_axis {r['step_axis_us']:6.1f} us"
+        )
