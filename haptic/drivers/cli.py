@@ -1,0 +1,260 @@
+"""``haptic device-emulator`` and ``haptic run`` (registered from haptic/cli.py).
+
+``haptic device-emulator`` serves the MuJoCo master over UDP (docs/protocol.md) as if it were
+hardware; it binds 127.0.0.1 unless ``--host`` says otherwise.
+
+``haptic run`` drives a device (``--device URL``, default the in-process simulator) with the
+paper's loop on one axis -- square F_in pulses into the reference model, the sliding-mode
+compensator producing F_sys (Fig. 7) -- through the safety layer, either paced in real time
+(``--realtime``: prints achieved rate, deadline misses and jitter) or in lockstep (default:
+deterministic, as fast as the CPU allows).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+__all__ = ["register"]
+
+
+def _faults(args):
+    from haptic.drivers.faults import LinkFaults
+
+    loss = args.inject_loss / 100.0
+    if not 0.0 <= loss <= 1.0:
+        raise ValueError(f"--inject-loss must be a percentage in 0..100, got {args.inject_loss!r}")
+    if not (math.isfinite(args.inject_delay_ms) and args.inject_delay_ms >= 0):
+        raise ValueError(f"--inject-delay-ms must be >= 0, got {args.inject_delay_ms!r}")
+    return LinkFaults(loss=loss, delay_s=args.inject_delay_ms * 1e-3, seed=args.seed)
+
+
+def _add_fault_flags(p) -> None:
+    p.add_argument("--inject-loss", type=float, default=0.0, metavar="PCT",
+                   help="drop this percentage of outgoing datagrams (fault injection)")
+    p.add_argument("--inject-delay-ms", type=float, default=0.0, metavar="MS",
+                   help="delay every outgoing datagram by this much (fault injection)")
+    p.add_argument("--seed", type=int, default=0, help="fault-injection RNG seed")
+
+
+def _save_rrd(path: str, signals: dict, times_s: np.ndarray, params: dict) -> None:
+    # Composition root: the only place the drivers touch the viewer package (docs/architecture.md).
+    from viewer.recording import save_run
+
+    save_run(path, signals, times_s, params=params)
+    print(f"wrote {path}")
+
+
+# --------------------------------------------------------------------------------- device-emulator
+def _emulator(args) -> int:
+    from haptic.drivers.emulator import DeviceEmulator
+    from haptic.drivers.replay import SessionRecorder
+
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"haptic device-emulator: WARNING: serving on {args.host}, reachable from other hosts",
+              file=sys.stderr)
+    em = DeviceEmulator(host=args.host, port=args.port, friction=args.friction, lockstep=args.lockstep,
+                        faults=_faults(args), batch_ticks=args.batch_ticks)
+    port = em.bind()
+    rec = None
+    if args.save:
+        rec = SessionRecorder(em.backend.spec)
+        step = em._step
+
+        def recording_step(lockstep_cmd=None):
+            step(lockstep_cmd)
+            s = em.backend.read()
+            rec.append(s, s.wrench_applied)
+
+        em._step = recording_step
+    mode = "lockstep (one period per COMMAND)" if args.lockstep else f"real time, {em.backend.spec.nominal_rate_hz:g} Hz"
+    print(f"haptic device-emulator: serving the MuJoCo master on udp://{em.host}:{port} ({mode}); Ctrl-C stops",
+          flush=True)
+    if em.faults.active:
+        print(f"  injecting: loss {100 * em.faults.loss:g} %, delay {em.faults.delay_s * 1e3:g} ms on outgoing STATE")
+    stats = em.serve(args.duration_s)
+    em.stop()
+    if stats is not None:
+        print(stats.format())
+    print("emulator statistics:", json.dumps(em.stats()))
+    if rec is not None and rec.n:
+        d = rec._cols
+        t = d["t_device_s"][: rec.n] - d["t_device_s"][0]
+        _save_rrd(args.save, {"pos_m": d["joint_pos"][: rec.n], "v_m_per_s": d["joint_vel"][: rec.n],
+                              "f_sys_n": d["wrench_applied"][: rec.n]}, t,
+                  {"command": "device-emulator", "friction": args.friction, "lockstep": args.lockstep})
+    return 0
+
+
+# --------------------------------------------------------------------------------- run
+class _PulseLoop:
+    """One tick of ``haptic run``: F_in square wave -> compensator -> SafeDevice.tick()."""
+
+    def __init__(self, device, *, axis: int, amplitude_n: float, period_s: float, compensator, keep: int) -> None:
+        from controllers import AxisModelFollowing
+        from haptic.params import REFERENCE_ROTATION, REFERENCE_TRANSLATION
+
+        self.dev = device
+        self.axis = axis
+        self.amp = amplitude_n
+        self.period_s = period_s
+        self.dt = device.spec.period_s
+        ref = REFERENCE_TRANSLATION if axis < 3 else REFERENCE_ROTATION
+        self.ctrl = AxisModelFollowing(compensator, ref, self.dt) if compensator is not None else None
+        self.ref = ref
+        self.effort = np.zeros(6)
+        self.k = 0
+        self.keep = keep
+        self.log = np.full((keep, 6), np.nan)  # t, F_in, F_sys, x, v, v_ref
+        self.recorder = None
+        self.invalid = 0
+
+    def tick(self) -> None:
+        k = self.k
+        t = k * self.dt
+        fin = self.amp if (t % self.period_s) < 0.5 * self.period_s else -self.amp
+        s = self.dev.sample
+        if s.valid:
+            x = float(s.joint_pos[self.axis])
+        else:
+            self.invalid += 1
+            x = math.nan
+        if self.ctrl is not None and x == x:
+            fs = self.ctrl.step(fin, x)
+            vr = self.ctrl.v_ref
+        else:
+            fs, vr = (fin if x == x else 0.0), math.nan
+        e = self.effort
+        e[self.axis] = fs
+        self.dev.command(e)
+        s = self.dev.tick()
+        if k < self.keep:
+            row = self.log[k]
+            row[0], row[1], row[2], row[3], row[4], row[5] = t, fin, fs, s.joint_pos[self.axis], s.joint_vel[self.axis], vr
+        if self.recorder is not None:
+            self.recorder.append(s, self.dev._out)
+        self.k = k + 1
+
+    def steady_velocity(self) -> tuple[float, float]:
+        """(measured, reference) mean of v*sign(F_in) over the last 40 % of each half-period after the first period."""
+        n = min(self.k, self.keep)
+        L = self.log[:n]
+        if n == 0:
+            return math.nan, math.nan
+        t = L[:, 0]
+        half = 0.5 * self.period_s
+        phase = (t % half) / half
+        m = (t >= self.period_s) & (phase >= 0.6) & np.isfinite(L[:, 4])
+        if not m.any():
+            return math.nan, math.nan
+        sg = np.sign(L[m, 1])
+        return float(np.mean(L[m, 4] * sg)), float(np.nanmean(L[m, 5] * sg))
+
+
+def _run(args) -> int:
+    from haptic.drivers.loop import RealtimeLoop, run_lockstep
+    from haptic.drivers.replay import SessionRecorder
+    from haptic.drivers.safety import SafeDevice, SafetyLimits
+    from haptic.drivers.url import backend_from_url
+    from haptic.params import AXIS_NAMES, COMPENSATOR_PRESETS
+
+    if not (math.isfinite(args.duration_s) and args.duration_s > 0):
+        raise ValueError(f"--duration-s must be > 0, got {args.duration_s!r}")
+    if args.axis not in AXIS_NAMES:
+        raise ValueError(f"--axis must be one of {', '.join(AXIS_NAMES)}, got {args.axis!r}")
+    url = args.device
+    if url.startswith("sim://") and args.realtime and "realtime=" not in url:
+        url += ("&" if "?" in url else "?") + "realtime=1"
+    faults = _faults(args)
+    backend = backend_from_url(url, faults=faults if faults.active else None)
+    ttl = getattr(backend, "ttl_s", None)
+    limits = SafetyLimits(command_ttl_s=ttl) if ttl else SafetyLimits()
+    dev = SafeDevice(backend, limits)
+    dev.open()
+    comp = None if args.compensator == "none" else COMPENSATOR_PRESETS[args.compensator]
+    rate = args.rate_hz or dev.spec.nominal_rate_hz
+    n_ticks = int(round(args.duration_s * rate))
+    axis = AXIS_NAMES.index(args.axis)
+    keep = n_ticks if (args.save or args.json) else min(n_ticks, 2_000_000)
+    loop = _PulseLoop(dev, axis=axis, amplitude_n=args.amplitude_n, period_s=args.period_s, compensator=comp,
+                      keep=keep)
+    if args.record:
+        loop.recorder = SessionRecorder(dev.spec, capacity=n_ticks + 16)
+    print(f"haptic run: {url} ({dev.spec.name}, {'real time' if args.realtime else 'lockstep'}), "
+          f"{args.duration_s:g} s at {rate:g} Hz, F_in +/-{args.amplitude_n:g} N on {args.axis}, "
+          f"compensator {args.compensator}", flush=True)
+    try:
+        dev.enable()
+        if args.realtime:
+            stats = RealtimeLoop(loop.tick, rate, batch_ticks=args.batch_ticks, spin_s=args.spin_ms * 1e-3).run(
+                n_ticks=n_ticks)
+        else:
+            stats = run_lockstep(loop.tick, n_ticks, rate_hz=rate)
+    finally:
+        status = dev.status()
+        dstats = dev.stats()
+        dev.close()
+    print(stats.format())
+    v, vr = loop.steady_velocity()
+    print(f"steady velocity {v:.5g} m/s (reference {vr:.5g} m/s, ideal {args.amplitude_n * loop.ref.dc_gain_m_per_s_per_n:.5g})")
+    print(f"device: state {status.state.value}, cause {dstats['cause']}, link {status.link.value}"
+          + (f", message: {status.message}" if status.message else ""))
+    print("device statistics:", json.dumps(dstats, default=float))
+    if args.record:
+        p = loop.recorder.save(args.record)
+        print(f"wrote {p} (replay with --device replay://{p})")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"loop": stats.as_dict(), "device": dstats, "steady_velocity_m_per_s": v,
+                       "reference_velocity_m_per_s": vr}, fh, indent=2, default=float)
+        print(f"wrote {args.json}")
+    if args.save:
+        n = min(loop.k, loop.keep)
+        L = loop.log[:n]
+        _save_rrd(args.save, {"f_in_n": L[:, 1], "f_sys_n": L[:, 2], "pos_m": L[:, 3], "v_m_per_s": L[:, 4],
+                              "v_ref_m_per_s": L[:, 5]}, L[:, 0],
+                  {"command": "run", "device": url, "realtime": args.realtime, "compensator": args.compensator})
+    return 0
+
+
+def register(sub) -> None:
+    """Add ``device-emulator`` and ``run`` to the ``haptic`` sub-commands."""
+    p = sub.add_parser("device-emulator", help="serve the MuJoCo master over UDP as if it were hardware",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to bind (default 127.0.0.1; anything else exposes the device to the network)")
+    p.add_argument("--port", type=int, default=7700, help="UDP port (default 7700; 0 picks a free one)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="step one control period per COMMAND (deterministic) instead of free-running")
+    p.add_argument("--friction", choices=["stiction", "smooth", "none"], default="stiction", help="friction law")
+    p.add_argument("--duration-s", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
+    p.add_argument("--batch-ticks", type=int, default=4, help="real-time loop batch size")
+    p.add_argument("--save", default=None, metavar="FILE.rrd", help="record the served session to a rerun file")
+    _add_fault_flags(p)
+    p.set_defaults(func=_emulator)
+
+    r = sub.add_parser("run", help="run the compensated pulse loop on a device (real time or lockstep)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("--device", default="sim://", help="sim:// (default), udp://host:port or replay://FILE.npz")
+    mode = r.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", action="store_true", help="pace against the wall clock and print timing stats")
+    mode.add_argument("--lockstep", action="store_true", help="run as fast as possible, deterministic (default)")
+    r.add_argument("--duration-s", type=float, default=10.0, help="run length [s] (default 10)")
+    r.add_argument("--rate-hz", type=float, default=None, help="servo rate (default: the device's, 2500 Hz)")
+    r.add_argument("--batch-ticks", type=int, default=8, help="ticks per real-time batch (default 8 = 3.2 ms)")
+    r.add_argument("--spin-ms", type=float, default=1.0, help="spin instead of sleeping for the last MS of a wait")
+    r.add_argument("--axis", default="x", help="axis the pulses drive (default x)")
+    r.add_argument("--amplitude-n", type=float, default=0.1, help="F_in pulse amplitude [N] (default 0.1)")
+    r.add_argument("--period-s", type=float, default=2.0, help="pulse period [s] (default 2)")
+    r.add_argument("--compensator", choices=["robust", "paper", "none"], default="robust",
+                   help="sliding-mode preset (default robust: MuJoCo's true stiction)")
+    r.add_argument("--record", default=None, metavar="FILE.npz", help="record the session for replay://")
+    r.add_argument("--json", default=None, metavar="PATH", help="write loop and device statistics as JSON")
+    r.add_argument("--save", default=None, metavar="FILE.rrd", help="record the run to a rerun file")
+    _add_fault_flags(r)
+    r.set_defaults(func=_run)

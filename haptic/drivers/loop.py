@@ -1,0 +1,222 @@
+"""Real-time and lockstep servo loops with timing statistics.
+
+``RealtimeLoop`` paces ``tick()`` at ``rate_hz`` in **batches**: it sleeps (``time.sleep``) until
+``spin_s`` before the batch's release time, spins on ``time.perf_counter`` for the rest (sleep has a
+~0.1-1 ms granularity with millisecond spikes, a spin is exact), then runs ``batch_ticks`` ticks
+back to back. Tick ``k`` is released at ``t0 + k/rate`` and its deadline is one period later; it
+misses if it *completes* after its deadline. The release times never drift: a late batch is
+followed by catch-up ticks, not a shifted schedule. This is MuJoCo's "step while simulation time
+lags wall time" with a bounded lead (at most ``batch_ticks`` periods ahead of the wall clock),
+never one sleep per step.
+
+Statistics (``LoopStats``): achieved rate, deadline misses, wake-up jitter (how late each batch
+started after its release) p50/p99/max, tick compute time p50/p99/max, worst lateness past a
+deadline.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["LoopStats", "RealtimeLoop", "run_lockstep"]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LoopStats:
+    """What a servo loop achieved."""
+
+    mode: str
+    """``"realtime"`` or ``"lockstep"``."""
+    ticks: int
+    """Ticks run."""
+    duration_s: float
+    """Wall-clock duration [s]."""
+    target_rate_hz: float
+    """Requested rate [Hz]."""
+    achieved_rate_hz: float
+    """ticks / duration [Hz]."""
+    deadline_misses: int
+    """Ticks that completed after their deadline (release + one period); 0 in lockstep."""
+    miss_fraction: float
+    """deadline_misses / ticks."""
+    jitter_p50_s: float
+    """Median wake-up lateness of a batch after its release [s]."""
+    jitter_p99_s: float
+    """99th percentile wake-up lateness [s]."""
+    jitter_max_s: float
+    """Worst wake-up lateness [s]."""
+    tick_p50_s: float
+    """Median compute time of one tick [s]."""
+    tick_p99_s: float
+    """99th percentile tick compute time [s]."""
+    tick_max_s: float
+    """Worst tick compute time [s]."""
+    worst_lateness_s: float
+    """Largest completion time past a deadline [s] (<= 0 when nothing missed)."""
+    batch_ticks: int
+    """Ticks per batch."""
+
+    def format(self) -> str:
+        """Human-readable multi-line report."""
+        us = 1e6
+        return (
+            f"{self.mode} loop: {self.ticks} ticks in {self.duration_s:.3f} s, "
+            f"achieved {self.achieved_rate_hz:.1f} Hz (target {self.target_rate_hz:.1f} Hz, batch {self.batch_ticks})\n"
+            f"  deadline misses: {self.deadline_misses} ({100.0 * self.miss_fraction:.4f} %) of "
+            f"{1e6 / self.target_rate_hz:.0f} us deadlines\n"
+            f"  wake-up jitter p50/p99/max: {self.jitter_p50_s * us:.1f} / {self.jitter_p99_s * us:.1f} / "
+            f"{self.jitter_max_s * us:.1f} us\n"
+            f"  tick time p50/p99/max: {self.tick_p50_s * us:.1f} / {self.tick_p99_s * us:.1f} / "
+            f"{self.tick_max_s * us:.1f} us; worst lateness {self.worst_lateness_s * us:.1f} us"
+        )
+
+    def as_dict(self) -> dict:
+        """Plain dict (JSON-ready)."""
+        return {f: getattr(self, f) for f in self.__dataclass_fields__}
+
+
+def _pct(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q)) if a.size else math.nan
+
+
+class RealtimeLoop:
+    """Pace a tick function against the wall clock (see the module docstring).
+
+    Args:
+        tick: called once per period with no arguments; its return value is ignored.
+        rate_hz: tick rate [Hz] (2500 for the paper's Ts = 0.4 ms).
+        batch_ticks: ticks per batch (>= 1); larger batches sleep longer and more reliably.
+        spin_s: the last part of each wait spent spinning instead of sleeping [s].
+        switch_interval_s: ``sys.setswitchinterval`` while running, so another Python thread cannot
+            hold the GIL for the default 5 ms (restored afterwards).
+    """
+
+    def __init__(self, tick: Callable[[], object], rate_hz: float = 2500.0, *, batch_ticks: int = 8,
+                 spin_s: float = 1.0e-3, switch_interval_s: float = 5.0e-4) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be finite and > 0, got {rate_hz!r}")
+        if not isinstance(batch_ticks, int) or batch_ticks < 1:
+            raise ValueError(f"batch_ticks must be an int >= 1, got {batch_ticks!r}")
+        if not (math.isfinite(spin_s) and spin_s >= 0):
+            raise ValueError(f"spin_s must be finite and >= 0, got {spin_s!r}")
+        self.tick = tick
+        self.rate_hz = float(rate_hz)
+        self.period_s = 1.0 / self.rate_hz
+        self.batch_ticks = batch_ticks
+        self.spin_s = spin_s
+        self.switch_interval_s = switch_interval_s
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.last_stats: LoopStats | None = None
+
+    def stop(self) -> None:
+        """Ask a running loop to finish after the current batch (thread-safe)."""
+        self._stop.set()
+
+    def start(self, duration_s: float | None = None) -> threading.Thread:
+        """Run in a background thread; ``stop()`` ends it, ``last_stats`` holds the result."""
+        self._stop.clear()
+        self._thread = threading.Thread(target=self.run, kwargs={"duration_s": duration_s}, name="servo", daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def join(self, timeout_s: float | None = None) -> LoopStats | None:
+        """Wait for a ``start()``-ed loop; returns its stats."""
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        return self.last_stats
+
+    def run(self, duration_s: float | None = None, *, n_ticks: int | None = None) -> LoopStats:
+        """Run until ``duration_s`` elapsed, ``n_ticks`` ran or ``stop()`` (or KeyboardInterrupt).
+
+        Returns:
+            The loop statistics (also in ``last_stats``).
+        """
+        if n_ticks is None:
+            n_ticks = int(round(duration_s * self.rate_hz)) if duration_s is not None else 1 << 62
+        store = min(n_ticks, 2_000_000)  # 13 minutes at 2.5 kHz; later ticks are counted, not stored
+        tick_time = np.empty(store)
+        lateness = np.empty(store)
+        n_batches = (store + self.batch_ticks - 1) // self.batch_ticks
+        wake = np.empty(n_batches)
+        period, batch, spin = self.period_s, self.batch_ticks, self.spin_s
+        tick = self.tick
+        clock = time.perf_counter
+        sleep = time.sleep
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(self.switch_interval_s)
+        k = 0
+        b = 0
+        misses = 0
+        self._stop.clear()
+        t0 = clock() + 1.0e-3
+        try:
+            while k < n_ticks and not self._stop.is_set():
+                release = t0 + k * period
+                rem = release - clock()
+                if rem > spin:
+                    sleep(rem - spin)
+                while clock() < release:
+                    pass
+                start = clock()
+                if b < n_batches:
+                    wake[b] = start - release
+                b += 1
+                for _ in range(min(batch, n_ticks - k)):
+                    t_a = clock()
+                    tick()
+                    t_b = clock()
+                    late = t_b - (t0 + (k + 1) * period)
+                    if late > 0.0:
+                        misses += 1
+                    if k < store:
+                        tick_time[k] = t_b - t_a
+                        lateness[k] = late
+                    k += 1
+        except KeyboardInterrupt:
+            pass
+        finally:
+            sys.setswitchinterval(old_switch)
+        duration = max(clock() - t0, 1e-12)
+        m = min(k, store)
+        tt, lt, wk = tick_time[:m], lateness[:m], wake[: min(b, n_batches)]
+        stats = LoopStats(
+            mode="realtime", ticks=k, duration_s=duration, target_rate_hz=self.rate_hz,
+            achieved_rate_hz=k / duration, deadline_misses=misses, miss_fraction=misses / k if k else 0.0,
+            jitter_p50_s=_pct(wk, 50), jitter_p99_s=_pct(wk, 99), jitter_max_s=float(wk.max()) if wk.size else math.nan,
+            tick_p50_s=_pct(tt, 50), tick_p99_s=_pct(tt, 99), tick_max_s=float(tt.max()) if tt.size else math.nan,
+            worst_lateness_s=float(lt.max()) if lt.size else math.nan, batch_ticks=batch,
+        )
+        self.last_stats = stats
+        return stats
+
+
+def run_lockstep(tick: Callable[[], object], n_ticks: int, *, rate_hz: float = 2500.0) -> LoopStats:
+    """Run ``n_ticks`` ticks back to back (deterministic, no pacing) and time them.
+
+    Returns:
+        ``LoopStats`` with ``mode="lockstep"``; ``achieved_rate_hz`` is how much faster than real
+        time the loop runs times ``rate_hz``; no deadlines apply (misses = 0, jitter NaN).
+    """
+    tick_time = np.empty(n_ticks)
+    clock = time.perf_counter
+    t_start = clock()
+    for k in range(n_ticks):
+        t_a = clock()
+        tick()
+        tick_time[k] = clock() - t_a
+    duration = max(clock() - t_start, 1e-12)
+    return LoopStats(
+        mode="lockstep", ticks=n_ticks, duration_s=duration, target_rate_hz=rate_hz,
+        achieved_rate_hz=n_ticks / duration, deadline_misses=0, miss_fraction=0.0,
+        jitter_p50_s=math.nan, jitter_p99_s=math.nan, jitter_max_s=math.nan,
+        tick_p50_s=_pct(tick_time, 50), tick_p99_s=_pct(tick_time, 99),
+        tick_max_s=float(tick_time.max()) if n_ticks else math.nan, worst_lateness_s=math.nan, batch_ticks=1,
+    )

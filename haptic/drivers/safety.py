@@ -1,0 +1,540 @@
+"""The safety layer every driver runs under: ``SafeDevice`` wraps any ``DeviceBackend``.
+
+Drivers cannot bypass it: ``SafeDevice`` is the only object that calls ``backend.write``. One servo
+tick (``SafeDevice.tick``) does, in this fixed order:
+
+1. **E-stop**: if ``estop()`` was called (from any thread), FAULT(ESTOP).
+2. **Device / link faults**: ``backend.fault()`` (link down, device watchdog, hardware) -> FAULT.
+3. **Command time-to-live**: the mailbox command is used as is while ``age <= ttl``; then it decays
+   linearly to exactly zero over ``stale_decay_s`` (flag STALE); at ``age > ttl +
+   stale_fault_after_s`` FAULT(COMMAND_TIMEOUT). Non-finite commands never reach the mailbox
+   (rejected in ``command()``, before any limiter: a NaN-unsafe limiter cannot be fooled);
+   ``nan_fault_after`` consecutive rejections -> FAULT(NAN_INPUT).
+4. **Soft workspace walls**: a spring-damper pushes back inside ``wall_margin`` of each joint limit
+   (added to the command, so the clamp below still bounds the total).
+5. **Clamp keeping direction**: the force (first three axes) and the torque (last three) are each
+   scaled by one factor so that every axis is within its effort limit and the norm within
+   ``max_force_n`` / ``max_torque_n_m`` (Force Dimension's MOTOR_SATURATED semantics, not a per-axis
+   clip that turns the vector).
+6. **Rate of change**: the change per tick of the force (torque) vector is limited to
+   ``max_force_rate_n_per_s * period`` (the paper's "rate of change" safety function, Sect. 1.1),
+   again scaling the change vector so it keeps its direction.
+7. **Ramp-in**: after ``enable()`` the output is multiplied by ``min(1, t / ramp_in_s)``.
+8. **Gate**: anything but ENABLED outputs exactly zero. A fault zeroes the output on the same tick
+   (no slew limit on the way to zero: zero is always safe) and latches with its cause until
+   ``clear_fault()``, which succeeds only once the cause is gone.
+
+After ``backend.write`` and ``backend.read`` the new sample is checked: a non-finite sample is
+replaced by an invalid (NaN) one, ``invalid_sample_fault_after`` consecutive invalid samples ->
+FAULT(INVALID_SAMPLE); an axis faster than ``velocity_limit`` -> FAULT(VELOCITY), so the force is zero
+from the next tick on.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from haptic.drivers.types import (
+    CommandAck,
+    DeviceBackend,
+    DeviceError,
+    DeviceSpec,
+    DeviceState,
+    DeviceStatus,
+    FaultCause,
+    N_AXES,
+    Pacing,
+    Sample,
+    invalid_sample,
+)
+
+__all__ = ["SafetyLimits", "Flag", "SafeDevice", "clamp_keep_direction"]
+
+
+class Flag(enum.IntFlag):
+    """Which limiter acted on a tick (``DeviceStatus.governor_flags``)."""
+
+    NONE = 0
+    STALE = 1 << 0
+    """The command was past its time-to-live (decaying or zero)."""
+    WALL = 1 << 1
+    """A soft workspace wall pushed back."""
+    CLAMP = 1 << 2
+    """The effort was scaled down to the limits."""
+    SLEW = 1 << 3
+    """The rate-of-change limit acted."""
+    RAMP = 1 << 4
+    """The enable ramp-in scaled the output."""
+    GATED = 1 << 5
+    """Not ENABLED: output forced to zero."""
+
+
+def _vec6(name: str, value) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64).copy()
+    if arr.ndim == 0:
+        arr = np.full(N_AXES, float(arr))
+    if arr.shape != (N_AXES,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError(f"{name} must be 6 finite values >= 0, got {value!r}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SafetyLimits:
+    """Limits the safety layer enforces; ``None`` fields are taken from the ``DeviceSpec``.
+
+    Arrays are ``(6,)`` in ``AXIS_NAMES`` order (translations then rotations).
+    """
+
+    effort_limit: np.ndarray | None = None
+    """Per-axis effort cap [N, N m]; None: the device's ``effort_limit``."""
+    max_force_n: float | None = None
+    """Force norm cap [N]; None: the device's ``max_force_n``."""
+    max_torque_n_m: float | None = None
+    """Torque norm cap [N m]; None: the device's ``max_torque_n_m``."""
+    max_force_rate_n_per_s: float = 1.0e4
+    """Largest change of the force vector per second [N/s]: 4 N per 0.4 ms tick, above the 1 N relay
+    step (2 Gamma) of the sliding-mode compensator so it never distorts the paper's loop."""
+    max_torque_rate_n_m_per_s: float = 250.0
+    """Largest change of the torque vector per second [N m/s] (0.1 N m per tick)."""
+    ramp_in_s: float = 0.5
+    """Ramp-in time after ``enable()`` [s] (OpenHaptics' force ramping)."""
+    wall_margin: np.ndarray = field(default_factory=lambda: np.array([0.03] * 3 + [math.radians(5.0)] * 3))
+    """Width of the soft wall inside each joint limit [m, rad]."""
+    wall_stiffness: np.ndarray = field(default_factory=lambda: np.array([500.0] * 3 + [2.0] * 3))
+    """Soft wall stiffness [N/m, N m/rad]."""
+    wall_damping: np.ndarray = field(default_factory=lambda: np.array([20.0] * 3 + [0.02] * 3))
+    """Soft wall damping, outward motion only [N s/m, N m s/rad]."""
+    velocity_limit: np.ndarray = field(default_factory=lambda: np.array([2.0] * 3 + [20.0] * 3))
+    """Velocity trip per axis [m/s, rad/s] (Force Dimension's velocity brake)."""
+    command_ttl_s: float = 0.010
+    """Default command time-to-live [s] (25 ticks at 2.5 kHz; use RTT + jitter over a network)."""
+    stale_decay_s: float = 0.005
+    """After the TTL the command decays linearly to exactly zero over this time [s]."""
+    stale_fault_after_s: float = 0.050
+    """FAULT(COMMAND_TIMEOUT) this long after the TTL expired [s] (force already zero)."""
+    nan_fault_after: int = 3
+    """Consecutive non-finite commands that latch FAULT(NAN_INPUT)."""
+    invalid_sample_fault_after: int = 25
+    """Consecutive invalid samples that latch FAULT(INVALID_SAMPLE)."""
+
+    def __post_init__(self) -> None:
+        if self.effort_limit is not None:
+            object.__setattr__(self, "effort_limit", _vec6("effort_limit", self.effort_limit))
+        for name in ("wall_margin", "wall_stiffness", "wall_damping", "velocity_limit"):
+            object.__setattr__(self, name, _vec6(name, getattr(self, name)))
+        for name in ("max_force_n", "max_torque_n_m"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        for name in ("max_force_rate_n_per_s", "max_torque_rate_n_m_per_s", "command_ttl_s",
+                     "stale_decay_s", "stale_fault_after_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if not (math.isfinite(self.ramp_in_s) and self.ramp_in_s >= 0):
+            raise ValueError(f"ramp_in_s must be finite and >= 0, got {self.ramp_in_s!r}")
+        if self.stale_fault_after_s < self.stale_decay_s:
+            raise ValueError(
+                f"stale_fault_after_s ({self.stale_fault_after_s}) must be >= stale_decay_s ({self.stale_decay_s})"
+            )
+        for name in ("nan_fault_after", "invalid_sample_fault_after"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+
+    def replace(self, **changes) -> "SafetyLimits":
+        """Return a copy with ``changes`` applied (validated)."""
+        values = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        values.update(changes)
+        return SafetyLimits(**values)
+
+
+def clamp_keep_direction(vec: np.ndarray, axis_limit: np.ndarray, norm_limit: float) -> tuple[np.ndarray, bool]:
+    """Scale ``vec`` by one factor so every ``|vec[i]| <= axis_limit[i]`` and ``|vec| <= norm_limit``.
+
+    Args:
+        vec: (n,) finite effort [N or N m].
+        axis_limit: (n,) per-axis limit, > 0.
+        norm_limit: Euclidean norm limit, > 0.
+
+    Returns:
+        The scaled vector (same direction, cosine similarity 1 unless zero) and whether it was scaled.
+    """
+    scale = 1.0
+    norm = math.sqrt(float(np.dot(vec, vec)))
+    if norm > norm_limit:
+        scale = norm_limit / norm
+    ratio = float(np.max(np.abs(vec) / axis_limit))
+    if ratio * scale > 1.0:
+        scale = 1.0 / ratio
+    if scale < 1.0:
+        return vec * scale, True
+    return vec, False
+
+
+def _limit_change(prev: np.ndarray, target: np.ndarray, max_step: float) -> tuple[np.ndarray, bool]:
+    delta = target - prev
+    d = math.sqrt(float(np.dot(delta, delta)))
+    if d > max_step:
+        return prev + delta * (max_step / d), True
+    return target, False
+
+
+_ZERO6 = np.zeros(N_AXES)
+_ZERO6.setflags(write=False)
+
+
+class SafeDevice:
+    """The public haptic device: a backend under the safety layer (see the module docstring).
+
+    Args:
+        backend: any ``DeviceBackend``.
+        limits: ``SafetyLimits``; defaults derive every cap from ``backend.spec``.
+        clock: ``() -> seconds`` used for command ages and ramp-in; default: the lockstep clock
+            (``ticks * period``, deterministic) for ``Pacing.LOCKSTEP`` backends, else
+            ``time.monotonic``.
+
+    Use as a context manager, or call ``open()`` / ``close()``. Commands go through ``command()``
+    (latest wins, thread-safe); ``tick()`` runs one servo cycle (call it from one thread only:
+    ``haptic.drivers.RealtimeLoop`` or a lockstep harness).
+    """
+
+    def __init__(self, backend: DeviceBackend, limits: SafetyLimits | None = None, *, clock=None) -> None:
+        self.backend = backend
+        self.limits = limits if limits is not None else SafetyLimits()
+        self._lockstep = clock is None and backend.spec.pacing is Pacing.LOCKSTEP
+        self._clock = clock if clock is not None else (self._lockstep_clock if self._lockstep else time.monotonic)
+        self._ticks = 0
+        self._state = DeviceState.DISCONNECTED
+        self._cause = FaultCause.NONE
+        self._message = ""
+        self._estop = False
+        self._mailbox: tuple[np.ndarray, float, float] | None = None
+        self._nan_run = 0
+        self._invalid_run = 0
+        self._t_enable = 0.0
+        self._ramp = 0.0
+        self._flags = Flag.NONE
+        self._out = np.zeros(N_AXES)
+        self._last_valid: Sample | None = None
+        self.sample: Sample = invalid_sample(math.nan)
+        """The newest sample (invalid until the first tick)."""
+        self._configure(backend.spec)
+        self.counters = {
+            "ticks": 0, "commands": 0, "nan_rejected": 0, "stale_ticks": 0, "wall_ticks": 0,
+            "clamp_ticks": 0, "slew_ticks": 0, "invalid_samples": 0, "faults": 0,
+        }
+        self.max_force_applied_n = 0.0
+        """Largest force norm ever written to the backend [N]."""
+        self.max_torque_applied_n_m = 0.0
+        """Largest torque norm ever written to the backend [N m]."""
+
+    # ----------------------------------------------------------------------------- configuration
+    def _configure(self, spec: DeviceSpec) -> None:
+        lim = self.limits
+        self.spec = spec
+        self.period_s = spec.period_s
+        self.effort_limit = np.minimum(spec.effort_limit, lim.effort_limit) if lim.effort_limit is not None \
+            else spec.effort_limit.copy()
+        self.max_force_n = min(spec.max_force_n, lim.max_force_n or math.inf)
+        self.max_torque_n_m = min(spec.max_torque_n_m, lim.max_torque_n_m or math.inf)
+        self._force_step = lim.max_force_rate_n_per_s * self.period_s
+        self._torque_step = lim.max_torque_rate_n_m_per_s * self.period_s
+        self._wall_lo = spec.workspace_lo + lim.wall_margin
+        self._wall_hi = spec.workspace_hi - lim.wall_margin
+
+    def _lockstep_clock(self) -> float:
+        return self._ticks * self.period_s
+
+    def now_s(self) -> float:
+        """The clock command ages are measured on [s]."""
+        return self._clock()
+
+    # ----------------------------------------------------------------------------- lifecycle
+    def open(self) -> "SafeDevice":
+        """Open the backend; state DISABLED, zero effort written.
+
+        Raises:
+            DeviceConnectionError: from the backend.
+        """
+        if self._state is not DeviceState.DISCONNECTED:
+            return self
+        self.backend.open()
+        self._configure(self.backend.spec)  # a network device reports its spec on open
+        self._state = DeviceState.DISABLED
+        self._out[:] = 0.0
+        return self
+
+    def close(self) -> None:
+        """Zero the effort, disable and close the backend (idempotent; never raises)."""
+        if self._state is DeviceState.DISCONNECTED:
+            return
+        self._out[:] = 0.0
+        try:
+            self.backend.disable()
+        except Exception:  # noqa: BLE001 -- closing must always reach backend.close
+            pass
+        finally:
+            self.backend.close()
+            self._state = DeviceState.DISCONNECTED
+
+    def __enter__(self) -> "SafeDevice":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def enable(self) -> None:
+        """Power the actuators and start the ramp-in; the mailbox is cleared (bumpless enable).
+
+        Raises:
+            DeviceError: not open, or a fault is latched (call ``clear_fault()`` first).
+        """
+        if self._state is DeviceState.ENABLED:
+            return
+        if self._state is DeviceState.DISCONNECTED:
+            raise DeviceError("enable(): device is not open")
+        if self._state is DeviceState.FAULT:
+            raise DeviceError(f"enable(): fault latched ({self._cause!r}: {self._message}); call clear_fault()")
+        self._mailbox = None
+        self._nan_run = 0
+        self.backend.enable()
+        self._t_enable = self._clock()
+        self._ramp = 0.0
+        self._out[:] = 0.0
+        self._state = DeviceState.ENABLED
+
+    def disable(self) -> None:
+        """Zero the effort at once and power the actuators off (a latched fault stays latched)."""
+        self._out[:] = 0.0
+        self._mailbox = None
+        if self._state is DeviceState.DISCONNECTED:
+            return
+        self.backend.disable()
+        if self._state is DeviceState.ENABLED:
+            self._state = DeviceState.DISABLED
+
+    def estop(self) -> None:
+        """Emergency stop: safe to call from any thread or a signal handler (it only sets a flag).
+        The next tick writes zero and latches FAULT(ESTOP)."""
+        self._estop = True
+
+    def clear_fault(self) -> bool:
+        """Leave FAULT for DISABLED if the cause is gone; returns whether it was cleared.
+
+        The software e-stop is released by this call; a velocity, link or device fault must have
+        disappeared (checked on the current sample and ``backend.fault()``).
+        """
+        if self._state is not DeviceState.FAULT:
+            return True
+        cause, _ = self.backend.fault()
+        if cause:
+            return False
+        s = self._last_valid
+        if self._cause & FaultCause.VELOCITY and s is not None and np.any(np.abs(s.joint_vel) > self.limits.velocity_limit):
+            return False
+        self._estop = False
+        self._cause = FaultCause.NONE
+        self._message = ""
+        self._nan_run = 0
+        self._invalid_run = 0
+        self._mailbox = None
+        self._state = DeviceState.DISABLED
+        return True
+
+    def _fault(self, cause: FaultCause, message: str) -> None:
+        if self._state is not DeviceState.FAULT:
+            self.counters["faults"] += 1
+            self._message = message
+        elif not self._message:
+            self._message = message
+        self._cause |= cause
+        self._state = DeviceState.FAULT
+        self._out[:] = 0.0
+        self._mailbox = None
+        try:
+            self.backend.disable()  # power off: a fault always ends in zero force, also device-side
+        except Exception:  # noqa: BLE001 -- the zero written this tick still gates the output
+            pass
+
+    # ----------------------------------------------------------------------------- commands
+    def command(self, effort, ttl_s: float | None = None) -> CommandAck:
+        """Set the commanded ``(6,)`` generalized effort [N, N m] (latest wins).
+
+        Args:
+            effort: (6,) effort along AXIS_NAMES, base frame; a scalar is not accepted.
+            ttl_s: time-to-live [s]; default ``limits.command_ttl_s``.
+
+        Returns:
+            ``CommandAck``; non-finite or mis-shaped commands are rejected and counted (the previous
+            command keeps ageing toward zero), never coerced to zero.
+        """
+        self.counters["commands"] += 1
+        try:
+            arr = np.array(effort, dtype=np.float64)
+        except (TypeError, ValueError):
+            return self._reject("effort is not numeric")
+        if arr.shape != (N_AXES,):
+            return self._reject(f"effort must have shape ({N_AXES},), got {arr.shape}")
+        ttl = self.limits.command_ttl_s if ttl_s is None else ttl_s
+        if not (np.isfinite(arr).all() and math.isfinite(ttl) and ttl > 0):
+            return self._reject("non-finite effort or ttl")
+        self._nan_run = 0
+        self._mailbox = (arr, self._clock(), ttl)
+        return CommandAck(True)
+
+    def _reject(self, reason: str) -> CommandAck:
+        self.counters["nan_rejected"] += 1
+        self._nan_run += 1
+        if self._nan_run >= self.limits.nan_fault_after and self._state is DeviceState.ENABLED:
+            self._fault(FaultCause.NAN_INPUT, f"{self._nan_run} consecutive rejected commands ({reason})")
+        return CommandAck(False, reason)
+
+    # ----------------------------------------------------------------------------- servo tick
+    def tick(self) -> Sample:
+        """One servo cycle: safety chain, ``backend.write``, ``backend.read``, sample checks.
+
+        Returns:
+            The new sample (also in ``self.sample``).
+        """
+        if self._state is DeviceState.DISCONNECTED:
+            raise DeviceError("tick(): device is not open")
+        now = self._clock()
+        lim = self.limits
+        flags = Flag.NONE
+        # 1-2. e-stop, device and link faults
+        if self._estop:
+            self._fault(FaultCause.ESTOP, "estop() called")
+        cause, msg = self.backend.fault()
+        if cause:
+            self._fault(cause, msg)
+        out = self._out
+        if self._state is DeviceState.ENABLED:
+            # 3. command time-to-live
+            box = self._mailbox
+            if box is None:
+                target = _ZERO6
+            else:
+                cmd, t_issue, ttl = box
+                age = now - t_issue
+                if age <= ttl:
+                    target = cmd
+                else:
+                    flags |= Flag.STALE
+                    late = age - ttl
+                    target = cmd * (1.0 - late / lim.stale_decay_s) if late < lim.stale_decay_s else _ZERO6
+                    if late > lim.stale_fault_after_s:
+                        self._fault(FaultCause.COMMAND_TIMEOUT,
+                                    f"no fresh command for {age * 1e3:.1f} ms (ttl {ttl * 1e3:.1f} ms)")
+            s = self._last_valid
+            if self._state is DeviceState.ENABLED and s is not None and self.sample.valid:
+                # 4. soft workspace walls
+                x = s.joint_pos
+                over = x - self._wall_hi
+                under = self._wall_lo - x
+                if over.max() > 0.0 or under.max() > 0.0:
+                    flags |= Flag.WALL
+                    v = s.joint_vel
+                    pen = np.maximum(over, 0.0) - np.maximum(under, 0.0)  # signed penetration
+                    outward = (pen * v) > 0.0
+                    target = target - lim.wall_stiffness * pen - lim.wall_damping * v * outward
+            elif self._state is DeviceState.ENABLED:
+                target = _ZERO6  # no trustworthy position: no force
+            if self._state is DeviceState.ENABLED:
+                # 5. clamp keeping direction (force and torque separately)
+                f, cf = clamp_keep_direction(target[:3], self.effort_limit[:3], self.max_force_n)
+                t, ct = clamp_keep_direction(target[3:], self.effort_limit[3:], self.max_torque_n_m)
+                if cf or ct:
+                    flags |= Flag.CLAMP
+                # 6. rate of change
+                f, sf = _limit_change(out[:3], f, self._force_step)
+                t, st = _limit_change(out[3:], t, self._torque_step)
+                if sf or st:
+                    flags |= Flag.SLEW
+                out[:3] = f
+                out[3:] = t
+                # 7. ramp-in (applied to what is written; the slew state stays unramped)
+                ramp = 1.0 if lim.ramp_in_s == 0.0 else min(1.0, (now - self._t_enable) / lim.ramp_in_s)
+                self._ramp = ramp
+                if ramp < 1.0:
+                    flags |= Flag.RAMP
+                    written = out * ramp
+                else:
+                    written = out
+        if self._state is not DeviceState.ENABLED:
+            # 8. gate: DISABLED or FAULT -> exactly zero
+            out[:] = 0.0
+            self._ramp = 0.0
+            written = _ZERO6
+            flags |= Flag.GATED
+        self.backend.write(written)
+        fn = math.sqrt(float(np.dot(written[:3], written[:3])))
+        tn = math.sqrt(float(np.dot(written[3:], written[3:])))
+        if fn > self.max_force_applied_n:
+            self.max_force_applied_n = fn
+        if tn > self.max_torque_applied_n_m:
+            self.max_torque_applied_n_m = tn
+        # sample checks
+        sample = self.backend.read()
+        self._ticks += 1
+        c = self.counters
+        c["ticks"] += 1
+        if sample.valid and not (np.isfinite(sample.joint_pos).all() and np.isfinite(sample.joint_vel).all()):
+            sample = invalid_sample(sample.t_host_s, sample.seq)
+        if sample.valid:
+            self._invalid_run = 0
+            self._last_valid = sample
+            v = np.abs(sample.joint_vel)
+            if (v > lim.velocity_limit).any():
+                i = int(np.argmax(v - lim.velocity_limit))
+                self._fault(FaultCause.VELOCITY, f"axis {i} at {v[i]:.3g} > limit {lim.velocity_limit[i]:.3g}")
+        else:
+            c["invalid_samples"] += 1
+            self._invalid_run += 1
+            if self._invalid_run >= lim.invalid_sample_fault_after and self._state is DeviceState.ENABLED:
+                self._fault(FaultCause.INVALID_SAMPLE, f"{self._invalid_run} consecutive invalid samples")
+        if flags & Flag.STALE:
+            c["stale_ticks"] += 1
+        if flags & Flag.WALL:
+            c["wall_ticks"] += 1
+        if flags & Flag.CLAMP:
+            c["clamp_ticks"] += 1
+        if flags & Flag.SLEW:
+            c["slew_ticks"] += 1
+        self._flags = flags
+        self.sample = sample
+        return sample
+
+    # ----------------------------------------------------------------------------- introspection
+    @property
+    def state(self) -> DeviceState:
+        """Current lifecycle state."""
+        return self._state
+
+    @property
+    def applied(self) -> np.ndarray:
+        """(6,) effort written on the last tick before ramp-in [N, N m] (a copy)."""
+        return self._out.copy()
+
+    def status(self) -> DeviceStatus:
+        """Lifecycle state, latched cause, link health, ramp and last governor flags."""
+        return DeviceStatus(
+            state=self._state, cause=self._cause, link=self.backend.link_state(), message=self._message,
+            ramp=self._ramp, governor_flags=int(self._flags),
+        )
+
+    def stats(self) -> dict:
+        """Safety counters plus the backend's own statistics (link counters for UDP)."""
+        out = dict(self.counters)
+        out["state"] = self._state.value
+        out["cause"] = str(self._cause) if self._cause else "none"
+        out["max_force_applied_n"] = self.max_force_applied_n
+        out["max_torque_applied_n_m"] = self.max_torque_applied_n_m
+        out.update(self.backend.stats())
+        return out

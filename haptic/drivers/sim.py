@@ -1,0 +1,138 @@
+"""The simulated device: ``haptic.master.MasterSim`` (MuJoCo) behind the driver contract.
+
+Two modes:
+
+* **lockstep** (``Pacing.LOCKSTEP``, default): every ``write`` advances the simulation by exactly one
+  control period; the safety layer's clock is ``ticks * period``, so a run is deterministic and
+  runs as fast as the CPU allows (benchmarks, tests, the pulse experiment).
+* **real time** (``Pacing.HOST_PACED``): the same stepping, paced against the wall clock by
+  ``haptic.drivers.RealtimeLoop``; the safety layer uses ``time.monotonic``.
+
+Frames: MasterSim's joint order is ``AXIS_NAMES`` and its world frame is the base frame; the grip
+sensor's ``handle_wrench()`` is already in the world frame, so no conversion is needed here.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from haptic.drivers.types import (
+    DeviceBackend,
+    DeviceError,
+    DeviceSpec,
+    N_AXES,
+    Pacing,
+    Sample,
+)
+from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S
+
+__all__ = ["SimBackend"]
+
+
+class SimBackend(DeviceBackend):
+    """MuJoCo master as a device.
+
+    Args:
+        friction: MasterSim friction law (``"stiction"``, ``"smooth"``, ``"none"``).
+        control_period_s: servo period [s] (paper: 0.4 ms).
+        realtime: pace against the wall clock (``HOST_PACED``) instead of lockstep.
+        scene: MJCF scene passed to MasterSim (None: its default).
+        master: an already-built MasterSim-like object (tests); overrides the arguments above.
+    """
+
+    def __init__(self, *, friction: str = "stiction", control_period_s: float = CONTROL_PERIOD_S,
+                 realtime: bool = False, scene: str | None = None, master=None) -> None:
+        if not (math.isfinite(control_period_s) and control_period_s > 0):
+            raise ValueError(f"control_period_s must be finite and > 0, got {control_period_s!r}")
+        self.friction = friction
+        self.control_period_s = control_period_s
+        self.realtime = realtime
+        self.scene = scene
+        self.sim = master
+        self._powered = False
+        self._zero = np.zeros(N_AXES)
+        self._operator = np.zeros(N_AXES)
+        self._seq = 0
+        self.spec = self._spec_from(master) if master is not None else DeviceSpec(
+            name="mujoco-master", driver="sim", nominal_rate_hz=1.0 / control_period_s,
+            max_rate_hz=1.0 / control_period_s, pacing=Pacing.HOST_PACED if realtime else Pacing.LOCKSTEP,
+        )
+
+    def _spec_from(self, sim) -> DeviceSpec:
+        limit = np.asarray(sim.motor_limit, dtype=np.float64)
+        lo, hi = np.array([-0.4] * 3 + [-math.pi / 3] * 3), np.array([0.4] * 3 + [math.pi / 3] * 3)
+        model = getattr(sim, "model", None)
+        if model is not None:
+            import mujoco
+
+            for i, name in enumerate(AXIS_NAMES):
+                j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+                if j < 0:
+                    j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "master/" + name)
+                if j >= 0 and model.jnt_limited[j]:
+                    lo[i], hi[i] = model.jnt_range[j]
+        period = float(getattr(sim, "control_period_s", self.control_period_s))
+        return DeviceSpec(
+            name="mujoco-master", driver="sim", workspace_lo=lo, workspace_hi=hi, effort_limit=limit,
+            max_force_n=float(np.linalg.norm(limit[:3])), max_torque_n_m=float(np.linalg.norm(limit[3:])),
+            nominal_rate_hz=1.0 / period, max_rate_hz=1.0 / period,
+            pacing=Pacing.HOST_PACED if self.realtime else Pacing.LOCKSTEP,
+        )
+
+    def open(self) -> None:
+        if self.sim is None:
+            try:
+                from haptic.master import MasterSim
+            except ImportError as exc:  # pragma: no cover - only before haptic/master.py exists
+                raise DeviceError(f"the simulated device needs haptic.master.MasterSim: {exc}") from exc
+            kwargs = {"friction": self.friction, "control_period_s": self.control_period_s}
+            if self.scene is not None:
+                kwargs["scene"] = self.scene
+            self.sim = MasterSim(**kwargs)
+        self.spec = self._spec_from(self.sim)
+        self.sim.reset()
+        self._powered = False
+        self.sim.set_motor_force(self._zero)
+
+    def close(self) -> None:
+        self._powered = False
+        if self.sim is not None:
+            self.sim.set_motor_force(self._zero)
+
+    def enable(self) -> None:
+        self._powered = True
+
+    def disable(self) -> None:
+        self._powered = False
+        if self.sim is not None:
+            self.sim.set_motor_force(self._zero)
+
+    def reset(self) -> None:
+        """Home keyframe, zero state, unpowered."""
+        self.sim.reset()
+        self._powered = False
+        self.sim.set_operator_wrench(self._operator * 0.0)
+
+    def set_operator_wrench(self, wrench) -> None:
+        """(6,) external force/torque of the operator on the grip, world (= base) frame [N, N m]."""
+        self._operator = np.asarray(wrench, dtype=np.float64).copy()
+        self.sim.set_operator_wrench(self._operator)
+
+    def write(self, effort: np.ndarray) -> None:
+        """Apply ``effort`` for one control period and advance the simulation by that period."""
+        sim = self.sim
+        sim.set_motor_force(effort if self._powered else self._zero)
+        sim.step()
+
+    def read(self) -> Sample:
+        sim = self.sim
+        self._seq += 1
+        t_host = time.monotonic() if self.realtime else sim.time_s
+        return Sample(self._seq, sim.time_s, t_host, True, sim.pos.copy(), sim.vel.copy(),
+                      np.array(sim.handle_wrench(), dtype=np.float64), np.array(sim.motor_force(), dtype=np.float64))
+
+    def stats(self) -> dict:
+        return {"sim_time_s": float(self.sim.time_s) if self.sim is not None else 0.0}

@@ -1,0 +1,387 @@
+"""The network device: a ``udp://host:port`` driver speaking ``haptic.drivers.protocol``.
+
+The host sends COMMAND datagrams (one per servo tick, each with its time-to-live) and receives
+STATE datagrams. The device applies its own watchdog (no fresh command within the TTL -> zero
+effort), so a dead link ends in zero force at both ends: here the link monitor reports LINK_DOWN and
+the safety layer latches FAULT(LINK_DOWN) with zero output.
+
+Receive rules (every datagram goes through ``protocol.decode``, which never raises):
+
+* malformed, bad CRC, wrong version or any non-finite value -> dropped, counted as ``corrupt``;
+* from another address than the device -> dropped, counted as ``foreign``;
+* STATE with ``seq`` equal to the newest -> ``duplicated``; older -> ``out_of_order`` (dropped, and
+  no longer counted as ``lost``); a gap in ``seq`` -> ``lost += gap``;
+* a STATE whose estimated one-way delay (RTT / 2) exceeds ``late_after_s`` is ``late`` (used but
+  counted, and it makes the link DEGRADED).
+
+Link state: DOWN when no valid STATE arrived for ``link_timeout_s``; DEGRADED when, over the last
+window of ``window_s``, the loss exceeded ``degraded_loss`` or the RTT exceeded ``degraded_rtt_s``;
+else UP.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+
+import numpy as np
+
+from haptic.drivers import protocol as proto
+from haptic.drivers.faults import FaultyLink, LinkFaults
+from haptic.drivers.types import (
+    DeviceBackend,
+    DeviceConnectionError,
+    DeviceError,
+    DeviceSpec,
+    FaultCause,
+    LinkState,
+    Pacing,
+    Sample,
+    invalid_sample,
+)
+
+__all__ = ["UdpBackend", "parse_udp_url"]
+
+
+def parse_udp_url(url: str) -> tuple[str, int]:
+    """``"udp://127.0.0.1:7700"`` -> ``("127.0.0.1", 7700)``.
+
+    Raises:
+        ValueError: not a ``udp://host:port`` URL.
+    """
+    if not url.startswith("udp://"):
+        raise ValueError(f"not a udp:// URL: {url!r}")
+    rest = url[len("udp://"):].split("?", 1)[0].rstrip("/")
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"expected udp://host:port, got {url!r}")
+    return host.strip("[]"), int(port)
+
+
+def _now_us() -> int:
+    return time.monotonic_ns() // 1000
+
+
+class UdpBackend(DeviceBackend):
+    """Host side of the UDP device.
+
+    Args:
+        host: device address (e.g. ``"127.0.0.1"``).
+        port: device UDP port.
+        connect_timeout_s: how long ``open()`` waits for the INFO answer [s].
+        ttl_s: time-to-live sent with every command [s]; must cover RTT + jitter.
+        link_timeout_s: no valid STATE for this long -> link DOWN [s].
+        late_after_s: one-way delay above which a STATE counts as late [s].
+        degraded_loss: loss fraction over a window that makes the link DEGRADED.
+        degraded_rtt_s: RTT that makes the link DEGRADED [s].
+        window_s: length of the loss / RTT window [s].
+        read_timeout_s: how long a device-paced (lockstep) read waits before retransmitting [s].
+        faults: fault injection on outgoing datagrams (None: none).
+    """
+
+    def __init__(self, host: str, port: int, *, connect_timeout_s: float = 2.0, ttl_s: float = 0.05,
+                 link_timeout_s: float = 0.1, late_after_s: float = 0.005, degraded_loss: float = 0.02,
+                 degraded_rtt_s: float = 0.010, window_s: float = 0.5, read_timeout_s: float = 0.02,
+                 faults: LinkFaults | None = None) -> None:
+        self.host, self.port = host, int(port)
+        self.url = f"udp://{host}:{port}"
+        self.connect_timeout_s = connect_timeout_s
+        self.ttl_s = ttl_s
+        self.link_timeout_s = link_timeout_s
+        self.late_after_s = late_after_s
+        self.degraded_loss = degraded_loss
+        self.degraded_rtt_s = degraded_rtt_s
+        self.window_s = window_s
+        self.read_timeout_s = read_timeout_s
+        self.faults = faults or LinkFaults()
+        self.spec = DeviceSpec(name="udp-device", driver="udp", pacing=Pacing.HOST_PACED)
+        self.lockstep = False
+        self.wait_for_new = False
+        """Make ``read()`` wait for a sample newer than the last one returned (device-paced use of a
+        free-running device, e.g. the pulse experiment); lockstep devices always wait."""
+        self._sock: socket.socket | None = None
+        self._link: FaultyLink | None = None
+        self._addr: tuple[str, int] | None = None
+        self._powered = False
+        self._tx_seq = 0
+        self._ctl_seq = 0
+        self._last_cmd: bytes | None = None
+        self._state: proto.State | None = None
+        self._state_rx_s = -math.inf
+        self._returned_seq = -1
+        self._info: proto.Info | None = None
+        self._rtt_s = math.nan
+        self._rtts: list[float] = []
+        self._win_t0 = 0.0
+        self._win_recv = 0
+        self._win_lost = 0
+        self._win_rtt_max = 0.0
+        self._degraded = False
+        self._nan6 = np.full(6, np.nan)
+        self.counters = {
+            "tx_commands": 0, "rx_states": 0, "lost": 0, "late": 0, "duplicated": 0, "out_of_order": 0,
+            "corrupt": 0, "foreign": 0, "retransmits": 0, "read_timeouts": 0, "link_down_events": 0,
+            "degraded_windows": 0, "windows": 0,
+        }
+
+    # ----------------------------------------------------------------------------- lifecycle
+    def open(self) -> None:
+        try:
+            infos = socket.getaddrinfo(self.host, self.port, type=socket.SOCK_DGRAM)
+        except OSError as exc:
+            raise DeviceConnectionError(f"{self.url}: cannot resolve host ({exc})") from exc
+        family, _, _, _, addr = infos[0]
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        sock.setblocking(False)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        sock.bind(("127.0.0.1", 0) if family == socket.AF_INET and self.host in ("127.0.0.1", "localhost")
+                  else ("", 0))
+        self._sock = sock
+        self._addr = (addr[0], addr[1])
+        self._link = FaultyLink(sock, self.faults)
+        deadline = time.monotonic() + self.connect_timeout_s
+        next_hello = 0.0
+        while time.monotonic() < deadline:
+            now = time.monotonic()
+            if now >= next_hello:
+                # HELLO is not fault-injected: opening is a handshake, loss is tested on the stream.
+                try:
+                    sock.sendto(proto.encode_hello(self._ctl_seq, _now_us()), self._addr)
+                except OSError:
+                    pass
+                self._ctl_seq += 1
+                next_hello = now + 0.1
+            self._poll(0.02)
+            if self._info is not None:
+                break
+        if self._info is None:
+            sock.close()
+            self._sock = None
+            raise DeviceConnectionError(
+                f"{self.url}: no INFO answer within {self.connect_timeout_s:g} s "
+                f"(is `haptic device-emulator --port {self.port}` running?)"
+            )
+        info = self._info
+        self.lockstep = info.lockstep
+        self.spec = DeviceSpec(
+            name=info.name or "udp-device", driver="udp", workspace_lo=info.workspace_lo,
+            workspace_hi=info.workspace_hi, effort_limit=info.effort_limit, max_force_n=info.max_force_n,
+            max_torque_n_m=info.max_torque_n_m, nominal_rate_hz=info.rate_hz, max_rate_hz=info.rate_hz,
+            pacing=Pacing.DEVICE_PACED if info.lockstep else Pacing.HOST_PACED,
+            velocity_latency_s=0.0,
+        )
+        self._win_t0 = time.monotonic()
+        # wait for a first STATE so the first read is valid
+        end = time.monotonic() + self.connect_timeout_s
+        if info.lockstep:
+            self._send_command(np.zeros(6))
+        while self._state is None and time.monotonic() < end:
+            self._poll(0.02)
+        if self._state is not None:
+            self._returned_seq = self._state.seq  # the next read waits for the answer to the next write
+
+    def close(self) -> None:
+        if self._sock is None:
+            return
+        try:
+            self._powered = False
+            self._send_command(np.zeros(6))
+            for _ in range(3):
+                self._sock.sendto(proto.encode_control(self._ctl_seq, _now_us(), proto.ControlOp.BYE), self._addr)
+                self._ctl_seq += 1
+        except OSError:
+            pass
+        finally:
+            self._sock.close()
+            self._sock = None
+
+    def enable(self) -> None:
+        self._powered = True
+
+    def disable(self) -> None:
+        self._powered = False
+        if self._sock is not None and not self.lockstep:
+            # real time: tell the device now; in lockstep the next write carries powered=False
+            # (a COMMAND there also steps the device, which only the servo tick may do).
+            self._send_command(np.zeros(6))
+
+    def reset(self) -> None:
+        """Ask a simulated device to go home (CONTROL RESET) and wait for the next epoch."""
+        if self._sock is None:
+            raise DeviceError(f"{self.url}: not open")
+        epoch = self._state.epoch if self._state is not None else 0
+        self._powered = False
+        end = time.monotonic() + self.connect_timeout_s
+        while time.monotonic() < end:
+            self._sock.sendto(proto.encode_control(self._ctl_seq, _now_us(), proto.ControlOp.RESET,
+                                                   nonce=self._ctl_seq), self._addr)
+            self._ctl_seq += 1
+            t_try = time.monotonic() + 0.05
+            while time.monotonic() < t_try:
+                self._poll(0.01)
+                if self._state is not None and self._state.epoch != epoch:
+                    self._returned_seq = self._state.seq
+                    return
+        raise DeviceError(f"{self.url}: device did not confirm RESET within {self.connect_timeout_s:g} s")
+
+    # ----------------------------------------------------------------------------- I/O
+    def _send_command(self, effort) -> None:
+        data = proto.encode_command(self._tx_seq, _now_us(), effort, ttl_us=int(self.ttl_s * 1e6),
+                                    powered=self._powered)
+        self._tx_seq += 1
+        self._last_cmd = data
+        self.counters["tx_commands"] += 1
+        self._link.sendto(data, self._addr)
+
+    def write(self, effort: np.ndarray) -> None:
+        self._send_command(effort if self._powered else np.zeros(6))
+
+    def _poll(self, timeout_s: float) -> int:
+        """Receive and process every datagram waiting (waiting up to ``timeout_s`` for the first)."""
+        sock = self._sock
+        if self._link is not None:
+            self._link.pump()
+        if timeout_s > 0.0:
+            r, _, _ = select.select([sock], [], [], timeout_s)
+            if not r:
+                return 0
+        n = 0
+        while True:
+            try:
+                data, addr = sock.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ICMP port unreachable surfaced as ECONNREFUSED
+                break
+            n += 1
+            self._handle(data, addr)
+        return n
+
+    def _handle(self, data: bytes, addr) -> None:
+        c = self.counters
+        if self._addr is not None and (addr[0], addr[1]) != self._addr:
+            c["foreign"] += 1
+            return
+        pkt, _reason = proto.decode(data)
+        if pkt is None:
+            c["corrupt"] += 1
+            return
+        if isinstance(pkt, proto.Info):
+            self._info = pkt
+            return
+        if not isinstance(pkt, proto.State):
+            c["corrupt"] += 1  # a device never sends HELLO / COMMAND / CONTROL
+            return
+        now = time.monotonic()
+        last = self._state
+        if last is not None and pkt.epoch == last.epoch:
+            if pkt.seq == last.seq:
+                c["duplicated"] += 1
+                return
+            if pkt.seq < last.seq:
+                c["out_of_order"] += 1
+                if c["lost"] > 0:
+                    c["lost"] -= 1  # it was counted as lost when the gap opened
+                return
+            gap = pkt.seq - last.seq - 1
+            if gap > 0:
+                c["lost"] += gap
+                self._win_lost += gap
+        c["rx_states"] += 1
+        self._win_recv += 1
+        self._state = pkt
+        self._state_rx_s = now
+        if pkt.t_echo_us:
+            rtt = (time.monotonic_ns() // 1000 - pkt.t_echo_us - pkt.echo_hold_us) * 1e-6
+            if 0.0 <= rtt < 10.0:
+                self._rtt_s = rtt
+                if len(self._rtts) < 100_000:
+                    self._rtts.append(rtt)
+                if rtt > self._win_rtt_max:
+                    self._win_rtt_max = rtt
+                if 0.5 * rtt > self.late_after_s:
+                    c["late"] += 1
+        if now - self._win_t0 >= self.window_s:
+            total = self._win_recv + self._win_lost
+            loss = self._win_lost / total if total else 0.0
+            self._degraded = loss > self.degraded_loss or self._win_rtt_max > self.degraded_rtt_s
+            c["windows"] += 1
+            c["degraded_windows"] += int(self._degraded)
+            self._win_t0, self._win_recv, self._win_lost, self._win_rtt_max = now, 0, 0, 0.0
+
+    def _wait_state(self, after_seq: int) -> bool:
+        """Lockstep: wait for a STATE newer than ``after_seq``, retransmitting the command on timeout."""
+        for attempt in range(4):
+            end = time.monotonic() + self.read_timeout_s
+            while True:
+                st = self._state
+                if st is not None and st.seq > after_seq:
+                    return True
+                left = end - time.monotonic()
+                if left <= 0.0:
+                    break
+                self._poll(left)
+            self.counters["read_timeouts"] += 1
+            if self._last_cmd is not None and attempt < 3:
+                self.counters["retransmits"] += 1
+                self._link.sendto(self._last_cmd, self._addr)  # same seq: the device answers, not re-steps
+        return False
+
+    def read(self) -> Sample:
+        if self._sock is None:
+            return invalid_sample(time.monotonic())
+        if self.lockstep or self.wait_for_new:
+            self._wait_state(self._returned_seq)
+        else:
+            self._poll(0.0)
+        now = time.monotonic()
+        st = self._state
+        if st is None or now - self._state_rx_s > self.link_timeout_s:
+            return invalid_sample(now)
+        self._returned_seq = st.seq
+        v = np.asarray(st.values, dtype=np.float64)
+        return Sample(st.seq, st.t_device_us * 1e-6, self._state_rx_s, True, v[0:6], v[6:12], v[12:18], v[18:24])
+
+    # ----------------------------------------------------------------------------- health
+    def link_state(self) -> LinkState:
+        if self._sock is None or self._state is None or time.monotonic() - self._state_rx_s > self.link_timeout_s:
+            return LinkState.DOWN
+        return LinkState.DEGRADED if self._degraded else LinkState.UP
+
+    def fault(self) -> tuple[FaultCause, str]:
+        if self._sock is None:
+            return FaultCause.DISCONNECT, f"{self.url}: closed"
+        age = time.monotonic() - self._state_rx_s
+        if age > self.link_timeout_s:
+            if not getattr(self, "_down_latched", False):
+                self.counters["link_down_events"] += 1
+                self._down_latched = True
+            return FaultCause.LINK_DOWN, f"{self.url}: no valid STATE for {age * 1e3:.0f} ms"
+        self._down_latched = False
+        st = self._state
+        if st is not None and st.status and self._powered:
+            return FaultCause(st.status), f"{self.url}: device reports {FaultCause(st.status)!r}"
+        return FaultCause.NONE, ""
+
+    @property
+    def rtt_s(self) -> float:
+        """Newest round-trip time estimate [s] (NaN before the first echo)."""
+        return self._rtt_s
+
+    def stats(self) -> dict:
+        c = dict(self.counters)
+        rx = c["rx_states"]
+        c["loss_fraction"] = c["lost"] / (rx + c["lost"]) if rx + c["lost"] else 0.0
+        if self._rtts:
+            r = np.asarray(self._rtts)
+            c["rtt_p50_ms"] = float(np.percentile(r, 50) * 1e3)
+            c["rtt_p99_ms"] = float(np.percentile(r, 99) * 1e3)
+            c["rtt_max_ms"] = float(r.max() * 1e3)
+        c["link"] = self.link_state().value
+        if self._link is not None and self.faults.active:
+            c["injected_dropped"] = self._link.dropped
+            c["injected_delay_ms"] = self.faults.delay_s * 1e3
+        c["url"] = self.url
+        return c
