@@ -253,7 +253,7 @@ def test_step_axis_matches_step():
     assert b.axis_velocity(X) == a.vel[X]
 
 
-@pytest.mark.parametrize("law", ["stiction", "none"])
+@pytest.mark.parametrize("law", ["stiction", "none", "smooth"])
 def test_handle_wrench_reads_operator_wrench(law):
     sim = MasterSim(friction=law)
     # A tilted handle checks the site-to-world rotation.
@@ -290,6 +290,27 @@ def test_operator_force_moves_x_like_the_motor():
         b.step()
     assert a.vel[X] == pytest.approx(b.vel[X], rel=1e-9)  # the grip is part of X's moving mass
     assert np.abs(a.pos[3:]).max() < 1e-12
+
+
+def test_contract_attributes():
+    """The attributes docs/architecture.md promises."""
+    for law, h in (("stiction", 1e-4), ("none", 1e-4), ("smooth", 4e-5)):
+        sim = MasterSim(friction=law)
+        assert sim.physics_timestep_s == pytest.approx(h) and sim.model.opt.timestep == pytest.approx(h)
+        assert sim.n_axes == 6 and sim.axes == MASTER_AXES
+        assert sim.pos.shape == sim.vel.shape == sim.motor_limit.shape == (6,)
+        sim.step()
+        sim.step()
+        assert sim.time_s == pytest.approx(2 * 4e-4)
+        sim.reset()
+        assert sim.time_s == 0.0
+    # Ts = 0.1 ms (the faster-sampling rerun of the pulses): h still divides it.
+    sim = MasterSim(friction="smooth", control_period_s=1e-4)
+    assert sim.n_substeps == 3 and sim.physics_timestep_s <= 4e-5
+    # The stiction law's constraint is as stiff as refsafe allows at this timestep.
+    sim = MasterSim(friction="stiction", physics_timestep_s=2e-4)
+    np.testing.assert_allclose(sim.model.dof_solref[:, 0], 4e-4)
+    np.testing.assert_allclose(sim.model.dof_solimp[:, :2], 0.9999)
 
 
 # ---------------------------------------------------------------------------- bad input
