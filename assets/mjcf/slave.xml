@@ -7,7 +7,8 @@
   Kinematics (serial, all joints through the tool tip at the home pose):
     base -> stage_x (slide x) -> stage_y (slide y) -> stage_z (slide z)
          -> tilt_roll (hinge x) -> tilt_pitch (hinge y) -> tilt_yaw (hinge z) -> tool (site tip)
-  Joint names follow the master's axis names: x, y, z, roll, pitch, yaw.
+  Joints x_flexure, y_flexure, z_flexure, roll_flexure, pitch_flexure, yaw_flexure (distinct from the
+  master's x..yaw, so MasterSim finds its joints unambiguously in the combined scene.xml).
 
   Physics [assumed, typical of flexure-guided piezo stages; see README-slave.md]:
     * translation: flexure stiffness k_s = 2e5 N/m (joint stiffness), modal damping zeta ~ 0.05,
@@ -47,25 +48,25 @@
       <geom name="base_plate" type="box" size="0.02 0.02 0.002" pos="0 0 -0.012" rgba="0.3 0.3 0.35 1"/>
       <body name="stage_x">
         <inertial pos="0 0 0" mass="0.010" diaginertia="1e-6 1e-6 1e-6"/>
-        <joint name="x" class="flexure_slide" axis="1 0 0"/>
+        <joint name="x_flexure" class="flexure_slide" axis="1 0 0"/>
         <geom name="stage_x_geom" type="box" size="0.015 0.015 0.002" pos="0 0 -0.008"/>
         <body name="stage_y">
           <inertial pos="0 0 0" mass="0.010" diaginertia="1e-6 1e-6 1e-6"/>
-          <joint name="y" class="flexure_slide" axis="0 1 0"/>
+          <joint name="y_flexure" class="flexure_slide" axis="0 1 0"/>
           <geom name="stage_y_geom" type="box" size="0.012 0.012 0.002" pos="0 0 -0.004"/>
           <body name="stage_z">
             <inertial pos="0 0 0" mass="0.010" diaginertia="1e-6 1e-6 1e-6"/>
-            <joint name="z" class="flexure_slide" axis="0 0 1"/>
+            <joint name="z_flexure" class="flexure_slide" axis="0 0 1"/>
             <geom name="stage_z_geom" type="cylinder" size="0.004 0.002" pos="0 0 -0.002"/>
             <body name="tilt_roll">
               <inertial pos="0 0 0" mass="0.001" diaginertia="1e-9 1e-9 1e-9"/>
-              <joint name="roll" class="flexure_hinge" axis="1 0 0"/>
+              <joint name="roll_flexure" class="flexure_hinge" axis="1 0 0"/>
               <body name="tilt_pitch">
                 <inertial pos="0 0 0" mass="0.001" diaginertia="1e-9 1e-9 1e-9"/>
-                <joint name="pitch" class="flexure_hinge" axis="0 1 0"/>
+                <joint name="pitch_flexure" class="flexure_hinge" axis="0 1 0"/>
                 <body name="tilt_yaw">
                   <inertial pos="0 0 0" mass="0.001" diaginertia="1e-9 1e-9 1e-9"/>
-                  <joint name="yaw" class="flexure_hinge" axis="0 0 1"/>
+                  <joint name="yaw_flexure" class="flexure_hinge" axis="0 0 1"/>
                   <body name="tool">
                     <inertial pos="0 0 0" mass="0.002" diaginertia="1e-8 1e-8 1e-8"/>
                     <geom name="needle" type="capsule" fromto="0 0 0.006 0 0 0.0001" size="0.0001" rgba="0.8 0.7 0.2 1"/>
@@ -81,21 +82,21 @@
   </worldbody>
 
   <actuator>
-    <general name="servo_x" joint="x" class="flexure_slide"/>
-    <general name="servo_y" joint="y" class="flexure_slide"/>
-    <general name="servo_z" joint="z" class="flexure_slide"/>
-    <general name="servo_roll" joint="roll" class="flexure_hinge"/>
-    <general name="servo_pitch" joint="pitch" class="flexure_hinge"/>
-    <general name="servo_yaw" joint="yaw" class="flexure_hinge"/>
+    <general name="servo_x" joint="x_flexure" class="flexure_slide"/>
+    <general name="servo_y" joint="y_flexure" class="flexure_slide"/>
+    <general name="servo_z" joint="z_flexure" class="flexure_slide"/>
+    <general name="servo_roll" joint="roll_flexure" class="flexure_hinge"/>
+    <general name="servo_pitch" joint="pitch_flexure" class="flexure_hinge"/>
+    <general name="servo_yaw" joint="yaw_flexure" class="flexure_hinge"/>
   </actuator>
 
   <sensor>
-    <jointpos name="x_pos" joint="x"/>
-    <jointpos name="y_pos" joint="y"/>
-    <jointpos name="z_pos" joint="z"/>
-    <jointpos name="roll_pos" joint="roll"/>
-    <jointpos name="pitch_pos" joint="pitch"/>
-    <jointpos name="yaw_pos" joint="yaw"/>
+    <jointpos name="x_flexure_pos" joint="x_flexure"/>
+    <jointpos name="y_flexure_pos" joint="y_flexure"/>
+    <jointpos name="z_flexure_pos" joint="z_flexure"/>
+    <jointpos name="roll_flexure_pos" joint="roll_flexure"/>
+    <jointpos name="pitch_flexure_pos" joint="pitch_flexure"/>
+    <jointpos name="yaw_flexure_pos" joint="yaw_flexure"/>
     <force name="tip_force" site="tip"/>
     <torque name="tip_torque" site="tip"/>
   </sensor>

@@ -1,0 +1,415 @@
+"""Operator model: a hand impedance following an intended path (paper Sect. 6, Table 1, Fig. 24).
+
+The hand is a mass per axis driven by "muscles" (a PD toward the intended pose plus a feed-forward
+of the intended acceleration) and coupled to the handle through the compliant grip (skin and
+soft tissue, a spring-damper). The grip force is the interaction force at the handle: it is
+applied to the master's grip body and it is what the operator feels (notes section 9)::
+
+    F_grip   = k_g (x_h - x_m) + b_g (v_h - v_m)                        force on the handle
+    m_h a_h  = K_m (x_d - x_h) + B_m (v_d - v_h) + m_h a_d - F_grip     hand dynamics
+
+integrated once per control period (semi-implicit Euler). A heavy or sticky handle makes the
+hand lag its intent and the grip force grow: the force "felt" is what moving the device costs.
+Parameter ranges [A]: stiffness 100-1000 N/m, damping 5-30 N s/m, mass 0.3-2 kg.
+
+Paths are sampled once on the control grid into a ``Trajectory`` (position, velocity and
+acceleration per step, ``AXIS_NAMES`` order), so the hot loop only indexes arrays:
+
+``SpiralPath``
+    the Table 1 spiral, a conical helix about a configurable axis with configurable start/end
+    radius, turns, frequency and advance, entered and left with C2 raised-cosine speed ramps;
+``FreehandSpiral``
+    the same spiral with freehand-like variations (Fig. 24): slowly varying radius and speed, a
+    small 3-D wobble and wrist rotations, reproducible from a seed.
+
+``Trajectory.check_reachable`` rejects paths outside the 800 mm workspace or the +-60 deg gimbal.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers._checks import check_finite, check_positive
+
+__all__ = [
+    "HandParams",
+    "Trajectory",
+    "SpiralPath",
+    "FreehandSpiral",
+    "Operator",
+    "WORKSPACE_HALF_WIDTH_M",
+    "TILT_LIMIT_RAD",
+    "hold_still",
+]
+
+#: Half width of the master's 800 mm workspace cube [m] (paper Sect. 2; master.xml joint range).
+WORKSPACE_HALF_WIDTH_M: float = 0.4
+#: Gimbal limit +-60 deg [rad] (master.xml joint range).
+TILT_LIMIT_RAD: float = math.pi / 3.0
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class HandParams:
+    """Hand impedance per axis: translations (N, m, kg) and rotations (N m, rad, kg m^2).
+
+    Translational defaults from notes section 9 (a relaxed grasp); rotational ones [A] a wrist
+    holding a joystick knob.
+    """
+
+    mass_kg: float = 0.5
+    """Hand mass m_h [kg]."""
+    muscle_stiffness_n_per_m: float = 400.0
+    """Muscle PD stiffness K_m toward the intended position [N/m]."""
+    muscle_damping_n_s_per_m: float = 40.0
+    """Muscle PD damping B_m toward the intended velocity [N s/m]."""
+    grip_stiffness_n_per_m: float = 500.0
+    """Grip (skin/tissue) stiffness k_g between hand and handle [N/m]."""
+    grip_damping_n_s_per_m: float = 10.0
+    """Grip damping b_g [N s/m]."""
+    inertia_kg_m2: float = 5.0e-4
+    """Hand/wrist inertia about the grip [kg m^2]."""
+    muscle_stiffness_n_m_per_rad: float = 2.0
+    """Wrist muscle stiffness [N m/rad]."""
+    muscle_damping_n_m_s_per_rad: float = 0.1
+    """Wrist muscle damping [N m s/rad]."""
+    grip_stiffness_n_m_per_rad: float = 1.0
+    """Rotational grip stiffness [N m/rad]."""
+    grip_damping_n_m_s_per_rad: float = 0.02
+    """Rotational grip damping [N m s/rad]."""
+
+    def __post_init__(self) -> None:
+        for name in self.__dataclass_fields__:
+            check_positive(f"HandParams.{name}", getattr(self, name))
+
+    def per_axis(self) -> tuple[np.ndarray, ...]:
+        """(mass, K_m, B_m, k_g, b_g), each (6,) in ``AXIS_NAMES`` order."""
+
+        def six(t: float, r: float) -> np.ndarray:
+            return np.array([t, t, t, r, r, r], dtype=np.float64)
+
+        return (
+            six(self.mass_kg, self.inertia_kg_m2),
+            six(self.muscle_stiffness_n_per_m, self.muscle_stiffness_n_m_per_rad),
+            six(self.muscle_damping_n_s_per_m, self.muscle_damping_n_m_s_per_rad),
+            six(self.grip_stiffness_n_per_m, self.grip_stiffness_n_m_per_rad),
+            six(self.grip_damping_n_s_per_m, self.grip_damping_n_m_s_per_rad),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Trajectory:
+    """An intended path sampled every ``dt_s``: arrays of shape (n_steps, 6), ``AXIS_NAMES`` order."""
+
+    dt_s: float
+    """Sampling period [s]."""
+    pos: np.ndarray
+    """Intended pose [m, rad], relative to the master's home pose."""
+    vel: np.ndarray
+    """Intended velocity [m/s, rad/s]."""
+    acc: np.ndarray
+    """Intended acceleration [m/s^2, rad/s^2]."""
+
+    @property
+    def n_steps(self) -> int:
+        """Number of samples."""
+        return int(self.pos.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the path in time [s]."""
+        return self.n_steps * self.dt_s
+
+    def check_reachable(
+        self, half_width_m: float = WORKSPACE_HALF_WIDTH_M, tilt_limit_rad: float = TILT_LIMIT_RAD
+    ) -> "Trajectory":
+        """Raise ``ValueError`` unless every sample is finite and inside the workspace; return self.
+
+        Args:
+            half_width_m: translational limit per axis [m] (0.4 m: the 800 mm cube).
+            tilt_limit_rad: rotational limit per axis [rad] (pi/3: +-60 deg).
+        """
+        if not (np.isfinite(self.pos).all() and np.isfinite(self.vel).all() and np.isfinite(self.acc).all()):
+            raise ValueError("trajectory contains NaN or infinite samples")
+        t_max = np.abs(self.pos[:, :3]).max(axis=0)
+        r_max = np.abs(self.pos[:, 3:]).max(axis=0)
+        if (t_max > half_width_m).any():
+            raise ValueError(
+                "path leaves the 800 mm workspace: max |x|, |y|, |z| = "
+                f"{', '.join(f'{v * 1e3:.0f}' for v in t_max)} mm > {half_width_m * 1e3:.0f} mm from home"
+            )
+        if (r_max > tilt_limit_rad).any():
+            raise ValueError(
+                "path exceeds the gimbal limit: max |roll|, |pitch|, |yaw| = "
+                f"{', '.join(f'{math.degrees(v):.1f}' for v in r_max)} deg > {math.degrees(tilt_limit_rad):.0f} deg"
+            )
+        return self
+
+    @staticmethod
+    def from_positions(pos: np.ndarray, dt_s: float) -> "Trajectory":
+        """Differentiate a sampled pose (n, 6) into velocity and acceleration (second-order accurate)."""
+        check_positive("dt_s", dt_s)
+        pos = np.ascontiguousarray(pos, dtype=np.float64)
+        if pos.ndim != 2 or pos.shape[1] != 6 or pos.shape[0] < 3:
+            raise ValueError(f"pose samples must have shape (n >= 3, 6), got {pos.shape}")
+        vel = np.gradient(pos, dt_s, axis=0, edge_order=2)
+        acc = np.gradient(vel, dt_s, axis=0, edge_order=2)
+        return Trajectory(dt_s, pos, vel, acc)
+
+
+def _unit(v: tuple[float, float, float]) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    n = float(np.linalg.norm(a))
+    if not math.isfinite(n) or n == 0.0:
+        raise ValueError(f"spiral axis must be a finite non-zero vector, got {v!r}")
+    return a / n
+
+
+def _ramped_progress(t: np.ndarray, flat_s: float, ramp_s: float) -> np.ndarray:
+    """Integral of a speed profile rising 0 -> 1 in ``ramp_s`` (raised cosine), flat, falling back.
+
+    Returns the progress in "seconds at full speed" (0 at t = 0, flat_s + ramp_s at the end). The
+    speed profile is C1, so the position is C2 (finite jerk at the ends of the ramps).
+    """
+    total = flat_s + 2.0 * ramp_s
+    if ramp_s == 0.0:
+        return np.clip(t, 0.0, flat_s)
+    w = math.pi / ramp_s
+    tc = np.clip(t, 0.0, total)
+    up = 0.5 * (tc - np.sin(w * tc) / w)
+    t1 = tc - ramp_s
+    flat = 0.5 * ramp_s + t1
+    t2 = tc - ramp_s - flat_s
+    down = 0.5 * ramp_s + flat_s + 0.5 * (t2 + np.sin(w * t2) / w)
+    return np.where(tc < ramp_s, up, np.where(tc < ramp_s + flat_s, flat, down))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SpiralPath:
+    """Conical helix (the Table 1 spiral, notes section 10), starting at the master's home pose.
+
+    The radius grows linearly from ``radius_start_m`` to ``radius_end_m`` over ``turns`` turns at
+    ``frequency_hz`` while the centre advances ``advance_m`` along ``axis``; the motion starts and
+    ends at rest with raised-cosine speed ramps of ``ramp_s``. The whole curve is shifted so that its
+    first point is the home pose (no start-up jump). Default: 50 -> 200 mm over 4 turns at 1.2 Hz
+    about (1, 1, 1)/sqrt(3), advancing 0.25 m: per-axis range ~0.3 m, |a|max ~9 m/s^2.
+    """
+
+    radius_start_m: float = 0.05
+    """Radius at the start [m]."""
+    radius_end_m: float = 0.20
+    """Radius at the end [m]."""
+    turns: float = 4.0
+    """Number of turns."""
+    frequency_hz: float = 1.2
+    """Turn rate at full speed [Hz]."""
+    advance_m: float = 0.25
+    """Travel of the centre along the axis over the whole spiral [m]."""
+    axis: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Helix axis (normalised), world frame."""
+    ramp_s: float = 0.5
+    """Duration of each speed ramp [s]."""
+    settle_s: float = 0.1
+    """Rest at the end [s] (the hand holds the last point)."""
+
+    def __post_init__(self) -> None:
+        check_positive("radius_start_m", self.radius_start_m, allow_zero=True)
+        check_positive("radius_end_m", self.radius_end_m, allow_zero=True)
+        check_positive("turns", self.turns)
+        check_positive("frequency_hz", self.frequency_hz)
+        check_finite("advance_m", self.advance_m)
+        check_positive("ramp_s", self.ramp_s, allow_zero=True)
+        check_positive("settle_s", self.settle_s, allow_zero=True)
+        _unit(self.axis)
+
+    @property
+    def duration_s(self) -> float:
+        """Total duration including ramps and settling [s]."""
+        flat = self.turns / self.frequency_hz - self.ramp_s
+        if flat < 0.0:
+            raise ValueError(f"ramp_s {self.ramp_s} s is longer than the spiral ({self.turns} turns at {self.frequency_hz} Hz)")
+        return flat + 2.0 * self.ramp_s + self.settle_s
+
+    def positions(self, t_s: np.ndarray, *, centre_line: bool = False) -> np.ndarray:
+        """Pose (n, 6) at times ``t_s`` (n,) [s]; rotations are zero.
+
+        With ``centre_line`` the points of the helix axis at the same times (same shift) are
+        returned instead.
+        """
+        n = _unit(self.axis)
+        helper = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        e1 = np.cross(n, helper)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        run_s = self.turns / self.frequency_hz
+        prog = _ramped_progress(np.asarray(t_s, dtype=np.float64), run_s - self.ramp_s, self.ramp_s)
+        q = prog / run_s  # 0 -> 1
+        phi = 2.0 * math.pi * self.frequency_hz * prog
+        r = self.radius_start_m + (self.radius_end_m - self.radius_start_m) * q
+        c = np.outer(self.advance_m * (q - 0.5), n)
+        p = c + (r * np.cos(phi))[:, None] * e1 + (r * np.sin(phi))[:, None] * e2
+        shift = p[0].copy() if p.shape[0] else 0.0
+        p = (c if centre_line else p) - shift
+        out = np.zeros((p.shape[0], 6))
+        out[:, :3] = p
+        return out
+
+    def sample(self, dt_s: float, *, check: bool = True) -> Trajectory:
+        """Sample on the control grid; ``check`` raises ``ValueError`` for an unreachable path."""
+        n_steps = int(round(self.duration_s / dt_s)) + 1
+        traj = Trajectory.from_positions(self.positions(np.arange(n_steps) * dt_s), dt_s)
+        return traj.check_reachable() if check else traj
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FreehandSpiral:
+    """A spiral as a person draws it (Fig. 24): the base path with slow, random variations.
+
+    Radius and speed are modulated by sums of three low-frequency sinusoids (0.2-1.5 Hz, random
+    phases); a 3-D wobble of ``wobble_m`` and wrist rotations of ``wrist_deg`` are added, all
+    faded in and out with the speed ramps so the path still starts and ends at rest at home.
+    """
+
+    base: SpiralPath = SpiralPath()
+    """The underlying spiral."""
+    seed: int = 0
+    """Random seed (the same seed gives the same path)."""
+    radius_variation: float = 0.1
+    """Relative radius modulation amplitude (0.1 = +-10 %)."""
+    speed_variation: float = 0.1
+    """Relative speed modulation amplitude."""
+    wobble_m: float = 0.01
+    """Amplitude of the additive 3-D wobble [m]."""
+    wrist_deg: float = 5.0
+    """Amplitude of the wrist rotations [deg]."""
+
+    def __post_init__(self) -> None:
+        for name in ("radius_variation", "speed_variation"):
+            v = getattr(self, name)
+            check_positive(name, v, allow_zero=True)
+            if v >= 0.5:
+                raise ValueError(f"{name} must be < 0.5 (the path would reverse), got {v!r}")
+        check_positive("wobble_m", self.wobble_m, allow_zero=True)
+        check_positive("wrist_deg", self.wrist_deg, allow_zero=True)
+
+    @property
+    def duration_s(self) -> float:
+        """Total duration [s] (that of the base spiral)."""
+        return self.base.duration_s
+
+    def sample(self, dt_s: float, *, check: bool = True) -> Trajectory:
+        """Sample on the control grid; ``check`` raises ``ValueError`` for an unreachable path."""
+        rng = np.random.default_rng(self.seed)
+        n_steps = int(round(self.duration_s / dt_s)) + 1
+        t = np.arange(n_steps) * dt_s
+        T = self.duration_s
+
+        def slow(amplitude: float, channels: int = 1) -> np.ndarray:
+            """(channels, n) signals, each a sum of three sinusoids of 0.2-1.5 Hz, peak <= amplitude."""
+            f = rng.uniform(0.2, 1.5, size=(channels, 3))
+            ph = rng.uniform(0.0, 2.0 * math.pi, size=(channels, 3))
+            a = rng.uniform(0.5, 1.0, size=(channels, 3))
+            a /= a.sum(axis=1, keepdims=True)
+            waves = np.sin(2.0 * math.pi * f[..., None] * t + ph[..., None])
+            return amplitude * (a[..., None] * waves).sum(axis=1)
+
+        # Speed variation: warp time (its derivative stays within 1 +- speed_variation).
+        warp_rate = 1.0 + slow(self.speed_variation)[0]
+        t_warp = np.concatenate(([0.0], np.cumsum(0.5 * (warp_rate[1:] + warp_rate[:-1]) * dt_s)))
+        t_warp *= T / t_warp[-1] if t_warp[-1] > 0 else 1.0
+        p = self.base.positions(t_warp)
+        # Fade the radial/rotational variations with the base speed ramps (rest at both ends).
+        fade = np.clip(np.minimum(t, T - self.base.settle_s - t) / max(self.base.ramp_s, dt_s), 0.0, 1.0)
+        fade = 0.5 - 0.5 * np.cos(math.pi * fade)
+        radial = 1.0 + self.radius_variation * slow(1.0)[0] * fade
+        centre = self.base.positions(t_warp, centre_line=True)[:, :3]
+        p[:, :3] = centre + (p[:, :3] - centre) * radial[:, None]
+        p[:, :3] += self.wobble_m * slow(1.0, 3).T * fade[:, None]
+        p[:, 3:] = math.radians(self.wrist_deg) * slow(1.0, 3).T * fade[:, None]
+        p -= p[0]
+        traj = Trajectory.from_positions(p, dt_s)
+        return traj.check_reachable() if check else traj
+
+
+def hold_still(duration_s: float, dt_s: float) -> Trajectory:
+    """A trajectory that stays at home (free-space or contact tests)."""
+    n = int(round(duration_s / dt_s)) + 1
+    z = np.zeros((max(n, 3), 6))
+    return Trajectory(dt_s, z, z.copy(), z.copy())
+
+
+class Operator:
+    """Hand impedance following a ``Trajectory``; ``step`` returns the grip force on the handle.
+
+    Args:
+        trajectory: the intended path (pose relative to ``home``).
+        hand: hand impedance.
+        home: (6,) master pose the path is relative to (default zeros) [m, rad].
+    """
+
+    __slots__ = ("traj", "hand", "home", "dt_s", "m", "km", "bm", "kg", "bg", "x_h", "v_h",
+                 "force", "_k", "_tmp", "_tmp2")
+
+    def __init__(self, trajectory: Trajectory, hand: HandParams = HandParams(), home: np.ndarray | None = None) -> None:
+        self.traj = trajectory
+        self.hand = hand
+        self.home = np.zeros(6) if home is None else np.asarray(home, dtype=np.float64).copy()
+        self.dt_s = trajectory.dt_s
+        self.m, self.km, self.bm, self.kg, self.bg = hand.per_axis()
+        self.x_h = np.zeros(6)
+        self.v_h = np.zeros(6)
+        self.force = np.zeros(6)
+        """(6,) the last grip force/torque on the handle [N, N m], world frame: the felt force."""
+        self._tmp = np.zeros(6)
+        self._tmp2 = np.zeros(6)
+        self.reset()
+
+    def reset(self) -> None:
+        """Hand at the path's first point, at rest."""
+        self.x_h[:] = self.traj.pos[0] + self.home
+        self.v_h[:] = self.traj.vel[0]
+        self.force[:] = 0.0
+        self._k = 0
+
+    @property
+    def step_index(self) -> int:
+        """Index of the next trajectory sample."""
+        return self._k
+
+    def intended_pose(self) -> np.ndarray:
+        """(6,) intended pose of the current sample (absolute) [m, rad]."""
+        return self.traj.pos[min(self._k, self.traj.n_steps - 1)] + self.home
+
+    def step(self, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        """Advance one period: handle pose ``pos`` and velocity ``vel`` (6,) -> grip force (6,).
+
+        The returned force acts on the handle (apply it as the operator wrench); its reaction
+        acts on the hand, which is then integrated to the next sample.
+        """
+        k = self._k if self._k < self.traj.n_steps else self.traj.n_steps - 1
+        f, tmp, tmp2 = self.force, self._tmp, self._tmp2
+        # grip: k_g (x_h - x_m) + b_g (v_h - v_m)
+        np.subtract(self.x_h, pos, out=tmp)
+        np.multiply(self.kg, tmp, out=f)
+        np.subtract(self.v_h, vel, out=tmp)
+        tmp *= self.bg
+        f += tmp
+        # muscles: K_m (x_d - x_h) + B_m (v_d - v_h) + m_h a_d, minus the grip reaction
+        np.subtract(self.traj.pos[k], self.x_h, out=tmp)
+        tmp += self.home
+        tmp *= self.km
+        np.subtract(self.traj.vel[k], self.v_h, out=tmp2)
+        tmp2 *= self.bm
+        tmp += tmp2
+        np.multiply(self.m, self.traj.acc[k], out=tmp2)
+        tmp += tmp2
+        tmp -= f
+        tmp /= self.m
+        tmp *= self.dt_s
+        self.v_h += tmp
+        np.multiply(self.v_h, self.dt_s, out=tmp)
+        self.x_h += tmp
+        self._k += 1
+        return f
