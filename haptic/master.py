@@ -114,7 +114,8 @@ class MasterSim:
         axes: Sequence[AxisPlantParams] = MASTER_AXES,
     ) -> None:
         self.friction = check_law(friction)
-        if not (isinstance(control_period_s, (int, float)) and math.isfinite(control_period_s) and control_period_s > 0):
+        ts = control_period_s
+        if not (isinstance(ts, (int, float)) and math.isfinite(ts) and ts > 0):
             raise ValueError(f"control_period_s must be a positive finite number, got {control_period_s!r}")
         if physics_timestep_s is None:
             h_max = DEFAULT_TIMESTEP_S[friction]
