@@ -16,6 +16,7 @@ deadline.
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import threading
@@ -96,10 +97,12 @@ class RealtimeLoop:
         spin_s: the last part of each wait spent spinning instead of sleeping [s].
         switch_interval_s: ``sys.setswitchinterval`` while running, so another Python thread cannot
             hold the GIL for the default 5 ms (restored afterwards).
+        pause_gc: collect, then disable the cyclic garbage collector while running (a gen-2 pass
+            can take milliseconds; reference counting still frees everything the tick allocates).
     """
 
     def __init__(self, tick: Callable[[], object], rate_hz: float = 2500.0, *, batch_ticks: int = 8,
-                 spin_s: float = 1.0e-3, switch_interval_s: float = 5.0e-4) -> None:
+                 spin_s: float = 1.0e-3, switch_interval_s: float = 5.0e-4, pause_gc: bool = True) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be finite and > 0, got {rate_hz!r}")
         if not isinstance(batch_ticks, int) or batch_ticks < 1:
@@ -112,6 +115,7 @@ class RealtimeLoop:
         self.batch_ticks = batch_ticks
         self.spin_s = spin_s
         self.switch_interval_s = switch_interval_s
+        self.pause_gc = pause_gc
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.last_stats: LoopStats | None = None
@@ -152,6 +156,10 @@ class RealtimeLoop:
         sleep = time.sleep
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(self.switch_interval_s)
+        gc_was_enabled = gc.isenabled()
+        if self.pause_gc:
+            gc.collect()
+            gc.disable()
         k = 0
         b = 0
         misses = 0
@@ -184,6 +192,8 @@ class RealtimeLoop:
             pass
         finally:
             sys.setswitchinterval(old_switch)
+            if self.pause_gc and gc_was_enabled:
+                gc.enable()
         duration = max(clock() - t0, 1e-12)
         m = min(k, store)
         tt, lt, wk = tick_time[:m], lateness[:m], wake[: min(b, n_batches)]

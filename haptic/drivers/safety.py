@@ -196,9 +196,9 @@ class SafeDevice:
     Args:
         backend: any ``DeviceBackend``.
         limits: ``SafetyLimits``; defaults derive every cap from ``backend.spec``.
-        clock: ``() -> seconds`` used for command ages and ramp-in; default: the lockstep clock
-            (``ticks * period``, deterministic) for ``Pacing.LOCKSTEP`` backends, else
-            ``time.monotonic``.
+        clock: ``() -> seconds`` used for command ages and ramp-in; default: the tick clock
+            (``ticks * period``, deterministic) for ``LOCKSTEP`` and ``DEVICE_PACED`` backends (one
+            tick is one device period by construction), else ``time.monotonic``.
 
     Use as a context manager, or call ``open()`` / ``close()``. Commands go through ``command()``
     (latest wins, thread-safe); ``tick()`` runs one servo cycle (call it from one thread only:
@@ -208,8 +208,8 @@ class SafeDevice:
     def __init__(self, backend: DeviceBackend, limits: SafetyLimits | None = None, *, clock=None) -> None:
         self.backend = backend
         self.limits = limits if limits is not None else SafetyLimits()
-        self._lockstep = clock is None and backend.spec.pacing is Pacing.LOCKSTEP
-        self._clock = clock if clock is not None else (self._lockstep_clock if self._lockstep else time.monotonic)
+        self._user_clock = clock
+        self._clock = clock or self._lockstep_clock
         self._ticks = 0
         self._state = DeviceState.DISCONNECTED
         self._cause = FaultCause.NONE
@@ -222,6 +222,8 @@ class SafeDevice:
         self._ramp = 0.0
         self._flags = Flag.NONE
         self._out = np.zeros(N_AXES)
+        self.last_written = np.zeros(N_AXES)
+        """(6,) effort written to the backend on the last tick, after ramp-in [N, N m]."""
         self._last_valid: Sample | None = None
         self.sample: Sample = invalid_sample(math.nan)
         """The newest sample (invalid until the first tick)."""
@@ -238,6 +240,9 @@ class SafeDevice:
     # ----------------------------------------------------------------------------- configuration
     def _configure(self, spec: DeviceSpec) -> None:
         lim = self.limits
+        if self._user_clock is None:
+            ticked = spec.pacing in (Pacing.LOCKSTEP, Pacing.DEVICE_PACED)
+            self._clock = self._lockstep_clock if ticked else time.monotonic
         self.spec = spec
         self.period_s = spec.period_s
         self.effort_limit = np.minimum(spec.effort_limit, lim.effort_limit) if lim.effort_limit is not None \
@@ -474,6 +479,7 @@ class SafeDevice:
             written = _ZERO6
             flags |= Flag.GATED
         self.backend.write(written)
+        self.last_written[:] = written
         fn = math.sqrt(float(np.dot(written[:3], written[:3])))
         tn = math.sqrt(float(np.dot(written[3:], written[3:])))
         if fn > self.max_force_applied_n:
