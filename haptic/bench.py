@@ -2,8 +2,9 @@
 
 Figures (microseconds per 0.4 ms control step, medians over ``--rounds`` interleaved rounds):
 
-* ``physics_us_per_step``: bare ``mj_step`` of the master scene for one control period (all
-  substeps, constant controls, the default ``stiction`` law's frictionloss in the model);
+* ``physics_us_per_step``: bare ``mj_step`` of the master scene for one control period, at the
+  timestep the pulse runs use (``MUJOCO_IMPLICIT_TIMESTEP_S``, one step), constant controls, the
+  ``stiction`` law's frictionloss in the model;
 * ``controller_us_per_step``: the 6-axis ``ModelFollowingCompensator`` (numpy) step;
   ``axis_controller_us_per_step``: the single-axis plain-float twin;
 * ``loop_us_per_step``: the full pulse loop on the X axis of the MuJoCo master (square F_in,
@@ -34,7 +35,9 @@ def _time_physics(n: int) -> float:
 
     from haptic.master import MasterSim
 
-    sim = MasterSim(friction="stiction")
+    from haptic.experiments.pulses import MUJOCO_IMPLICIT_TIMESTEP_S
+
+    sim = MasterSim(friction="stiction", physics_timestep_s=MUJOCO_IMPLICIT_TIMESTEP_S)
     m, d, k = sim.model, sim.data, sim.n_substeps
     d.ctrl[:] = 0.0
     t0 = time.perf_counter()
@@ -64,10 +67,9 @@ def _time_controller(n: int) -> tuple[float, float]:
 
 
 def _time_loop(n: int) -> float:
-    from haptic.experiments.plants import MasterAxisPlant
-    from haptic.experiments.pulses import run_pulse
+    from haptic.experiments.pulses import make_plant, run_pulse
 
-    plant = MasterAxisPlant(0, friction="stiction")
+    plant = make_plant("mujoco", friction="stiction")
     period = 2.0
     n_periods = max(2, int(round(n * CONTROL_PERIOD_S / period)))
     r = run_pulse(plant, 0.01, compensator=ROBUST_COMPENSATOR, period_s=period, n_periods=n_periods,
