@@ -23,28 +23,46 @@ class SignalRing:
         capacity: number of rows kept.
     """
 
-    __slots__ = ("width", "capacity", "_t", "_rows", "count")
+    __slots__ = ("width", "capacity", "_t", "_rows", "_count")
 
-    def __init__(self, width: int, capacity: int) -> None:
+    def __init__(self, width: int, capacity: int, *, buffer=None) -> None:
         if width < 1 or capacity < 2:
             raise ValueError(f"SignalRing needs width >= 1 and capacity >= 2, got {width}, {capacity}")
         self.width = int(width)
         self.capacity = int(capacity)
-        self._t = np.zeros(self.capacity)
-        self._rows = np.zeros((self.capacity, self.width))
-        self.count = 0
+        if buffer is None:
+            buffer = bytearray(self.nbytes(width, capacity))
+        # Layout: count (int64), t (capacity,), rows (capacity, width): one block, so it can live in
+        # shared memory and be read by another process (aligned int64 stores are atomic on x86-64
+        # and aarch64, and the row is stored before the count).
+        self._count = np.frombuffer(buffer, dtype=np.int64, count=1, offset=0)
+        self._t = np.frombuffer(buffer, dtype=np.float64, count=self.capacity, offset=8)
+        self._rows = np.frombuffer(
+            buffer, dtype=np.float64, count=self.capacity * self.width, offset=8 + 8 * self.capacity
+        ).reshape(self.capacity, self.width)
+
+    @staticmethod
+    def nbytes(width: int, capacity: int) -> int:
+        """Bytes of the block a ring of this size needs (for ``buffer=``)."""
+        return 8 + 8 * capacity * (1 + width)
+
+    @property
+    def count(self) -> int:
         """Number of rows ever appended (absolute sample counter)."""
+        return int(self._count[0])
 
     def append(self, t_s: float, row: np.ndarray) -> None:
         """Append one sample: time ``t_s`` [s] and ``row`` (width,)."""
-        i = self.count % self.capacity
+        c = self._count
+        n = int(c[0])
+        i = n % self.capacity
         self._t[i] = t_s
         self._rows[i] = row
-        self.count += 1  # published last: readers never see a half-written row
+        c[0] = n + 1  # published last: readers never see a half-written row
 
     def clear(self) -> None:
         """Forget every row (call from the producer thread, or while it is paused)."""
-        self.count = 0
+        self._count[0] = 0
 
     def read_since(self, start: int) -> tuple[np.ndarray, np.ndarray, int, int]:
         """Rows appended since absolute index ``start``.

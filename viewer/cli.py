@@ -1,0 +1,161 @@
+"""``haptic serve``: the browser viewer (viser) around a real-time simulated session.
+
+Examples::
+
+    haptic serve                          # http://127.0.0.1:8080, Ctrl-C to stop
+    haptic serve --port 0                 # any free port (printed)
+    haptic serve --save run.rrd           # record every 2.5 kHz step from the start
+    haptic serve --bench-s 20 --bench-browser   # spiral + headless client, print RTF / misses
+    haptic serve --host 0.0.0.0           # expose on the network (explicit opt-in)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+
+__all__ = ["register", "serve"]
+
+
+def register(subparsers) -> None:
+    """Add ``haptic serve`` to the ``haptic`` command line."""
+    p = subparsers.add_parser(
+        "serve",
+        help="browser viewer: drag the simulated joystick, watch forces, record to .rrd",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--host", default=None,
+                   help="bind address (default 127.0.0.1); anything but loopback must be given here explicitly")
+    p.add_argument("--port", type=int, default=8080, help="TCP port (0: any free port; default 8080)")
+    p.add_argument("--fps", type=float, default=30.0, help="viewer update rate [Hz] (default 30, max 60)")
+    p.add_argument("--mode", choices=("none", "pd", "pd_sm"), default="pd_sm", help="initial controller")
+    p.add_argument("--friction", choices=("stiction", "smooth", "none"), default="stiction",
+                   help="master friction law (default stiction)")
+    p.add_argument("--save", metavar="FILE.rrd", default=None,
+                   help="record the session (every physics step) to this rerun file from the start")
+    p.add_argument("--bench-s", type=float, default=None, metavar="SECONDS",
+                   help="run the spiral for this long, print real-time statistics as JSON, exit")
+    p.add_argument("--bench-browser", action="store_true",
+                   help="with --bench-s: connect a headless chromium client (needs playwright + chromium)")
+    p.add_argument("--deadline-ms", type=float, default=2.0,
+                   help="a step is a missed deadline when it finishes this late [ms] (default 2 = one batch)")
+    p.add_argument("--in-process", action="store_true",
+                   help="run the physics as a thread of this process (default: its own process)")
+    p.set_defaults(func=_cmd)
+
+
+def _open_browser_client(url: str):
+    """Headless chromium on ``url`` in a thread; returns (stop_event, thread)."""
+    import shutil
+
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        raise FileNotFoundError("chromium not found (apt-get install chromium)")
+    stop = threading.Event()
+
+    def run() -> None:
+        from playwright.sync_api import sync_playwright
+
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=exe, headless=True, args=BROWSER_ARGS)
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(url)
+            while not stop.wait(0.2):
+                pass
+            browser.close()
+
+    th = threading.Thread(target=run, name="bench-browser", daemon=True)
+    th.start()
+    return stop, th
+
+
+#: Chromium flags for software WebGL in a headless container (shared/notes/viewer-and-recording.md).
+BROWSER_ARGS = [
+    "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
+]
+
+
+def serve(args) -> int:
+    """Run the server until Ctrl-C (or for ``--bench-s``)."""
+    from viewer.process import SessionProcess
+    from viewer.server import ViewerServer, is_loopback
+    from viewer.session import Session, SessionConfig
+
+    host = args.host or "127.0.0.1"
+    if args.host is None and not is_loopback(host):  # pragma: no cover - default is loopback
+        raise ValueError(f"refusing to bind {host!r}")
+    cfg = SessionConfig(mode=args.mode)
+    if args.in_process:
+        # Finer GIL hand-over: the physics thread wakes every ~1 ms and must not wait 5 ms (the
+        # default switch interval) for the render or websocket threads to yield.
+        sys.setswitchinterval(5e-4)
+        session = Session(cfg, friction=args.friction, deadline_s=args.deadline_ms * 1e-3)
+    else:
+        session = SessionProcess(cfg, friction=args.friction, deadline_s=args.deadline_ms * 1e-3)
+    srv = ViewerServer(session, host=host, port=args.port, fps=min(60.0, max(1.0, args.fps)),
+                       save_path=args.save, record_now=bool(args.save), allow_remote=args.host is not None)
+    url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{srv.port}/"
+    print(f"haptic serve: {url}  (Ctrl-C to stop)", flush=True)
+    # SIGTERM closes the recording like Ctrl-C does.
+    prev = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    browser = None
+    try:
+        srv.start()
+        if args.bench_s is None:
+            while True:
+                time.sleep(1.0)
+        if args.bench_browser:
+            browser = _open_browser_client(url)
+            t_wait = time.time() + 30.0
+            while not srv.client_roles() and time.time() < t_wait:
+                time.sleep(0.2)
+        time.sleep(0.5)
+        session.run_script("spiral")
+        st = session.stats
+        s0, m0, k0, w0 = st.steps, st.missed, st.skipped, time.perf_counter()
+        h0 = list(st.late_hist)
+        time.sleep(args.bench_s)
+        st = session.stats
+        steps, missed, skipped = st.steps - s0, st.missed - m0, st.skipped - k0
+        hist = [a - b for a, b in zip(st.late_hist, h0)]
+        wall = time.perf_counter() - w0
+        report = {
+            "bench_s": args.bench_s,
+            "clients": len(srv.client_roles()),
+            "steps": steps,
+            "sim_s": round(steps * session.dt_s, 4),
+            "wall_s": round(wall, 4),
+            "real_time_factor": round(steps * session.dt_s / wall, 5),
+            "missed_deadlines": missed,
+            "skipped_steps": skipped,
+            "missed_fraction_pct": round(100.0 * (missed + skipped) / max(1, steps + skipped), 4),
+            "deadline_ms": args.deadline_ms,
+            "max_late_ms": round(1e3 * st.max_late_s, 2),
+            "late_histogram_ms": dict(zip(["<0.5", "<1", "<2", "<5", "<10", "<20", "<50", ">=50"], hist)),
+            "physics_busy_pct": round(100.0 * st.busy_s / max(1e-9, st.wall_s), 1),
+            "physics": getattr(session, "priority", "thread in the server process"),
+            "viewer_frames": srv.frames,
+            "viewer_ms_per_frame_last": round(1e3 * srv.frame_cost_s, 2),
+        }
+        print(json.dumps(report, indent=2), flush=True)
+        return 0
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, prev)
+        if browser is not None:
+            browser[0].set()
+            browser[1].join(timeout=10.0)
+        srv.close()
+        if srv.save_path is not None:
+            print(f"haptic serve: recording closed: {srv.save_path}", file=sys.stderr)
+
+
+def _cmd(args) -> int:
+    return serve(args)

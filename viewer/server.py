@@ -1,0 +1,549 @@
+"""viser front end of ``haptic serve``: the master and the (magnified) slave, the operator's hand as
+a gizmo, live trails, force arrows, uPlot plots, controls, and roles (one controller, spectators).
+
+Threads: the physics runs in :class:`viewer.session.Session`'s thread; :class:`ViewerServer` runs a
+render thread at ``fps`` that reads the session ring (never locks the physics) and updates viser
+inside ``server.atomic()``. viser's own event loop thread runs the GUI callbacks, which only write
+whole new objects into the session (latest wins).
+
+Roles: the first client to connect holds control (the gizmo lives in its ``client.scene`` and its
+controls are enabled); later clients watch (controls disabled, no gizmo, they see the hand marker).
+When the controller disconnects, its hand is released at once (zero operator force, also
+mid-drag) and control passes to the oldest remaining client.
+
+Arrow lengths are logarithmic so 0.01 N and 30 N are both readable:
+``L = 0.1 m * log10(1 + |F| / 0.01 N)`` (0.01 N -> 3 cm, 0.1 N -> 10 cm, 1 N -> 20 cm, 10 N -> 30 cm).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder
+from viewer.ring import minmax_decimate
+from viewer.scene import add_model
+from viewer.session import SIGNALS, Session, SessionConfig, col
+
+if False:  # typing only
+    from viewer.process import SessionProcess
+
+__all__ = ["ViewerServer", "LOOPBACK_HOSTS", "is_loopback", "arrow_length_m"]
+
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+#: Geometric magnification of the slave in the page (its base plate is 40 mm wide).
+SLAVE_GEOMETRY_SCALE = 10.0
+#: Where the slave stands in the page, world frame [m].
+SLAVE_POSITION_M = (0.0, 1.1, -0.25)
+#: Where the 3-D force-felt plot (Fig. 25 analogue) stands [m].
+FORCE_SPACE_POSITION_M = (1.0, -0.2, -0.1)
+#: Half size of the force-space cube [m].
+FORCE_SPACE_HALF_M = 0.3
+PLOT_WINDOW_S = 5.0
+PLOT_POINTS = 500
+TRAIL_S = 8.0
+TRAIL_POINTS = 600
+
+_MODE_LABELS = {"none": "none (no controller)", "pd": "PD", "pd_sm": "PD + SM"}
+_LABEL_TO_MODE = {v: k for k, v in _MODE_LABELS.items()}
+
+
+def is_loopback(host: str) -> bool:
+    """True for addresses that only this machine can reach."""
+    if host in LOOPBACK_HOSTS:
+        return True
+    try:
+        import ipaddress
+
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def arrow_length_m(force_n: np.ndarray) -> np.ndarray:
+    """Log-scaled arrow vector (3,) [m] for a force (3,) [N] (see the module docstring)."""
+    f = float(np.linalg.norm(force_n))
+    if f < 1e-6:
+        return np.zeros(3)
+    return force_n / f * 0.1 * math.log10(1.0 + f / PERCEPTION_THRESHOLD_N)
+
+
+def _color_by_force(f_n: np.ndarray) -> np.ndarray:
+    """(N,) |F| [N] -> (N, 3) uint8: green below 0.01 N, yellow ~0.1 N, red >= 1 N (log scale)."""
+    u = np.clip((np.log10(np.maximum(f_n, 1e-4)) + 2.0) / 2.0, 0.0, 1.0)
+    r = np.clip(2 * u, 0, 1)
+    g = np.clip(2 - 2 * u, 0, 1)
+    return (np.stack([r, g, np.full_like(u, 0.2)], axis=1) * 230).astype(np.uint8)
+
+
+class _ClientUi:
+    """The per-client controls (enabled for the controller only) and its gizmo."""
+
+    def __init__(self, owner: "ViewerServer", client) -> None:
+        import viser
+
+        self.owner = owner
+        self.client = client
+        self.gizmo = None
+        self.dragging = False
+        gui = client.gui
+        cfg = owner.session.config
+        self.role_md = gui.add_markdown("**role**: …", order=0)
+        self.take = gui.add_button("Take control", icon=viser.Icon.HAND_GRAB, order=1, visible=False)
+        self.take.on_click(lambda _: owner.give_control(self.client.client_id))
+        f = gui.add_folder("Controller and scaling", order=30, expand_by_default=False)
+        with f:
+            self.mode = gui.add_dropdown("Mode", tuple(_MODE_LABELS.values()), initial_value=_MODE_LABELS[cfg.mode])
+            self.variant = gui.add_dropdown(
+                "SM variant", ("relay", "plain", "eqest", "boundary", "super_twisting"), initial_value=cfg.variant
+            )
+            self.gamma = gui.add_vector3("Gamma [N] x,y,z", cfg.switching_gain_n, min=(0, 0, 0), step=0.05)
+            self.tf = gui.add_vector3("T_f [ms] x,y,z", tuple(1e3 * t for t in cfg.relay_filter_tau_s),
+                                      min=(0.1, 0.1, 0.1), step=0.5)
+            self.kp = gui.add_vector3("K_p x,y,z", cfg.kp, min=(0, 0, 0), step=0.5)
+            self.alpha_p = gui.add_number("alpha_p (slave/master pos)", cfg.position_scale, min=1e-6, step=1e-5)
+            self.alpha_f = gui.add_number("alpha_f (master/slave force)", cfg.force_scale, min=1.0, step=100.0)
+            self.wall = gui.add_checkbox("Slave wall (+x)", cfg.wall_enabled)
+            self.hold = gui.add_checkbox("Hold hand after drag", False,
+                                         hint="off: the hand lets go of the grip when the drag ends")
+        g = gui.add_folder("Scripts", order=3)
+        with g:
+            self.spiral = gui.add_button("Run spiral", icon=viser.Icon.REPEAT)
+            self.amp = gui.add_dropdown("Pulse amplitude [N]", ("0.1", "0.01", "0.005", "0.001"), initial_value="0.1")
+            self.pulses = gui.add_button("Square pulses", icon=viser.Icon.WAVE_SQUARE)
+            self.stop_script = gui.add_button("Stop script / release", icon=viser.Icon.PLAYER_STOP)
+            self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
+            self.reset = gui.add_button("Reset", icon=viser.Icon.REFRESH)
+            self.record = gui.add_button("Recording: off", icon=viser.Icon.PLAYER_RECORD)
+        self.controls = [self.mode, self.variant, self.gamma, self.tf, self.kp, self.alpha_p, self.alpha_f,
+                         self.wall, self.hold, self.spiral, self.amp, self.pulses, self.stop_script, self.pause,
+                         self.reset, self.record]
+        s = owner.session
+        for h in (self.mode, self.variant, self.gamma, self.tf, self.kp, self.alpha_p, self.alpha_f, self.wall):
+            h.on_update(lambda _: self._apply_config())
+        self.spiral.on_click(lambda _: self._guard(lambda: s.run_script("spiral")))
+        self.pulses.on_click(lambda _: self._guard(self._run_pulses))
+        self.stop_script.on_click(lambda _: self._guard(self._stop))
+        self.pause.on_click(lambda _: self._guard(owner.toggle_pause))
+        self.reset.on_click(lambda _: self._guard(s.reset))
+        self.record.on_click(lambda _: self._guard(owner.toggle_recording))
+
+    # -- helpers
+    def is_controller(self) -> bool:
+        return self.owner.controller_id == self.client.client_id
+
+    def _guard(self, fn) -> None:
+        if self.is_controller():
+            fn()
+            self.owner.last_action = fn.__name__ if hasattr(fn, "__name__") else "action"
+
+    def _run_pulses(self) -> None:
+        s = self.owner.session
+        s.update_config(pulse_amplitude_n=float(self.amp.value))
+        s.run_script("pulses")
+
+    def _stop(self) -> None:
+        self.owner.session.run_script(None)
+        self.owner.session.hand_target_m = None
+
+    def _apply_config(self) -> None:
+        if not self.is_controller():
+            return
+        try:
+            cfg = self.owner.session.update_config(
+                mode=_LABEL_TO_MODE[self.mode.value],
+                variant=self.variant.value,
+                switching_gain_n=tuple(float(x) for x in self.gamma.value),
+                relay_filter_tau_s=tuple(max(1e-4, float(x) * 1e-3) for x in self.tf.value),
+                kp=tuple(float(x) for x in self.kp.value),
+                position_scale=float(self.alpha_p.value),
+                force_scale=float(self.alpha_f.value),
+                wall_enabled=bool(self.wall.value),
+            )
+        except ValueError as exc:
+            self.client.add_notification("Invalid setting", str(exc), color="red", auto_close_seconds=5.0)
+            return
+        self.owner.on_config(cfg)
+
+    def set_role(self, controller: bool, controller_name: str | None) -> None:
+        for h in self.controls:
+            h.disabled = not controller
+        self.take.visible = (not controller) and controller_name is None
+        if controller:
+            self.role_md.content = "**You hold control**: drag the gizmo at the handle (your hand)."
+        else:
+            who = controller_name or "nobody"
+            self.role_md.content = f"**Watching** (view only). Control: {who}."
+        if controller and self.gizmo is None:
+            self._add_gizmo()
+        elif not controller and self.gizmo is not None:
+            self.gizmo.remove()
+            self.gizmo = None
+            self.dragging = False
+
+    def _add_gizmo(self) -> None:
+        s = self.owner.session
+        home = s.grip_home_m
+        lim = tuple((float(h - 0.4), float(h + 0.4)) for h in home)
+        giz = self.client.scene.add_transform_controls(
+            "/operator/hand_gizmo",
+            scale=0.25,
+            disable_rotations=True,
+            translation_limits=lim,
+            position=tuple(s.handle_pos_m()),
+            depth_test=False,
+        )
+
+        @giz.on_update
+        def _(event) -> None:
+            if not self.is_controller():
+                return
+            phase = getattr(event, "phase", "update")
+            pos = np.array(event.target.position, dtype=float)
+            if phase == "start":
+                self.dragging = True
+                s.run_script(None)
+            self.owner.drag_updates += 1
+            if phase == "end":
+                self.dragging = False
+                s.hand_target_m = pos if self.hold.value else None
+            else:
+                s.hand_target_m = pos
+
+        self.gizmo = giz
+
+
+class ViewerServer:
+    """The viser page around a running :class:`Session`.
+
+    Args:
+        session: the session (its physics thread is started by :meth:`start`).
+        host: bind address; only loopback unless ``allow_remote``.
+        port: TCP port; 0 picks a free one (see :attr:`port`).
+        fps: render rate of the page [Hz] (30-60).
+        save_path: where "Recording" writes (.rrd); recording starts at once when ``record_now``.
+        allow_remote: permit a non-loopback ``host`` (``haptic serve --host``).
+    """
+
+    def __init__(self, session: "Session | SessionProcess", *, host: str = "127.0.0.1", port: int = 8080, fps: float = 30.0,
+                 save_path: str | Path | None = None, record_now: bool = False, allow_remote: bool = False) -> None:
+        if not allow_remote and not is_loopback(host):
+            raise ValueError(f"refusing to bind {host!r}: not a loopback address (pass it with --host to allow)")
+        import viser
+
+        self.session = session
+        self.fps = float(fps)
+        self.save_path = Path(save_path) if save_path else None
+        self.recorder: Recorder | None = None
+        self.controller_id: int | None = None
+        self.drag_updates = 0
+        self.frames = 0
+        self.frame_cost_s = 0.0
+        self.last_action = ""
+        self._uis: dict[int, _ClientUi] = {}
+        self._order: list[int] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._paused_label = False
+
+        self.server = viser.ViserServer(host=host, port=port, label="haptic serve", verbose=False)
+        self.port = self.server.get_port()
+        self.host = host
+        self._build_scene()
+        self._build_shared_gui()
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+        if record_now:
+            self.toggle_recording()
+
+    # ------------------------------------------------------------------ scene
+    def _build_scene(self) -> None:
+        import mujoco
+
+        from haptic.assets import load_model
+
+        sc = self.server.scene
+        sc.set_up_direction("+z")
+        sc.add_grid("/grid", width=3.0, height=3.0, position=(0.3, 0.3, -0.5), cell_size=0.1)
+        self.server.initial_camera.position = (1.45, -1.35, 0.75)
+        self.server.initial_camera.look_at = (0.4, 0.35, -0.15)
+        s = self.session
+        self.master_vis = add_model(sc, s.sim.model, s.sim.data, "/master")
+        sc.add_label("/master/label", "master (1:1)", position=(-0.45, -0.45, 0.1))
+        # Slave: device model, magnified, posed kinematically from x_s = alpha_p x_m.
+        self.slave_model = load_model("slave.xml")
+        self.slave_data = mujoco.MjData(self.slave_model)
+        mujoco.mj_forward(self.slave_model, self.slave_data)
+        self.slave_home_xpos = self.slave_data.xpos.copy()
+        self.slave_vis = add_model(sc, self.slave_model, self.slave_data, "/slave", position_m=SLAVE_POSITION_M,
+                                   scale=SLAVE_GEOMETRY_SCALE)
+        self._slave_qadr = [int(self.slave_model.jnt_qposadr[mujoco.mj_name2id(self.slave_model, mujoco.mjtObj.mjOBJ_JOINT, n)])
+                            for n in ("x", "y", "z")]
+        self.slave_label = sc.add_label("/slave_label", "", position=tuple(np.add(SLAVE_POSITION_M, (-0.25, 0.0, 0.3))))
+        self.wall_node = sc.add_box("/slave/wall", color=(120, 150, 220),
+                                    dimensions=(0.005, 0.3, 0.3), opacity=0.4,
+                                    position=(0.0, 0.0, 0.0), visible=False)
+        # Operator hand marker (everyone sees it), trails and arrows.
+        self.hand_marker = sc.add_icosphere("/operator/hand", radius=0.018, color=(40, 110, 230), opacity=0.7)
+        self.trail = sc.add_line_segments("/trail/handle", np.zeros((1, 2, 3)), colors=(200, 200, 200),
+                                          thickness=3.0, thickness_units="screen")
+        sc.add_frame("/force_space", show_axes=True, axes_length=FORCE_SPACE_HALF_M, axes_radius=0.004,
+                     position=FORCE_SPACE_POSITION_M)
+        sc.add_box("/force_space/box", color=(180, 180, 180), dimensions=(2 * FORCE_SPACE_HALF_M,) * 3,
+                   wireframe=True, opacity=0.3)
+        self.force_trail = sc.add_line_segments("/force_space/trail", np.zeros((1, 2, 3)), colors=(220, 60, 60),
+                                                thickness=3.0, thickness_units="screen")
+        self.force_label = sc.add_label("/force_space/label", "force felt (Fig. 25)",
+                                        position=(-FORCE_SPACE_HALF_M, -FORCE_SPACE_HALF_M, -FORCE_SPACE_HALF_M))
+        self.arrows = sc.add_arrows("/arrows", np.zeros((3, 2, 3)),
+                                    colors=np.array([[40, 110, 230], [40, 170, 80], [240, 150, 30]], dtype=np.uint8),
+                                    shaft_radius=0.006, head_radius=0.014, head_length=0.03)
+
+    def _build_shared_gui(self) -> None:
+        import viser.uplot as vu
+
+        gui = self.server.gui
+        self.readout = gui.add_markdown("starting…", order=2)
+        plots = gui.add_folder("Live plots", order=10)
+        plots.__enter__()
+        self.plot_axis = gui.add_dropdown("Plot axis", ("x", "y", "z"), initial_value="x", order=11)
+        x_scale = vu.Scale(time=False, auto=False, range=(-PLOT_WINDOW_S, 0.0))
+        legend = vu.Legend(show=True, live=False)
+        z = np.zeros(2)
+        t = np.array([-PLOT_WINDOW_S, 0.0])
+        self.plot_v = gui.add_uplot(
+            (t, z, z),
+            (vu.Series(label="t [s]"), vu.Series(label="v [m/s]", stroke="#1f77b4", width=1.5),
+             vu.Series(label="v_ref [m/s]", stroke="#ff7f0e", width=1.5)),
+            title="Velocity vs reference (Figs. 10-19)", scales={"x": x_scale, "y": vu.Scale(auto=True)},
+            legend=legend, aspect=2.0, order=12,
+        )
+        self.plot_f = gui.add_uplot(
+            (t, z, z),
+            (vu.Series(label="t [s]"), vu.Series(label="F_in [N]", stroke="#1f77b4", width=1.5, scale="y"),
+             vu.Series(label="F_sys [N] (right)", stroke="#d62728", width=1.0, scale="y2")),
+            title="F_sys vs F_in (Figs. 20-23)",
+            scales={"x": x_scale, "y": vu.Scale(auto=True), "y2": vu.Scale(auto=True)},
+            axes=(vu.Axis(), vu.Axis(scale="y"), vu.Axis(scale="y2", side=1, grid={"show": False})),
+            legend=legend, aspect=2.0, order=13,
+        )
+        self.plot_felt = gui.add_uplot(
+            (t, z, z, z, z + PERCEPTION_THRESHOLD_N, z - PERCEPTION_THRESHOLD_N),
+            (vu.Series(label="t [s]"), vu.Series(label="F_x [N]", stroke="#d62728", width=1.2),
+             vu.Series(label="F_y [N]", stroke="#2ca02c", width=1.2),
+             vu.Series(label="F_z [N]", stroke="#1f77b4", width=1.2),
+             vu.Series(label="+0.01 N", stroke="#888", width=1, dash=[4, 4]),
+             vu.Series(label="-0.01 N", stroke="#888", width=1, dash=[4, 4])),
+            title="Force felt per axis (0.01 N perception threshold)",
+            scales={"x": x_scale, "y": vu.Scale(auto=True)}, legend=legend, aspect=2.0, order=14,
+        )
+        self.plot_s = gui.add_uplot(
+            (t, z),
+            (vu.Series(label="t [s]"), vu.Series(label="s = v - v_ref [m/s]", stroke="#2ca02c", width=1.0)),
+            title="Sliding variable", scales={"x": x_scale, "y": vu.Scale(auto=True)},
+            legend=legend, aspect=2.5, order=15,
+        )
+        plots.__exit__(None, None, None)
+
+    # ------------------------------------------------------------------ roles
+    def _on_connect(self, client) -> None:
+        ui = _ClientUi(self, client)
+        with self._lock:
+            self._uis[client.client_id] = ui
+            self._order.append(client.client_id)
+            if self.controller_id is None:
+                self.controller_id = client.client_id
+        self._refresh_roles()
+
+    def _on_disconnect(self, client) -> None:
+        with self._lock:
+            self._uis.pop(client.client_id, None)
+            if client.client_id in self._order:
+                self._order.remove(client.client_id)
+            was_controller = self.controller_id == client.client_id
+            if was_controller:
+                # Let go at once: a client gone mid-drag must leave zero operator force.
+                self.session.hand_target_m = None
+                if self.session.script is None:
+                    pass
+                self.controller_id = self._order[0] if self._order else None
+        if was_controller:
+            self._refresh_roles()
+
+    def give_control(self, client_id: int) -> None:
+        """Hand control to ``client_id`` if nobody holds it."""
+        with self._lock:
+            if self.controller_id is None and client_id in self._uis:
+                self.controller_id = client_id
+        self._refresh_roles()
+
+    def _refresh_roles(self) -> None:
+        with self._lock:
+            uis = list(self._uis.values())
+            cid = self.controller_id
+        name = f"client {cid}" if cid is not None else None
+        for ui in uis:
+            ui.set_role(ui.client.client_id == cid, name)
+
+    def client_roles(self) -> dict[int, str]:
+        """client id -> ``"controller"`` or ``"spectator"``."""
+        with self._lock:
+            return {i: ("controller" if i == self.controller_id else "spectator") for i in self._order}
+
+    # ------------------------------------------------------------------ actions
+    def toggle_pause(self) -> None:
+        self.session.paused = not self.session.paused
+
+    def on_config(self, cfg: SessionConfig) -> None:
+        rec = self.recorder
+        if rec is not None:
+            rec.log_params(cfg.summary())
+
+    def toggle_recording(self) -> None:
+        """Start or stop the rerun recording of every physics step."""
+        s = self.session
+        if self.recorder is None:
+            path = self.save_path or Path(time.strftime("haptic-serve-%Y%m%d-%H%M%S.rrd"))
+            self.recorder = Recorder(path, SIGNALS, ring=s.ring, params=s.config.summary(),
+                                     recording_id=f"serve-{int(time.time())}")
+            s.recorder = self.recorder
+        else:
+            rec, self.recorder = self.recorder, None
+            s.recorder = None
+            threading.Thread(target=rec.close, name="recorder-close", daemon=True).start()
+
+    # ------------------------------------------------------------------ render loop
+    def start(self) -> None:
+        """Start the physics thread and the render thread."""
+        self.session.start()
+        self._thread = threading.Thread(target=self._render_loop, name="viewer-render", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop rendering and physics, close the recording (flushing it) and the server."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.session.stop()
+        if self.recorder is not None:
+            rec, self.recorder = self.recorder, None
+            self.session.recorder = None
+            rec.close()
+        self.server.stop()
+
+    def _render_loop(self) -> None:
+        period = 1.0 / self.fps
+        nxt = time.perf_counter()
+        while not self._stop.is_set():
+            t0 = time.perf_counter()
+            try:
+                self.render_once()
+            except Exception as exc:  # noqa: BLE001 - a bad frame must not kill the viewer
+                self.readout.content = f"render error: {exc!r}"
+            self.frame_cost_s = time.perf_counter() - t0
+            self.frames += 1
+            nxt += period
+            delay = nxt - time.perf_counter()
+            if delay < 0:
+                nxt = time.perf_counter()
+                delay = 0.0
+            self._stop.wait(delay)
+
+    def render_once(self) -> None:
+        """One frame: poses, trails, arrows, plots, readouts."""
+        s = self.session
+        cfg = s.config
+        n_plot = int(PLOT_WINDOW_S / s.dt_s)
+        t, rows = s.ring.latest(max(n_plot, int(TRAIL_S / s.dt_s)))
+        if t.shape[0] < 2:
+            return
+        last = rows[-1]
+        t_now = t[-1]
+        q = last[col("pos_m")]
+        grip = s.grip_home_m + q
+        ax = ("x", "y", "z").index(self.plot_axis.value)
+        with self.server.atomic():
+            s.refresh_kinematics()
+            self.master_vis.update(s.sim.data)
+            # Slave: x_s = alpha_p x_m, displayed with motion gain so it moves like the master.
+            sd = self.slave_data
+            for i, a in enumerate(self._slave_qadr):
+                sd.qpos[a] = cfg.position_scale * q[i]
+            import mujoco
+
+            mujoco.mj_kinematics(self.slave_model, sd)
+            gain = 1.0 / (SLAVE_GEOMETRY_SCALE * cfg.position_scale)
+            self.slave_vis.update(sd, motion_gain=gain, home_xpos=self.slave_home_xpos)
+            self.slave_label.text = (f"slave x{SLAVE_GEOMETRY_SCALE:g} size, motion x{SLAVE_GEOMETRY_SCALE * gain:g}; "
+                                     f"x_s = ({1e6 * cfg.position_scale * q[0]:+.1f}, {1e6 * cfg.position_scale * q[1]:+.1f}, "
+                                     f"{1e6 * cfg.position_scale * q[2]:+.1f}) um")
+            self.wall_node.visible = cfg.wall_enabled
+            if cfg.wall_enabled:
+                self.wall_node.position = (SLAVE_GEOMETRY_SCALE * gain * cfg.wall_m, 0.0, 0.0)
+            hand = s.grip_home_m + last[col("hand_m")]
+            self.hand_marker.position = tuple(hand)
+            # Trail of the handle (Fig. 24), coloured by |F_felt|.
+            nt = min(t.shape[0], int(TRAIL_S / s.dt_s))
+            step = max(1, nt // TRAIL_POINTS)
+            tr = rows[-nt::step]
+            p = s.grip_home_m + tr[:, col("pos_m")]
+            if p.shape[0] >= 2:
+                seg = np.stack([p[:-1], p[1:]], axis=1)
+                fmag = np.linalg.norm(tr[1:, col("f_felt_n")], axis=1)
+                c = _color_by_force(fmag)
+                self.trail.points = seg.astype(np.float32)
+                self.trail.colors = np.stack([c, c], axis=1)
+                # Force space (Fig. 25): auto scale so the window's peak fills the cube.
+                f = tr[:, col("f_felt_n")]
+                peak = max(float(np.abs(f).max()), 1e-3)
+                k = FORCE_SPACE_HALF_M / peak
+                fs = f * k
+                self.force_trail.points = np.stack([fs[:-1], fs[1:]], axis=1).astype(np.float32)
+                self.force_label.text = f"force felt (Fig. 25): cube edge = +-{peak:.3g} N"
+            # Arrows at the grip: operator force, scaled environment force (on the hand), compensation.
+            pts = np.zeros((3, 2, 3))
+            pts[:, 0] = grip
+            pts[0, 1] = grip + arrow_length_m(last[col("f_felt_n")])
+            pts[1, 1] = grip + arrow_length_m(-last[col("f_env_scaled_n")])
+            pts[2, 1] = grip + arrow_length_m(last[col("f_comp_n")])
+            self.arrows.points = pts.astype(np.float32)
+            # Gizmos follow the handle while nobody drags them.
+            for ui in list(self._uis.values()):
+                if ui.gizmo is not None and not ui.dragging and s.hand_target_m is None:
+                    ui.gizmo.position = tuple(grip)
+            # Plots: the last PLOT_WINDOW_S, min/max-decimated so chattering stays visible.
+            w = rows[-n_plot:]
+            tw = t[-n_plot:] - t_now
+            sel = np.stack([w[:, col("v_m_per_s")][:, ax], w[:, col("v_ref_m_per_s")][:, ax],
+                            w[:, col("f_in_n")][:, ax], w[:, col("f_sys_n")][:, ax],
+                            w[:, col("s_m_per_s")][:, ax]], axis=1)
+            felt = w[:, col("f_felt_n")]
+            td, yd = minmax_decimate(tw, np.concatenate([sel, felt], axis=1), PLOT_POINTS)
+            self.plot_v.data = (td, yd[:, 0], yd[:, 1])
+            self.plot_f.data = (td, yd[:, 2], yd[:, 3])
+            thr = np.full(td.shape[0], PERCEPTION_THRESHOLD_N)
+            self.plot_felt.data = (td, yd[:, 5], yd[:, 6], yd[:, 7], thr, -thr)
+            self.plot_s.data = (td, yd[:, 4])
+            self.readout.content = self._readout(rows, n_plot)
+
+    def _readout(self, rows: np.ndarray, n_plot: int) -> str:
+        s, st, cfg = self.session, self.session.stats, self.session.config
+        felt = np.abs(rows[-n_plot:, col("f_felt_n")]).max(axis=0)
+        rec = f"on -> `{self.recorder.path}`" if self.recorder else "off"
+        state = "paused" if s.paused else (s.script or ("hand" if s.hand_target_m is not None else "released"))
+        prio = getattr(s, "priority", "thread")
+        return (
+            f"**{_MODE_LABELS[cfg.mode]}** · operator: {state} · physics: {prio}  \n"
+            f"real-time factor **{st.rtf:.3f}** · missed deadlines {st.missed + st.skipped} / {st.steps} "
+            f"({100 * st.miss_fraction:.3f} %) · max late {1e3 * st.max_late_s:.1f} ms  \n"
+            f"max force felt (5 s) x {felt[0]:.3f} · y {felt[1]:.3f} · z {felt[2]:.3f} N  \n"
+            f"viewer {self.fps:.0f} Hz, {1e3 * self.frame_cost_s:.1f} ms/frame · clients {len(self._order)} · "
+            f"recording {rec}"
+        )
