@@ -6,7 +6,8 @@ exerts on its environment) is scaled up, ``F_rm = S_f(F_r)``, and the master's f
 drives the force error ``F_e = F_o - F_rm`` to zero, ``F_o`` being the operator's force measured
 by the grip F/T sensor. Master force control, per ``mode``:
 
-``"none"``   ``F_mot = 0`` (motors off, windings open: the Table 1 "no controller" row).
+``"none"``   ``F_mot = 0`` (motors off, windings open: the Table 1 "no controller" row; the
+             electronics offset F_off that MasterSim adds is cancelled, there is no current).
 ``"pd"``     ``F_mot = K_p F_e + K_d dF_e/dt - F_rm``; in free space the operator feels
              ``(m a + friction)/(1 + K_p)``.
 ``"pd_sm"``  ``F_in = (1 + K_p) F_e + K_d dF_e/dt`` drives the reference model of the sliding-mode
@@ -328,6 +329,7 @@ class BilateralLoop:
         self._xref = np.zeros(6)
         self._x0 = np.zeros(6)
         self._tmp = np.zeros(6)
+        self._no_current = -np.array([a.offset_n for a in self.sim.axes])
         self.log: RunLog | None = None
         self.reset()
 
@@ -405,7 +407,7 @@ class BilateralLoop:
         # 5: master force control
         fmot = self._fmot
         if self._mode == 0:
-            fmot[:] = 0.0
+            fmot[:] = self._no_current  # windings open: cancel MasterSim's F_off, no current at all
         else:
             fe = self._fe
             np.subtract(f_o, frm, out=fe)
