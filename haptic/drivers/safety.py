@@ -10,7 +10,8 @@ tick (``SafeDevice.tick``) does, in this fixed order:
    stale_fault_after_s`` FAULT(COMMAND_TIMEOUT). Non-finite commands never reach the mailbox
    (rejected in ``command()``, before any limiter: a NaN-unsafe limiter cannot be fooled);
    ``nan_fault_after`` consecutive rejections -> FAULT(NAN_INPUT).
-4. **Soft workspace walls**: a spring-damper pushes back inside ``wall_margin`` of each joint limit
+4. **Position gate and soft workspace walls**: without a valid sample (before the first tick's
+   read, or when the latest sample is invalid) the target is zero; otherwise a spring-damper pushes back inside ``wall_margin`` of each joint limit
    (added to the command, so the clamp below still bounds the total).
 5. **Clamp keeping direction**: the force (first three axes) and the torque (last three) are each
    scaled by one factor so that every axis is within its effort limit and the norm within

@@ -1,0 +1,187 @@
+"""UDP wire protocol: round trips, sizes, and fuzzing of the parser, the driver and the device side."""
+
+from __future__ import annotations
+
+import math
+import struct
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from haptic.drivers import protocol as proto
+from haptic.drivers import DeviceEmulator, SafeDevice, SafetyLimits, UdpBackend
+from haptic.drivers.types import FaultCause
+
+FLOATS = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+
+
+def _state(seq=1, values=None, epoch=0):
+    values = values if values is not None else tuple(float(i) for i in range(24))
+    return proto.encode_state(seq, 123, t_device_us=456, t_echo_us=7, echo_hold_us=8, status=0, epoch=epoch,
+                              cmd_seq=3, values=values)
+
+
+def _command(seq=1, effort=(1.0, 2.0, 3.0, 0.1, 0.2, 0.3), powered=True):
+    return proto.encode_command(seq, 99, effort, ttl_us=50_000, powered=powered)
+
+
+def test_sizes_are_documented():
+    assert proto.HEADER.size == 20 and proto.CRC.size == 4
+    assert proto.packet_size(proto.MsgType.HELLO) == 24
+    assert proto.packet_size(proto.MsgType.COMMAND) == 80
+    assert proto.packet_size(proto.MsgType.STATE) == 248
+    assert proto.packet_size(proto.MsgType.CONTROL) == 32
+    assert proto.packet_size(proto.MsgType.INFO) == 24 + 204
+
+
+@given(st.integers(0, 2**32 - 1), st.lists(FLOATS, min_size=6, max_size=6), st.booleans())
+@settings(max_examples=100, deadline=None)
+def test_command_round_trip(seq, effort, powered):
+    pkt, why = proto.decode(proto.encode_command(seq, 5, effort, ttl_us=1234, powered=powered))
+    assert why == "" and isinstance(pkt, proto.Command)
+    assert pkt.seq == seq and pkt.ttl_us == 1234 and pkt.powered == powered
+    assert pkt.effort == tuple(effort)
+
+
+@given(st.lists(FLOATS, min_size=24, max_size=24))
+@settings(max_examples=50, deadline=None)
+def test_state_round_trip(values):
+    pkt, _ = proto.decode(_state(values=tuple(values)))
+    assert isinstance(pkt, proto.State) and pkt.values == tuple(values) and pkt.t_device_us == 456
+
+
+def test_info_hello_control_round_trip():
+    data = proto.encode_info(1, 2, rate_hz=2500.0, lockstep=True, effort_limit=[60.0] * 3 + [1.0] * 3,
+                             workspace_lo=[-0.4] * 6, workspace_hi=[0.4] * 6, max_force_n=60.0,
+                             max_torque_n_m=1.0, name="dev")
+    info, _ = proto.decode(data)
+    assert isinstance(info, proto.Info) and info.lockstep and info.name == "dev" and info.rate_hz == 2500.0
+    assert isinstance(proto.decode(proto.encode_hello(1, 2))[0], proto.Hello)
+    ctl, _ = proto.decode(proto.encode_control(1, 2, proto.ControlOp.RESET, 9))
+    assert ctl.op is proto.ControlOp.RESET and ctl.nonce == 9
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_values_reject_the_whole_packet(bad):
+    assert proto.decode(_command(effort=(0, 0, bad, 0, 0, 0))) == (None, "nan")
+    vals = [0.0] * 24
+    vals[5] = bad
+    assert proto.decode(_state(values=tuple(vals))) == (None, "nan")
+
+
+def test_rejection_reasons():
+    good = _command()
+    assert proto.decode(b"") == (None, "short")
+    assert proto.decode(b"\x00" * 80)[1] == "magic"
+    assert proto.decode(good[:-1])[1] == "length"
+    assert proto.decode(good + b"\x00")[1] == "length"
+    flipped = bytearray(good)
+    flipped[30] ^= 0x10
+    assert proto.decode(bytes(flipped))[1] == "crc"
+    body = bytearray(good[:-4])
+    body[2] = 9  # version
+    assert proto.decode(bytes(body) + struct.pack("<I", zlib.crc32(body)))[1] == "version"
+    body[2] = proto.PROTOCOL_VERSION
+    body[3] = 77  # type
+    assert proto.decode(bytes(body) + struct.pack("<I", zlib.crc32(body)))[1] == "type"
+
+
+def _decoded_is_sane(pkt) -> None:
+    if pkt is None:
+        return
+    for name in ("effort", "values"):
+        vals = getattr(pkt, name, ())
+        assert all(math.isfinite(v) for v in vals)
+
+
+@given(st.binary(max_size=400))
+@settings(max_examples=800, deadline=None)
+def test_random_bytes_never_raise(data):
+    pkt, why = proto.decode(data)
+    assert (pkt is None) == bool(why)
+    _decoded_is_sane(pkt)
+
+
+valid_packets = st.sampled_from([_command(), _state(), proto.encode_hello(1, 2),
+                                 proto.encode_control(3, 4, proto.ControlOp.ESTOP)])
+
+
+@given(valid_packets, st.data())
+@settings(max_examples=600, deadline=None)
+def test_truncated_and_corrupted_packets_are_rejected(packet, data):
+    cut = data.draw(st.integers(0, len(packet) - 1))
+    assert proto.decode(packet[:cut])[0] is None
+    b = bytearray(packet)
+    n_flips = data.draw(st.integers(1, 3))
+    for _ in range(n_flips):
+        b[data.draw(st.integers(0, len(b) - 1))] ^= 1 << data.draw(st.integers(0, 7))
+    if bytes(b) != packet:
+        # CRC32 detects every error of up to 3 flipped bits in datagrams this short
+        assert proto.decode(bytes(b))[0] is None
+
+
+# ------------------------------------------------------------------- device side (emulator firmware)
+@pytest.fixture(scope="module")
+def emulator():
+    em = DeviceEmulator(port=0, lockstep=True)
+    em.bind()
+    yield em
+    em.stop()
+
+
+CLIENT = ("127.0.0.1", 9)
+
+
+@given(st.lists(st.one_of(st.binary(max_size=300),
+                          st.builds(lambda p, i, x: p[:i] + bytes([p[i] ^ x]) + p[i + 1:] if i < len(p) else p,
+                                    st.sampled_from([_command(seq=5), _command(seq=6, powered=True)]),
+                                    st.integers(0, 79), st.integers(1, 255))),
+                min_size=1, max_size=20))
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_garbage_never_makes_the_device_push(emulator, datagrams):
+    em = emulator
+    em._client = CLIENT
+    em._cmd = None
+    em._last_cmd_seq = -1
+    for d in datagrams:
+        em._handle(d, CLIENT)
+    assert em._cmd is None, "no malformed datagram may become a command"
+    assert np.all(em._current_effort(0.0) == 0.0)
+
+
+# ------------------------------------------------------------------- host side (driver)
+@pytest.fixture(scope="module")
+def driver():
+    em = DeviceEmulator(port=0, lockstep=True).start()
+    dev = SafeDevice(UdpBackend("127.0.0.1", em.port), SafetyLimits(ramp_in_s=0.0))
+    dev.open()
+    dev.tick()
+    yield dev, em
+    dev.close()
+    em.stop()
+
+
+@given(st.lists(st.binary(max_size=300), min_size=1, max_size=20), st.data())
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_garbage_into_the_driver_never_raises_nor_pushes(driver, junk, data):
+    dev, em = driver
+    be = dev.backend
+    good = be._state
+    corrupted = []
+    for _ in range(data.draw(st.integers(0, 5))):
+        raw = bytearray(_state(seq=good.seq + 1, epoch=good.epoch))
+        raw[data.draw(st.integers(0, len(raw) - 1))] ^= 1 << data.draw(st.integers(0, 7))
+        corrupted.append(bytes(raw))
+    before = dict(be.counters)
+    for d in junk + corrupted:
+        be._handle(d, be._addr)
+    assert be._state is good, "nothing malformed replaced the device state"
+    assert be.counters["corrupt"] >= before["corrupt"] + len(corrupted)
+    # The device is DISABLED: whatever arrived, the effort written is zero.
+    s = dev.tick()
+    assert s.valid and np.isfinite(s.joint_pos).all()
+    assert np.all(dev.last_written == 0.0)
+    assert not dev.status().cause & ~FaultCause.NONE
