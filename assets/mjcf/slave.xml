@@ -23,6 +23,9 @@
       free space; K_p = 0.5 k_s, K_d for zeta ~ 0.7 of the closed loop (x: ~470 Hz natural).
       ctrl is the position reference [m or rad]; ctrlrange is the stroke; forcerange is the
       piezo drive limit (25 N, 0.05 N m).
+    * gravity: every moving body has gravcomp="1". On the real stage the controller's integral
+      action carries the static load; without it the 15 g z stage would sag 0.49 um on 3e5 N/m,
+      which would swamp the nanometre tracking errors this model is meant to show.
 -->
 <mujoco model="slave">
   <compiler angle="radian" autolimits="true"/>
@@ -46,28 +49,28 @@
   <worldbody>
     <body name="base" childclass="slave">
       <geom name="base_plate" type="box" size="0.02 0.02 0.002" pos="0 0 -0.012" rgba="0.3 0.3 0.35 1"/>
-      <body name="stage_x">
+      <body name="stage_x" gravcomp="1">
         <inertial pos="0 0 0" mass="0.010" diaginertia="1e-6 1e-6 1e-6"/>
         <joint name="x_flexure" class="flexure_slide" axis="1 0 0"/>
         <geom name="stage_x_geom" type="box" size="0.015 0.015 0.002" pos="0 0 -0.008"/>
-        <body name="stage_y">
+        <body name="stage_y" gravcomp="1">
           <inertial pos="0 0 0" mass="0.010" diaginertia="1e-6 1e-6 1e-6"/>
           <joint name="y_flexure" class="flexure_slide" axis="0 1 0"/>
           <geom name="stage_y_geom" type="box" size="0.012 0.012 0.002" pos="0 0 -0.004"/>
-          <body name="stage_z">
+          <body name="stage_z" gravcomp="1">
             <inertial pos="0 0 0" mass="0.010" diaginertia="1e-6 1e-6 1e-6"/>
             <joint name="z_flexure" class="flexure_slide" axis="0 0 1"/>
             <geom name="stage_z_geom" type="cylinder" size="0.004 0.002" pos="0 0 -0.002"/>
-            <body name="tilt_roll">
+            <body name="tilt_roll" gravcomp="1">
               <inertial pos="0 0 0" mass="0.001" diaginertia="1e-9 1e-9 1e-9"/>
               <joint name="roll_flexure" class="flexure_hinge" axis="1 0 0"/>
-              <body name="tilt_pitch">
+              <body name="tilt_pitch" gravcomp="1">
                 <inertial pos="0 0 0" mass="0.001" diaginertia="1e-9 1e-9 1e-9"/>
                 <joint name="pitch_flexure" class="flexure_hinge" axis="0 1 0"/>
-                <body name="tilt_yaw">
+                <body name="tilt_yaw" gravcomp="1">
                   <inertial pos="0 0 0" mass="0.001" diaginertia="1e-9 1e-9 1e-9"/>
                   <joint name="yaw_flexure" class="flexure_hinge" axis="0 0 1"/>
-                  <body name="tool">
+                  <body name="tool" gravcomp="1">
                     <inertial pos="0 0 0" mass="0.002" diaginertia="1e-8 1e-8 1e-8"/>
                     <geom name="needle" type="capsule" fromto="0 0 0.006 0 0 0.0001" size="0.0001" rgba="0.8 0.7 0.2 1"/>
                     <site name="tip" pos="0 0 0" size="0.0002"/>

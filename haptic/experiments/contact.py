@@ -1,0 +1,160 @@
+"""``haptic contact``: transparency in contact (stiff wall, soft sample), notes section 11.
+
+The operator pushes the slave into the environment through the bilateral loop, palpates, holds
+and retracts (intent: approach by minimum-jerk in 3 s to ``depth`` past the contact point, palpate
++-1 cm at 1 Hz for 2 s, hold 1 s, retract in 2 s). For each configuration ("none", "pd",
+"pd_sm") and environment ("wall": k = 1e4 N/m at 30 um on x with alpha_f = 1e3; "sample":
+k = 100 N/m at -20 um on z with alpha_f = 1e5; alpha_p = 1e-4) it reports
+
+* felt stiffness: least-squares slope of F_o against x_m over the contact samples, against the
+  ideal ``alpha_f alpha_p k_env`` (1 kN/m in both cases);
+* slave position-tracking error ``e_x = x_s - alpha_p x_m`` (RMS, max);
+* force-tracking error ``e_f = F_o - alpha_f F_r`` in contact (RMS, and relative to the RMS of
+  alpha_f F_r);
+* limit cycles: the peak-to-peak of F_o over the last 0.5 s of the hold (intent constant); the loop
+  is called free of limit cycles when it is below 0.1 N + 5 % of the mean contact force.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from haptic.bilateral import BilateralLoop
+from haptic.experiments.table1 import CONFIGS, default_params
+from haptic.operator import Trajectory
+from haptic.params import CONTROL_PERIOD_S
+from haptic.scaling import AxisScaling, BilateralScaling, LinearScale
+
+__all__ = ["ENVIRONMENTS", "contact_trajectory", "run_contact", "register"]
+
+#: environment -> (axis index, sign of the push, force scale alpha_f)
+ENVIRONMENTS: dict[str, tuple[int, float, float]] = {"wall": (0, 1.0, 1.0e3), "sample": (2, -1.0, 1.0e5)}
+ALPHA_P = 1.0e-4
+
+
+def contact_trajectory(axis: int, contact_m: float, depth_m: float = 0.03, dt_s: float = CONTROL_PERIOD_S,
+                       *, approach_s: float = 3.0, palpate_s: float = 2.0, hold_s: float = 1.0,
+                       retract_s: float = 2.0) -> tuple[Trajectory, dict]:
+    """Intent along one axis: approach to ``contact_m + depth_m`` (signed), palpate, hold, retract.
+
+    Returns the trajectory and the sample indices of the phases (``hold_start``, ``hold_end``).
+    """
+    sign = math.copysign(1.0, contact_m)
+    target = contact_m + sign * depth_m
+    t_total = approach_s + palpate_s + hold_s + retract_s
+    n = int(round(t_total / dt_s)) + 1
+    t = np.arange(n) * dt_s
+
+    def minjerk(u):
+        u = np.clip(u, 0.0, 1.0)
+        return u**3 * (10 - 15 * u + 6 * u * u)
+
+    x = target * minjerk(t / approach_s)
+    pal = (t >= approach_s) & (t < approach_s + palpate_s)
+    x[pal] = target + sign * 0.01 * np.sin(2 * math.pi * 1.0 * (t[pal] - approach_s))
+    hold = (t >= approach_s + palpate_s) & (t < approach_s + palpate_s + hold_s)
+    x[hold] = target
+    t_r = approach_s + palpate_s + hold_s
+    ret = t >= t_r
+    x[ret] = target * (1.0 - minjerk((t[ret] - t_r) / retract_s))
+    pos = np.zeros((n, 6))
+    pos[:, axis] = x
+    phases = {"hold_start": int((approach_s + palpate_s) / dt_s), "hold_end": int(t_r / dt_s)}
+    return Trajectory.from_positions(pos, dt_s).check_reachable(), phases
+
+
+def _scaling(alpha_f: float) -> BilateralScaling:
+    return BilateralScaling(
+        position=AxisScaling(translation=LinearScale(gain=ALPHA_P), rotation=LinearScale(gain=4.0e-3)),
+        force=AxisScaling(translation=LinearScale(gain=alpha_f), rotation=LinearScale(gain=alpha_f)),
+    )
+
+
+def run_contact(mode: str, env: str, *, depth_m: float = 0.03) -> dict:
+    """One configuration against one environment; return the metrics (module docstring)."""
+    if env not in ENVIRONMENTS:
+        raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENVIRONMENTS)}")
+    axis, sign, alpha_f = ENVIRONMENTS[env]
+    params = default_params(mode).replace(scaling=_scaling(alpha_f))
+    loop = BilateralLoop(params)
+    e = loop.environment
+    contact_slave = e.wall_pos_x_m if env == "wall" else e.sample_surface_z_m
+    k_env = e.wall_stiffness_n_per_m if env == "wall" else e.sample_stiffness_n_per_m
+    contact_m = contact_slave / ALPHA_P
+    traj, ph = contact_trajectory(axis, contact_m, depth_m)
+    loop = BilateralLoop(params, traj, sim=loop.sim)
+    log = loop.run()
+    xm = log.master_pos[:, axis]
+    fo = log.operator_force[:, axis]
+    fr_scaled = alpha_f * log.slave_force[:, axis]
+    pen = sign * (log.slave_pos[:, axis] - contact_slave)
+    inside = pen > 1e-9
+    k_ideal = alpha_f * ALPHA_P * k_env
+    if inside.sum() > 10:
+        A = np.vstack([xm[inside], np.ones(inside.sum())]).T
+        k_felt = float(np.linalg.lstsq(A, fo[inside], rcond=None)[0][0])
+        ef = fo[inside] - fr_scaled[inside]
+        ef_rms = float(np.sqrt(np.mean(ef**2)))
+        ref_rms = float(np.sqrt(np.mean(fr_scaled[inside] ** 2)))
+    else:
+        k_felt, ef_rms, ref_rms = 0.0, math.nan, 0.0
+    ex = log.slave_pos[:, :3] - ALPHA_P * log.master_pos[:, :3]
+    hs, he = ph["hold_start"], ph["hold_end"]
+    tail = fo[he - int(0.5 / CONTROL_PERIOD_S) : he]
+    p2p = float(np.ptp(tail))
+    mean_contact = float(np.mean(np.abs(tail)))
+    return {
+        "mode": mode,
+        "environment": env,
+        "k_env_n_per_m": k_env,
+        "alpha_f": alpha_f,
+        "alpha_p": ALPHA_P,
+        "k_felt_n_per_m": k_felt,
+        "k_ideal_n_per_m": k_ideal,
+        "slave_tracking_rms_m": float(np.sqrt(np.mean(np.sum(ex**2, axis=1)))),
+        "slave_tracking_max_m": float(np.abs(ex).max()),
+        "force_error_rms_n": ef_rms,
+        "force_error_rel": ef_rms / ref_rms if ref_rms > 0 else math.nan,
+        "max_operator_force_n": float(np.abs(fo).max()),
+        "max_slave_force_n": float(np.abs(log.slave_force[:, axis]).max()),
+        "hold_force_p2p_n": p2p,
+        "limit_cycle_free": bool(p2p < 0.1 + 0.05 * mean_contact),
+        "contact_fraction": float(inside.mean()),
+        "slave_clamps": log.slave_clamps,
+        "force_clamps": log.force_clamps,
+    }
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    rows = []
+    modes = CONFIGS if args.mode == "all" else (args.mode,)
+    envs = tuple(ENVIRONMENTS) if args.env == "all" else (args.env,)
+    print(f"{'env':7s} {'config':6s} {'k_felt':>9s} {'ideal':>7s} {'e_x rms':>10s} {'e_f rms':>8s} {'e_f rel':>8s} "
+          f"{'max F_o':>8s} {'max F_r':>10s} {'hold p-p':>9s} limit-cycle-free")
+    for env in envs:
+        for mode in modes:
+            r = run_contact(mode, env, depth_m=args.depth_mm * 1e-3)
+            rows.append(r)
+            print(f"{env:7s} {mode:6s} {r['k_felt_n_per_m']:7.0f} N/m {r['k_ideal_n_per_m']:5.0f} "
+                  f"{r['slave_tracking_rms_m'] * 1e9:7.2f} nm {r['force_error_rms_n']:6.3f} N {r['force_error_rel'] * 100:6.1f} % "
+                  f"{r['max_operator_force_n']:6.2f} N {r['max_slave_force_n'] * 1e3:7.4f} mN {r['hold_force_p2p_n']:7.3f} N "
+                  f"{'yes' if r['limit_cycle_free'] else 'NO'}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``haptic contact``."""
+    p = subparsers.add_parser("contact", help="contact transparency: wall and soft sample, per configuration")
+    p.add_argument("--mode", choices=("all",) + CONFIGS, default="all")
+    p.add_argument("--env", choices=("all",) + tuple(ENVIRONMENTS), default="all")
+    p.add_argument("--depth-mm", type=float, default=30.0, help="intended push past the contact, master side [mm]")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.set_defaults(func=_cmd)
