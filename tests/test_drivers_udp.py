@@ -1,0 +1,164 @@
+"""UDP device: link accounting, dead links, the device watchdog, and a lossy, delayed link end to end."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from haptic.drivers import (
+    DeviceConnectionError,
+    DeviceEmulator,
+    DeviceState,
+    FaultCause,
+    LinkFaults,
+    LinkState,
+    SafeDevice,
+    SafetyLimits,
+    UdpBackend,
+    parse_udp_url,
+)
+from haptic.drivers import protocol as proto
+
+ROOT = Path(__file__).resolve().parent.parent
+ADDR = ("127.0.0.1", 5555)
+
+
+def _state(seq, epoch=0, t_echo_us=0):
+    return proto.encode_state(seq, 0, t_device_us=seq * 400, t_echo_us=t_echo_us, echo_hold_us=0, status=0,
+                              epoch=epoch, cmd_seq=0, values=(0.0,) * 24)
+
+
+def test_parse_udp_url():
+    assert parse_udp_url("udp://127.0.0.1:7700") == ("127.0.0.1", 7700)
+    assert parse_udp_url("udp://[::1]:7700/?ttl_ms=5") == ("::1", 7700)
+    for bad in ("tcp://a:1", "udp://nohost", "udp://h:0", "udp://h:99999"):
+        with pytest.raises(ValueError):
+            parse_udp_url(bad)
+
+
+def test_sequence_accounting_lost_duplicated_out_of_order_foreign():
+    be = UdpBackend("127.0.0.1", 5555)
+    be._addr = ADDR
+    for seq in (1, 2, 2, 5, 4, 6):
+        be._handle(_state(seq), ADDR)
+    be._handle(_state(7), ("127.0.0.1", 6666))
+    be._handle(b"garbage", ADDR)
+    c = be.counters
+    assert (c["rx_states"], c["duplicated"], c["out_of_order"], c["lost"], c["foreign"], c["corrupt"]) == (4, 1, 1, 1, 1, 1)
+    assert be._state.seq == 6
+    # a new epoch (device reset) restarts the order check
+    be._handle(_state(0, epoch=1), ADDR)
+    assert be._state.epoch == 1
+
+
+def test_open_without_device_is_a_loud_typed_error():
+    be = UdpBackend("127.0.0.1", 9, connect_timeout_s=0.3)
+    with pytest.raises(DeviceConnectionError, match="udp://127.0.0.1:9.*device-emulator"):
+        be.open()
+
+
+def test_dead_link_ends_in_zero_force_and_link_down():
+    em = DeviceEmulator(port=0, lockstep=True).start()
+    dev = SafeDevice(UdpBackend("127.0.0.1", em.port, link_timeout_s=0.05, read_timeout_s=0.005),
+                     SafetyLimits(ramp_in_s=0.0, command_ttl_s=0.05))
+    dev.open()
+    dev.enable()
+    e = np.zeros(6)
+    e[0] = 0.5
+    for _ in range(5):
+        dev.command(e)
+        dev.tick()
+    assert dev.last_written[0] == pytest.approx(0.5)
+    em.stop()  # the device goes away
+    t0 = time.monotonic()
+    while dev.state is not DeviceState.FAULT and time.monotonic() - t0 < 2.0:
+        dev.command(e)
+        dev.tick()
+    st = dev.status()
+    assert st.state is DeviceState.FAULT and st.cause & FaultCause.LINK_DOWN, st
+    assert st.link is LinkState.DOWN
+    dev.command(e)
+    dev.tick()
+    assert np.all(dev.last_written == 0.0)
+    assert dev.stats()["link_down_events"] >= 1
+    dev.close()
+
+
+def test_device_watchdog_zeroes_a_command_that_is_not_renewed():
+    em = DeviceEmulator(port=0, lockstep=False, batch_ticks=4).start()
+    try:
+        be = UdpBackend("127.0.0.1", em.port, ttl_s=0.02)
+        be.open()
+        be.enable()
+        e = np.zeros(6)
+        e[0] = 0.5
+        be.write(e)
+        time.sleep(0.005)
+        be.read()
+        t0 = time.monotonic()
+        while not em.counters["watchdog_trips"] and time.monotonic() - t0 < 2.0:
+            time.sleep(0.005)
+        assert em.counters["watchdog_trips"] == 1
+        assert np.all(em._current_effort(time.monotonic()) == 0.0)
+        time.sleep(0.01)
+        be.read()
+        cause, msg = be.fault()
+        assert cause & FaultCause.DEVICE_WATCHDOG and "device reports" in msg
+        be.disable()  # an unpowered command clears the device-side latch
+        time.sleep(0.02)
+        be.read()
+        assert be.fault()[0] == FaultCause.NONE
+        be.close()
+    finally:
+        em.stop()
+
+
+def _python_env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def test_lossy_delayed_link_keeps_running_reports_and_stays_within_limits(tmp_path):
+    """10 % loss and 20 ms delay in each direction, emulator and `haptic run` as separate processes."""
+    emu = subprocess.Popen(
+        [sys.executable, "-m", "haptic", "device-emulator", "--port", "0", "--duration-s", "8",
+         "--inject-loss", "10", "--inject-delay-ms", "20", "--seed", "1"],
+        cwd=ROOT, env=_python_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        line = emu.stdout.readline()
+        m = re.search(r"udp://127\.0\.0\.1:(\d+)", line)
+        assert m, line
+        out_json = tmp_path / "run.json"
+        run = subprocess.run(
+            [sys.executable, "-m", "haptic", "run", "--device", f"udp://127.0.0.1:{m.group(1)}", "--realtime",
+             "--duration-s", "2", "--inject-loss", "10", "--inject-delay-ms", "20", "--seed", "2",
+             "--json", str(out_json)],
+            cwd=ROOT, env=_python_env(), capture_output=True, text=True, timeout=60,
+        )
+        print(run.stdout, run.stderr)
+        assert run.returncode == 0, run.stderr
+        assert "deadline misses" in run.stdout and "device statistics" in run.stdout
+        rep = json.loads(out_json.read_text())
+        loop, dev = rep["loop"], rep["device"]
+        assert loop["ticks"] == 5000, "the loop ran to the end"
+        assert dev["lost"] > 0 and dev["injected_dropped"] > 0, "losses are counted"
+        assert dev["late"] > 0 and dev["degraded_windows"] > 0, "the link was reported degraded"
+        assert dev["rtt_p50_ms"] >= 40.0 - 1.0, "20 ms each way"
+        assert dev["max_force_applied_n"] <= 60.0 + 1e-9, "host-side force within the limit"
+        assert dev["max_torque_applied_n_m"] <= 1.0 + 1e-9
+    finally:
+        emu_out, _ = emu.communicate(timeout=30)
+    print(emu_out)
+    stats = json.loads(emu_out.split("emulator statistics:", 1)[1].strip().splitlines()[0])
+    assert stats["max_force_n"] <= 60.0 + 1e-9, "force on the operator within the motor limit"
+    assert stats["lost"] > 0 and stats["injected_dropped"] > 0
