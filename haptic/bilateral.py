@@ -268,7 +268,6 @@ class BilateralLoop:
         self.dt_s = dt
         m, d = self.sim.model, self.sim.data
         self.model, self.data = m, d
-        self.environment = environment if environment is not None else SlaveEnvironment.from_model(m)
         self.trajectory = trajectory if trajectory is not None else hold_still(1.0, dt)
 
         # Calibrated extra equivalent mass: added to the master dofs' armature (runtime field).
@@ -302,6 +301,7 @@ class BilateralLoop:
         self._sfrc = d.qfrc_applied[dadr[0] : dadr[0] + 6]
         self._iqx, self._iqz = qadr[0], qadr[0] + 2
         self._idx, self._idz = dadr[0], dadr[0] + 2
+        self.environment = environment if environment is not None else SlaveEnvironment.from_model(m)
 
         p = params
         self.pd = PDForceController(list(p.pd), dt, 6)
