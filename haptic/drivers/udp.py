@@ -15,8 +15,8 @@ Receive rules (every datagram goes through ``protocol.decode``, which never rais
   counted, and it makes the link DEGRADED).
 
 Link state: DOWN when no valid STATE arrived for ``link_timeout_s``; DEGRADED when, over the last
-window of ``window_s``, the loss exceeded ``degraded_loss`` or the RTT exceeded ``degraded_rtt_s``;
-else UP.
+window of ``window_s``, the loss exceeded ``degraded_loss`` or more than ``degraded_late`` of the
+STATEs were late (a single scheduling hiccup does not degrade the link); else UP.
 """
 
 from __future__ import annotations
@@ -73,9 +73,9 @@ class UdpBackend(DeviceBackend):
         connect_timeout_s: how long ``open()`` waits for the INFO answer [s].
         ttl_s: time-to-live sent with every command [s]; must cover RTT + jitter.
         link_timeout_s: no valid STATE for this long -> link DOWN [s].
-        late_after_s: one-way delay above which a STATE counts as late [s].
+        late_after_s: one-way delay (RTT / 2) above which a STATE counts as late [s].
         degraded_loss: loss fraction over a window that makes the link DEGRADED.
-        degraded_rtt_s: RTT that makes the link DEGRADED [s].
+        degraded_late: fraction of late STATEs over a window that makes the link DEGRADED.
         window_s: length of the loss / RTT window [s].
         read_timeout_s: how long a device-paced (lockstep) read waits before retransmitting [s].
         faults: fault injection on outgoing datagrams (None: none).
@@ -83,7 +83,7 @@ class UdpBackend(DeviceBackend):
 
     def __init__(self, host: str, port: int, *, connect_timeout_s: float = 2.0, ttl_s: float = 0.05,
                  link_timeout_s: float = 0.1, late_after_s: float = 0.005, degraded_loss: float = 0.02,
-                 degraded_rtt_s: float = 0.010, window_s: float = 0.5, read_timeout_s: float = 0.02,
+                 degraded_late: float = 0.05, window_s: float = 0.5, read_timeout_s: float = 0.02,
                  faults: LinkFaults | None = None) -> None:
         self.host, self.port = host, int(port)
         self.url = f"udp://{host}:{port}"
@@ -92,7 +92,7 @@ class UdpBackend(DeviceBackend):
         self.link_timeout_s = link_timeout_s
         self.late_after_s = late_after_s
         self.degraded_loss = degraded_loss
-        self.degraded_rtt_s = degraded_rtt_s
+        self.degraded_late = degraded_late
         self.window_s = window_s
         self.read_timeout_s = read_timeout_s
         self.faults = faults or LinkFaults()
@@ -117,7 +117,7 @@ class UdpBackend(DeviceBackend):
         self._win_t0 = 0.0
         self._win_recv = 0
         self._win_lost = 0
-        self._win_rtt_max = 0.0
+        self._win_late = 0
         self._degraded = False
         self._nan6 = np.full(6, np.nan)
         self.counters = {
@@ -299,17 +299,17 @@ class UdpBackend(DeviceBackend):
                 self._rtt_s = rtt
                 if len(self._rtts) < 100_000:
                     self._rtts.append(rtt)
-                if rtt > self._win_rtt_max:
-                    self._win_rtt_max = rtt
                 if 0.5 * rtt > self.late_after_s:
                     c["late"] += 1
+                    self._win_late += 1
         if now - self._win_t0 >= self.window_s:
             total = self._win_recv + self._win_lost
             loss = self._win_lost / total if total else 0.0
-            self._degraded = loss > self.degraded_loss or self._win_rtt_max > self.degraded_rtt_s
+            late = self._win_late / self._win_recv if self._win_recv else 0.0
+            self._degraded = loss > self.degraded_loss or late > self.degraded_late
             c["windows"] += 1
             c["degraded_windows"] += int(self._degraded)
-            self._win_t0, self._win_recv, self._win_lost, self._win_rtt_max = now, 0, 0, 0.0
+            self._win_t0, self._win_recv, self._win_lost, self._win_late = now, 0, 0, 0
 
     def _wait_state(self, after_seq: int) -> bool:
         """Lockstep: wait for a STATE newer than ``after_seq``, retransmitting the command on timeout."""

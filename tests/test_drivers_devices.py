@@ -1,0 +1,165 @@
+"""Simulated, UDP and replay devices through the public entry points: URLs, the pulse plant, the CLI."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from haptic.cli import main
+from haptic.drivers import (
+    DeviceEmulator,
+    DeviceState,
+    FaultCause,
+    Pacing,
+    RealtimeLoop,
+    ReplayBackend,
+    SafeDevice,
+    SafetyLimits,
+    SimBackend,
+    backend_from_url,
+    open_device,
+    pulse_plant_from_url,
+    run_lockstep,
+)
+from haptic.params import ROBUST_COMPENSATOR
+
+
+@pytest.fixture(scope="module")
+def emulator():
+    em = DeviceEmulator(port=0, lockstep=True).start()
+    yield em
+    em.stop()
+
+
+def test_emulator_binds_loopback_by_default(emulator):
+    assert emulator.host == "127.0.0.1"
+    assert emulator._sock.getsockname()[0] == "127.0.0.1"
+
+
+def test_urls():
+    assert isinstance(backend_from_url("sim://"), SimBackend)
+    assert backend_from_url("sim://?realtime=1").spec.pacing is Pacing.HOST_PACED
+    be = backend_from_url("udp://127.0.0.1:7700?ttl_ms=30&loss=0.1&delay_ms=20")
+    assert be.ttl_s == pytest.approx(0.03) and be.faults.loss == 0.1 and be.faults.delay_s == pytest.approx(0.02)
+    with pytest.raises(ValueError, match="unknown device URL"):
+        backend_from_url("usb://0")
+    with pytest.raises(ValueError, match="ttl_ms"):
+        backend_from_url("udp://127.0.0.1:1?ttl_ms=abc")
+    with pytest.raises(FileNotFoundError):
+        backend_from_url("replay:///nonexistent.npz")
+
+
+def test_sim_spec_comes_from_the_model():
+    dev = open_device("sim://")
+    spec = dev.spec
+    assert spec.effort_limit.tolist() == [60.0] * 3 + [1.0] * 3
+    assert spec.workspace_hi[0] == pytest.approx(0.4) and spec.workspace_hi[3] == pytest.approx(math.pi / 3)
+    assert spec.nominal_rate_hz == pytest.approx(2500.0)
+    dev.close()
+
+
+def test_pulses_over_udp_reproduce_the_simulated_device(emulator):
+    """Same steady velocity within 5 % (it is bit-identical in lockstep), and link statistics."""
+    from haptic.experiments.pulses import run_pulse
+
+    runs = {}
+    for url in ("sim://", emulator.url):
+        plant = pulse_plant_from_url(url, axis=0)
+        try:
+            runs[url] = run_pulse(plant, 0.1, compensator=ROBUST_COMPENSATOR, period_s=2.0, n_periods=2,
+                                  keep_signals=False)
+            stats = plant.stats()
+        finally:
+            plant.close()
+    v_sim = runs["sim://"].steady_velocity_m_per_s
+    v_udp = runs[emulator.url].steady_velocity_m_per_s
+    assert v_sim == pytest.approx(runs["sim://"].reference_velocity_m_per_s, rel=0.05)
+    assert v_udp == pytest.approx(v_sim, rel=0.05)
+    assert stats["rx_states"] > 10000 and stats["lost"] == 0 and stats["corrupt"] == 0
+    assert stats["link"] == "up"
+
+
+def test_record_then_replay(tmp_path):
+    path = tmp_path / "session.npz"
+    assert main(["run", "--duration-s", "0.4", "--record", str(path)]) == 0
+    rec = np.load(path)
+    assert str(rec["format"]) == "haptic-session-v1" and rec["joint_pos"].shape == (1000, 6)
+    be = ReplayBackend(path)
+    dev = SafeDevice(be, SafetyLimits(ramp_in_s=0.0))
+    dev.open()
+    assert dev.spec.driver == "replay" and dev.spec.effort_limit[0] == 60.0
+    dev.enable()
+    for i in range(1000):
+        dev.command(rec["wrench_command"][i])
+        s = dev.tick()
+        assert s.seq == rec["seq"][i]
+        np.testing.assert_array_equal(s.joint_pos, rec["joint_pos"][i])
+    assert be.remaining == 0
+    s = dev.tick()
+    assert not s.valid and np.isnan(s.joint_pos).all()
+    dev.tick()
+    assert dev.status().cause & FaultCause.DISCONNECT and "end of" in dev.status().message
+    dev.close()
+    # the replay URL works through the same CLI
+    assert main(["run", "--device", f"replay://{path}", "--duration-s", "0.2"]) == 0
+
+
+def test_run_cli_realtime_and_lockstep_print_stats(capsys):
+    assert main(["run", "--realtime", "--duration-s", "0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "realtime loop: 500 ticks" in out and "deadline misses" in out and "jitter p50/p99/max" in out
+    assert main(["run", "--lockstep", "--duration-s", "0.2", "--compensator", "none"]) == 0
+    assert "lockstep loop: 500 ticks" in capsys.readouterr().out
+
+
+def test_run_cli_over_udp(emulator, capsys):
+    assert main(["run", "--device", emulator.url, "--duration-s", "0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "\"rx_states\"" in out and "link " in out
+
+
+def test_bad_cli_values_are_errors(capsys):
+    assert main(["run", "--duration-s", "-1"]) == 2
+    assert main(["run", "--axis", "w"]) == 2
+    assert main(["run", "--inject-loss", "120", "--duration-s", "0.1"]) == 2
+
+
+def test_realtime_loop_counts_ticks_and_reports():
+    n = [0]
+
+    def tick():
+        n[0] += 1
+
+    stats = RealtimeLoop(tick, 2500.0, batch_ticks=5).run(n_ticks=250)
+    assert n[0] == 250 and stats.ticks == 250 and stats.mode == "realtime"
+    assert stats.achieved_rate_hz > 0 and math.isfinite(stats.jitter_p99_s)
+    assert "deadline misses" in stats.format()
+    lock = run_lockstep(tick, 100)
+    assert lock.ticks == 100 and lock.deadline_misses == 0
+    with pytest.raises(ValueError):
+        RealtimeLoop(tick, 0.0)
+    with pytest.raises(ValueError):
+        RealtimeLoop(tick, 100.0, batch_ticks=0)
+
+
+def test_realtime_sim_device_in_a_background_thread():
+    dev = SafeDevice(SimBackend(realtime=True), SafetyLimits(ramp_in_s=0.0))
+    dev.open()
+    dev.enable()
+    loop = RealtimeLoop(dev.tick, dev.spec.nominal_rate_hz, batch_ticks=8)
+    loop.start()
+    e = np.zeros(6)
+    e[0] = 2.0  # above the 1.68 N breakaway: the handle moves
+    import time
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.2:
+        dev.command(e, ttl_s=1.0)  # from another thread, latest wins; a long TTL: CI may starve this thread
+        time.sleep(0.002)
+    loop.stop()
+    stats = loop.join(2.0)
+    assert stats is not None and stats.ticks > 0
+    assert dev.state is DeviceState.ENABLED and dev.sample.joint_vel[0] > 0
+    dev.close()
