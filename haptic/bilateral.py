@@ -43,6 +43,7 @@ to preallocated arrays, no name lookups or allocations in ``step`` beyond Master
 from __future__ import annotations
 
 import math
+import statistics
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -306,6 +307,10 @@ class BilateralLoop:
         p = params
         self.pd = PDForceController(list(p.pd), dt, 6)
         self.kp1 = np.array([1.0 + q.kp for q in p.pd])
+        # K_d = 0 on every axis: the PD is a gain; skip its derivative filter (ten numpy calls).
+        self._kp_only = all(q.kd_s == 0.0 for q in p.pd)
+        self._kp = np.array([q.kp for q in p.pd])
+        self._u = np.zeros(6)
         self.compensator = (
             ModelFollowingCompensator(list(p.compensator), list(p.reference), dt, 6) if p.mode == "pd_sm" else None
         )
@@ -411,7 +416,11 @@ class BilateralLoop:
         else:
             fe = self._fe
             np.subtract(f_o, frm, out=fe)
-            u = self.pd.step(fe)  # K_p e + K_d de/dt
+            if self._kp_only:
+                u = self._u
+                np.multiply(self._kp, fe, out=u)
+            else:
+                u = self.pd.step(fe)  # K_p e + K_d de/dt
             if self._mode == 1:
                 np.subtract(u, frm, out=fmot)
             else:
@@ -473,9 +482,11 @@ def bench_bilateral(n_steps: int = 5000) -> dict:
     """Cost of one bilateral step vs bare ``mj_step`` of the same combined scene, in one run.
 
     Both on ``scene.xml`` (master + slave, 12 dof), PD + SM mode, the operator on the Table 1
-    spiral: ``physics_us_per_step_combined`` is ``mj_step`` for one control period (all substeps)
-    with constant controls; ``bilateral_us_per_step`` the full ``BilateralLoop.step`` (which
-    includes those substeps). Interleaved in three rounds, medians reported.
+    spiral. The run alternates chunks of 250 control steps: a chunk of full ``BilateralLoop.step``
+    (``bilateral_us_per_step``, which includes the physics substeps) and a chunk of bare
+    ``mj_step`` for one control period each (all substeps) continuing from the same state with the
+    controls held (``physics_us_per_step_combined``). Medians over the chunks, so both see the same
+    states and the same machine load; ``bilateral_over_physics`` is the median of the per-chunk ratios.
 
     Returns:
         ``{"bilateral_us_per_step", "physics_us_per_step_combined", "bilateral_over_physics",
@@ -486,25 +497,31 @@ def bench_bilateral(n_steps: int = 5000) -> dict:
     traj = spiral_trajectory()
     loop = BilateralLoop(default_params("pd_sm"), traj)
     m, d, nsub = loop.model, loop.data, loop.sim.n_substeps
-    n = max(10, min(int(n_steps), traj.n_steps))
-    phys, bil = [], []
-    for _ in range(3):
-        loop.reset()
+    chunk = 250
+    n = max(chunk, min(int(n_steps), traj.n_steps - 1))
+    loop.reset()
+    step = loop.step
+    phys, bil, ratio = [], [], []
+    done = 0
+    while done + chunk <= n:
         t0 = time.perf_counter()
-        for _ in range(n):
-            loop.step()
-        bil.append((time.perf_counter() - t0) / n)
-        loop.reset()
+        for _ in range(chunk):
+            step()
+        tb = (time.perf_counter() - t0) / chunk
         t0 = time.perf_counter()
-        for _ in range(n):
+        for _ in range(chunk):
             mujoco.mj_step(m, d, nsub)
-        phys.append((time.perf_counter() - t0) / n)
-    b = sorted(bil)[1] * 1e6
-    ph = sorted(phys)[1] * 1e6
+        tp = (time.perf_counter() - t0) / chunk
+        bil.append(tb)
+        phys.append(tp)
+        ratio.append(tb / tp)
+        done += chunk
+    b = statistics.median(bil) * 1e6
+    ph = statistics.median(phys) * 1e6
     return {
         "bilateral_us_per_step": b,
         "physics_us_per_step_combined": ph,
-        "bilateral_over_physics": b / ph,
-        "n_steps": n,
+        "bilateral_over_physics": statistics.median(ratio),
+        "n_steps": done,
         "n_substeps": nsub,
     }

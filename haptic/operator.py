@@ -350,7 +350,7 @@ class Operator:
     """
 
     __slots__ = ("traj", "hand", "home", "dt_s", "m", "km", "bm", "kg", "bg", "x_h", "v_h",
-                 "force", "_k", "_tmp", "_tmp2")
+                 "force", "_k", "_tmp", "_tmp2", "_drive", "_neg_km", "_neg_bm", "_dt_over_m")
 
     def __init__(self, trajectory: Trajectory, hand: HandParams = HandParams(), home: np.ndarray | None = None) -> None:
         self.traj = trajectory
@@ -364,6 +364,13 @@ class Operator:
         """(6,) the last grip force/torque on the handle [N, N m], world frame: the felt force."""
         self._tmp = np.zeros(6)
         self._tmp2 = np.zeros(6)
+        # Intent-dependent part of the muscle force, precomputed for the whole path:
+        # K_m x_d + B_m v_d + m_h a_d  (n_steps, 6).
+        tr = trajectory
+        self._drive = self.km * (tr.pos + self.home) + self.bm * tr.vel + self.m * tr.acc
+        self._neg_km = -self.km
+        self._neg_bm = -self.bm
+        self._dt_over_m = self.dt_s / self.m
         self.reset()
 
     def reset(self) -> None:
@@ -397,17 +404,12 @@ class Operator:
         tmp *= self.bg
         f += tmp
         # muscles: K_m (x_d - x_h) + B_m (v_d - v_h) + m_h a_d, minus the grip reaction
-        np.subtract(self.traj.pos[k], self.x_h, out=tmp)
-        tmp += self.home
-        tmp *= self.km
-        np.subtract(self.traj.vel[k], self.v_h, out=tmp2)
-        tmp2 *= self.bm
+        np.multiply(self._neg_km, self.x_h, out=tmp)
+        np.multiply(self._neg_bm, self.v_h, out=tmp2)
         tmp += tmp2
-        np.multiply(self.m, self.traj.acc[k], out=tmp2)
-        tmp += tmp2
+        tmp += self._drive[k]
         tmp -= f
-        tmp /= self.m
-        tmp *= self.dt_s
+        tmp *= self._dt_over_m
         self.v_h += tmp
         np.multiply(self.v_h, self.dt_s, out=tmp)
         self.x_h += tmp

@@ -271,41 +271,30 @@ class SafetyLimiter:
         initial: (6,) starting output (default zeros).
     """
 
-    __slots__ = ("limits", "dt_s", "_lim", "_step", "_rate_on", "y", "_d", "_r", "_g",
-                 "magnitude_clamps", "rate_clamps", "clamped")
+    __slots__ = ("limits", "dt_s", "_lim", "_step", "_rate_on", "y", "_yl", "magnitude_clamps", "rate_clamps",
+                 "clamped")
 
     def __init__(self, limits: SafetyLimits, dt_s: float, initial: np.ndarray | None = None) -> None:
         check_positive("dt_s", dt_s)
         self.limits = limits
         self.dt_s = dt_s
-        self._lim = np.array([[limits.max_translation] * 3, [limits.max_rotation] * 3])
-        rates = np.array([[limits.max_translation_rate_per_s] * 3, [limits.max_rotation_rate_per_s] * 3])
-        self._rate_on = bool(np.isfinite(rates).any())
-        self._step = np.where(np.isfinite(rates), rates * dt_s, 1e300)
+        # Plain floats: for one 6-vector, Python arithmetic is ~5x cheaper than a dozen numpy calls.
+        self._lim = (limits.max_translation, limits.max_rotation)
+        rt, rr = limits.max_translation_rate_per_s, limits.max_rotation_rate_per_s
+        self._rate_on = math.isfinite(rt) or math.isfinite(rr)
+        self._step = (rt * dt_s if math.isfinite(rt) else 1e300, rr * dt_s if math.isfinite(rr) else 1e300)
         self.y = np.zeros(6)
-        self._d = np.zeros((2, 3))
-        self._r = np.zeros((2, 3))
-        self._g = np.zeros((2, 1))
+        """(6,) the last output (the array ``step`` returns)."""
+        self._yl = [0.0] * 6
         self.reset(initial)
 
     def reset(self, initial: np.ndarray | None = None) -> None:
         """Set the output to ``initial`` (zeros by default) and zero the counters."""
         self.y[:] = 0.0 if initial is None else initial
+        self._yl = self.y.tolist()
         self.magnitude_clamps = 0
         self.rate_clamps = 0
         self.clamped = False
-
-    def _shrink(self, v: np.ndarray, lim: np.ndarray) -> bool:
-        """Scale each row of ``v`` (2, 3) in place so that |v| <= lim; return whether it acted."""
-        r, g = self._r, self._g
-        np.abs(v, out=r)
-        r /= lim
-        np.max(r, axis=1, keepdims=True, out=g)
-        if g[0, 0] <= 1.0 and g[1, 0] <= 1.0:
-            return False
-        np.maximum(g, 1.0, out=g)
-        v /= g
-        return True
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """Limit the requested (6,) value ``u``; return the output (an internal buffer).
@@ -313,16 +302,31 @@ class SafetyLimiter:
         Raises:
             ValueError: ``u`` contains NaN or an infinity.
         """
-        s = float(np.sum(u))
-        if (s != s or s in (math.inf, -math.inf)) and not np.isfinite(u).all():
-            raise ValueError(f"safety limiter input must be finite, got {np.asarray(u).tolist()!r}")
-        y2 = self.y.reshape(2, 3)
-        d = self._d
-        np.subtract(np.reshape(u, (2, 3)), y2, out=d)
-        hit_rate = self._rate_on and self._shrink(d, self._step)
-        y2 += d
-        hit_mag = self._shrink(y2, self._lim)
+        v = u.tolist() if isinstance(u, np.ndarray) else [float(x) for x in u]
+        if len(v) != 6:
+            raise ValueError(f"safety limiter input must have 6 entries, got {len(v)}")
+        s = sum(v)
+        if s - s != 0.0 and not all(math.isfinite(x) for x in v):  # NaN/inf anywhere makes s - s NaN
+            raise ValueError(f"safety limiter input must be finite, got {v!r}")
+        y = self._yl
+        hit_rate = hit_mag = False
+        for g in (0, 3):
+            grp = 0 if g == 0 else 1
+            d0, d1, d2 = v[g] - y[g], v[g + 1] - y[g + 1], v[g + 2] - y[g + 2]
+            if self._rate_on:
+                st = self._step[grp]
+                r = max(abs(d0), abs(d1), abs(d2)) / st
+                if r > 1.0:
+                    d0, d1, d2 = d0 / r, d1 / r, d2 / r
+                    hit_rate = True
+            n0, n1, n2 = y[g] + d0, y[g + 1] + d1, y[g + 2] + d2
+            r = max(abs(n0), abs(n1), abs(n2)) / self._lim[grp]
+            if r > 1.0:
+                n0, n1, n2 = n0 / r, n1 / r, n2 / r
+                hit_mag = True
+            y[g], y[g + 1], y[g + 2] = n0, n1, n2
         self.rate_clamps += hit_rate
         self.magnitude_clamps += hit_mag
         self.clamped = hit_rate or hit_mag
+        self.y[:] = y
         return self.y

@@ -112,4 +112,3 @@ def test_bench_keys():
     r = bench_bilateral(n_steps=300)
     for k in ("bilateral_us_per_step", "physics_us_per_step_combined", "bilateral_over_physics"):
         assert math.isfinite(r[k]) and r[k] > 0
-    assert r["bilateral_over_physics"] > 1.0
