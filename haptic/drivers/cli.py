@@ -191,8 +191,11 @@ def _run(args) -> int:
     try:
         dev.enable()
         if args.realtime:
-            stats = RealtimeLoop(loop.tick, rate, batch_ticks=args.batch_ticks, spin_s=args.spin_ms * 1e-3).run(
-                n_ticks=n_ticks)
+            rt = RealtimeLoop(loop.tick, rate, batch_ticks=args.batch_ticks, spin_s=args.spin_ms * 1e-3,
+                              rt_priority=args.rt_priority)
+            stats = rt.run(n_ticks=n_ticks)
+            if args.rt_priority is not None:
+                print(f"SCHED_FIFO priority {args.rt_priority}: {'granted' if rt.rt_applied else 'refused'}")
         else:
             stats = run_lockstep(loop.tick, n_ticks, rate_hz=rate)
     finally:
@@ -248,6 +251,8 @@ def register(sub) -> None:
     r.add_argument("--rate-hz", type=float, default=None, help="servo rate (default: the device's, 2500 Hz)")
     r.add_argument("--batch-ticks", type=int, default=8, help="ticks per real-time batch (default 8 = 3.2 ms)")
     r.add_argument("--spin-ms", type=float, default=1.0, help="spin instead of sleeping for the last MS of a wait")
+    r.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="run the servo loop under SCHED_FIFO priority N (Linux, root/CAP_SYS_NICE; default off)")
     r.add_argument("--axis", default="x", help="axis the pulses drive (default x)")
     r.add_argument("--amplitude-n", type=float, default=0.1, help="F_in pulse amplitude [N] (default 0.1)")
     r.add_argument("--period-s", type=float, default=2.0, help="pulse period [s] (default 2)")

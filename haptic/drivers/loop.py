@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import sys
 import threading
 import time
@@ -97,12 +98,16 @@ class RealtimeLoop:
         spin_s: the last part of each wait spent spinning instead of sleeping [s].
         switch_interval_s: ``sys.setswitchinterval`` while running, so another Python thread cannot
             hold the GIL for the default 5 ms (restored afterwards).
+        rt_priority: if set, run the loop thread under ``SCHED_FIFO`` at this priority (1-99; Linux,
+            needs root or CAP_SYS_NICE; restored afterwards). The loop sleeps part of every batch,
+            and the kernel's RT throttling (95 %) keeps a runaway from locking up the machine.
         pause_gc: collect, then disable the cyclic garbage collector while running (a gen-2 pass
             can take milliseconds; reference counting still frees everything the tick allocates).
     """
 
     def __init__(self, tick: Callable[[], object], rate_hz: float = 2500.0, *, batch_ticks: int = 8,
-                 spin_s: float = 1.0e-3, switch_interval_s: float = 5.0e-4, pause_gc: bool = True) -> None:
+                 spin_s: float = 1.0e-3, switch_interval_s: float = 5.0e-4, pause_gc: bool = True,
+                 rt_priority: int | None = None) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be finite and > 0, got {rate_hz!r}")
         if not isinstance(batch_ticks, int) or batch_ticks < 1:
@@ -116,6 +121,9 @@ class RealtimeLoop:
         self.spin_s = spin_s
         self.switch_interval_s = switch_interval_s
         self.pause_gc = pause_gc
+        self.rt_priority = rt_priority
+        self.rt_applied = False
+        """Whether ``SCHED_FIFO`` was granted on the last run."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.last_stats: LoopStats | None = None
@@ -137,6 +145,28 @@ class RealtimeLoop:
             self._thread.join(timeout_s)
         return self.last_stats
 
+    def _enter_rt(self):
+        self.rt_applied = False
+        if self.rt_priority is None or not hasattr(os, "sched_setscheduler"):
+            return None
+        try:
+            old = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(self.rt_priority)))
+        except (OSError, ValueError) as exc:
+            print(f"RealtimeLoop: SCHED_FIFO {self.rt_priority} refused ({exc}); running at normal priority",
+                  file=sys.stderr)
+            return None
+        self.rt_applied = True
+        return old
+
+    @staticmethod
+    def _leave_rt(old) -> None:
+        if old is not None:
+            try:
+                os.sched_setscheduler(0, old[0], old[1])
+            except OSError:
+                pass
+
     def run(self, duration_s: float | None = None, *, n_ticks: int | None = None) -> LoopStats:
         """Run until ``duration_s`` elapsed, ``n_ticks`` ran or ``stop()`` (or KeyboardInterrupt).
 
@@ -156,6 +186,7 @@ class RealtimeLoop:
         sleep = time.sleep
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(self.switch_interval_s)
+        old_sched = self._enter_rt()
         gc_was_enabled = gc.isenabled()
         if self.pause_gc:
             gc.collect()
@@ -194,6 +225,7 @@ class RealtimeLoop:
             sys.setswitchinterval(old_switch)
             if self.pause_gc and gc_was_enabled:
                 gc.enable()
+            self._leave_rt(old_sched)
         duration = max(clock() - t0, 1e-12)
         m = min(k, store)
         tt, lt, wk = tick_time[:m], lateness[:m], wake[: min(b, n_batches)]
