@@ -67,6 +67,7 @@ __all__ = [
     "SLAVE_STROKE",
     "bench_bilateral",
     "kp_from_grip_margin",
+    "kd_from_grip_mode",
 ]
 
 MODES: tuple[str, ...] = ("none", "pd", "pd_sm")
@@ -106,6 +107,26 @@ def kp_from_grip_margin(
         margin: gain margin (>= 1).
     """
     return 2.0 * reference_mass_kg / (margin * grip_damping_n_s_per_m * dt_s) - 1.0
+
+
+def kd_from_grip_mode(kp: float, reference_mass_kg: float, grip_stiffness_n_per_m: float) -> float:
+    """Derivative force gain that puts the PD zero at the rendered grip mode.
+
+    With PD + SM the handle renders ``m_hat/(1 + K_p)`` on the grip spring ``k_g``: a mode at
+    ``w_r = sqrt((1 + K_p) k_g / m_hat)`` (56 Hz for the defaults), fast enough for the sampled
+    compensator to lose phase there and sustain a limit cycle through the hand (notes section 10).
+    ``K_d = (1 + K_p) / w_r`` places the zero of ``(1 + K_p) + K_d s`` on that mode: 45 deg of phase
+    lead where it is needed, negligible lead (4 deg) at the 1-8 Hz of the operator's motion.
+
+    Args:
+        kp: proportional force gain K_p.
+        reference_mass_kg: reference mass m_hat [kg] (or inertia [kg m^2]).
+        grip_stiffness_n_per_m: grip stiffness k_g [N/m] (or [N m/rad]).
+
+    Returns:
+        K_d [s].
+    """
+    return math.sqrt((1.0 + kp) * reference_mass_kg / grip_stiffness_n_per_m)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -11,7 +11,12 @@ Settings, chosen on physical grounds and never fitted to the paper's PD or PD + 
 * PD gain: ``K_p = 11.5`` on every axis, the largest gain with a 6 dB margin on the sampled grip
   mode, ``(1 + K_p) b_g Ts / m_hat <= 1`` (``haptic.bilateral.kp_from_grip_margin``: m_hat = 50 g,
   b_g = 10 N s/m, Ts = 0.4 ms; rotations: 1e-4 kg m^2, 0.02 N m s/rad give 11.5 as well).
-  ``K_d = 0`` (the grip damper already damps the rendered mode).
+* PD derivative gain: ``K_d = (1 + K_p)/w_r = 35.4 ms`` (``haptic.bilateral.kd_from_grip_mode``),
+  the PD zero on the rendered grip mode ``w_r = sqrt((1 + K_p) k_g / m_hat)`` (56 Hz; rotations
+  the same with 1 N m/rad and 1e-4 kg m^2). Derivative filter 1 ms (PDParams default). Without it
+  (K_d = 0) PD + SM limit-cycles at ~7.5 Hz through the hand on Y (1.0 N felt), the pitfall of
+  notes section 10; the rule was derived after seeing that failure, from the mode, never from
+  Table 1's PD or PD + SM numbers. It barely changes the PD row (< 0.5 %).
 * Sliding mode, variant ``boundary`` (eqest with a boundary layer):
   ``Gamma = 1.2 (F_C + F_S)`` per axis, i.e. the relay can always break the axis free (Eq. 43
   with 20 % margin); ``T_f = 20 ms`` (the ``robust`` family of notes sections 4 and 10: the paper's
@@ -34,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers import PDParams
-from haptic.bilateral import BilateralLoop, BilateralParams, RunLog, kp_from_grip_margin
+from haptic.bilateral import BilateralLoop, BilateralParams, RunLog, kd_from_grip_mode, kp_from_grip_margin
 from haptic.operator import FreehandSpiral, HandParams, SpiralPath, Trajectory
 from haptic.params import (
     AXIS_NAMES,
@@ -102,14 +107,27 @@ def default_kp(hand: HandParams = HandParams()) -> tuple[float, ...]:
     return (kt,) * 3 + (kr,) * 3
 
 
+def default_kd(kp: tuple[float, ...], hand: HandParams = HandParams()) -> tuple[float, ...]:
+    """K_d per axis: the PD zero on the rendered grip mode (module docstring)."""
+    kt = [kd_from_grip_mode(k, REFERENCE_TRANSLATION.mass_kg, hand.grip_stiffness_n_per_m) for k in kp[:3]]
+    kr = [kd_from_grip_mode(k, REFERENCE_ROTATION.mass_kg, hand.grip_stiffness_n_m_per_rad) for k in kp[3:]]
+    return tuple(kt + kr)
+
+
 def default_params(
-    mode: str, *, switching_scale: float = 1.0, kp: tuple[float, ...] | None = None, hand: HandParams = HandParams()
+    mode: str,
+    *,
+    switching_scale: float = 1.0,
+    kp: tuple[float, ...] | None = None,
+    kd_s: tuple[float, ...] | None = None,
+    hand: HandParams = HandParams(),
 ) -> BilateralParams:
     """The Table 1 configuration ``mode`` ("none", "pd", "pd_sm") with the documented settings."""
     gains = default_kp(hand) if kp is None else tuple(kp)
+    kds = default_kd(gains, hand) if kd_s is None else tuple(kd_s)
     return BilateralParams(
         mode=mode,
-        pd=tuple(PDParams(kp=g, kd_s=0.0) for g in gains),
+        pd=tuple(PDParams(kp=g, kd_s=d) for g, d in zip(gains, kds)),
         compensator=default_compensator(switching_scale),
         hand=hand,
         axis_mass_offsets_kg=_calibrated_offsets(),
