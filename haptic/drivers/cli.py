@@ -61,6 +61,14 @@ def _emulator(args) -> int:
     em = DeviceEmulator(host=args.host, port=args.port, friction=args.friction, lockstep=args.lockstep,
                         faults=_faults(args), batch_ticks=args.batch_ticks)
     port = em.bind()
+    # SIGTERM (and SIGINT where a background shell ignores it) ends the session cleanly: zero
+    # effort, statistics printed, recording saved.
+    import signal
+
+    def _terminate(signum, frame):
+        em.request_stop()
+
+    signal.signal(signal.SIGTERM, _terminate)
     rec = None
     if args.save:
         rec = SessionRecorder(em.backend.spec)

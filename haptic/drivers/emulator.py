@@ -292,11 +292,15 @@ class DeviceEmulator:
         self._thread.start()
         return self
 
-    def stop(self) -> None:
-        """Stop serving and close the socket."""
+    def request_stop(self) -> None:
+        """Ask ``serve()`` to return after the current batch (safe from a signal handler)."""
         self._stop.set()
         if self._loop is not None:
             self._loop.stop()
+
+    def stop(self) -> None:
+        """Stop serving and close the socket."""
+        self.request_stop()
         if self._thread is not None:
             self._thread.join(5.0)
             self._thread = None

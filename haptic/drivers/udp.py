@@ -21,6 +21,7 @@ STATEs were late (a single scheduling hiccup does not degrade the link); else UP
 
 from __future__ import annotations
 
+import collections
 import math
 import select
 import socket
@@ -99,8 +100,11 @@ class UdpBackend(DeviceBackend):
         self.spec = DeviceSpec(name="udp-device", driver="udp", pacing=Pacing.HOST_PACED)
         self.lockstep = False
         self.wait_for_new = False
-        """Make ``read()`` wait for a sample newer than the last one returned (device-paced use of a
-        free-running device, e.g. the pulse experiment); lockstep devices always wait."""
+        """Device-paced use of a free-running device (e.g. the pulse experiment): ``read()`` returns
+        every STATE in order, one per call, waiting when none is queued, so one call is one device
+        period; commands still reach the device with the real link latency. Lockstep devices always
+        wait for the answer to the last command."""
+        self._queue: collections.deque = collections.deque(maxlen=4096)
         self._sock: socket.socket | None = None
         self._link: FaultyLink | None = None
         self._addr: tuple[str, int] | None = None
@@ -223,6 +227,8 @@ class UdpBackend(DeviceBackend):
                 self._poll(0.01)
                 if self._state is not None and self._state.epoch != epoch:
                     self._returned_seq = self._state.seq
+                    new = self._state.epoch
+                    self._queue = collections.deque((q for q in self._queue if q[0].epoch == new), maxlen=4096)
                     return
         raise DeviceError(f"{self.url}: device did not confirm RESET within {self.connect_timeout_s:g} s")
 
@@ -293,6 +299,10 @@ class UdpBackend(DeviceBackend):
         self._win_recv += 1
         self._state = pkt
         self._state_rx_s = now
+        if self.wait_for_new:
+            self._queue.append((pkt, now))
+            if len(self._queue) > c.get("backlog_max", 0):
+                c["backlog_max"] = len(self._queue)
         if pkt.t_echo_us:
             rtt = (time.monotonic_ns() // 1000 - pkt.t_echo_us - pkt.echo_hold_us) * 1e-6
             if 0.0 <= rtt < 10.0:
@@ -332,17 +342,29 @@ class UdpBackend(DeviceBackend):
     def read(self) -> Sample:
         if self._sock is None:
             return invalid_sample(time.monotonic())
-        if self.lockstep or self.wait_for_new:
-            self._wait_state(self._returned_seq)
-        else:
+        rx_s = None
+        if self.wait_for_new and not self.lockstep:
             self._poll(0.0)
+            end = time.monotonic() + self.link_timeout_s
+            while not self._queue and time.monotonic() < end:
+                self._poll(min(0.005, max(end - time.monotonic(), 0.0)))
+            if self._queue:
+                st, rx_s = self._queue.popleft()
+            else:
+                st = None
+        else:
+            if self.lockstep:
+                self._wait_state(self._returned_seq)
+            else:
+                self._poll(0.0)
+            st = self._state
+            rx_s = self._state_rx_s
         now = time.monotonic()
-        st = self._state
         if st is None or now - self._state_rx_s > self.link_timeout_s:
             return invalid_sample(now)
         self._returned_seq = st.seq
         v = np.asarray(st.values, dtype=np.float64)
-        return Sample(st.seq, st.t_device_us * 1e-6, self._state_rx_s, True, v[0:6], v[6:12], v[12:18], v[18:24])
+        return Sample(st.seq, st.t_device_us * 1e-6, rx_s, True, v[0:6], v[6:12], v[12:18], v[18:24])
 
     # ----------------------------------------------------------------------------- health
     def link_state(self) -> LinkState:
