@@ -179,10 +179,13 @@ class BilateralParams:
 
     mode: str = "pd_sm"
     """Master force control: ``"none"``, ``"pd"`` or ``"pd_sm"`` (module docstring)."""
-    pd: tuple[PDParams, ...] = (PDParams(kp=11.5, kd_s=0.0),) * 6
-    """PD force gains per axis (AXIS_NAMES order)."""
+    pd: tuple[PDParams, ...] = (PDParams(kp=11.5, kd_s=math.sqrt(12.5 * 0.05 / 500.0)),) * 6
+    """PD force gains per axis (AXIS_NAMES order); default the rules of ``kp_from_grip_margin`` and
+    ``kd_from_grip_mode`` for the default hand (K_p = 11.5, K_d = 35.4 ms)."""
     compensator: tuple[CompensatorParams, ...] = (CompensatorParams(),) * 6
-    """Sliding-mode settings per axis (one variant), used in ``pd_sm``."""
+    """Sliding-mode settings per axis (one variant), used in ``pd_sm``. Default: the paper's
+    Appendix A values (Gamma 0.5 N, T_f 1 ms), which limit-cycle through the grip (notes section
+    10); ``haptic.experiments.table1.default_params`` gives the documented per-axis choice."""
     reference: tuple[ReferenceModelParams, ...] = REFERENCE_AXES
     """Reference model per axis (Eq. 1 for translations)."""
     scaling: BilateralScaling = DEFAULT_SCALING

@@ -7,7 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from haptic.bilateral import BilateralLoop, BilateralParams, SlaveEnvironment, bench_bilateral, kp_from_grip_margin
+from haptic.bilateral import (
+    BilateralLoop,
+    BilateralParams,
+    SlaveEnvironment,
+    bench_bilateral,
+    kd_from_grip_mode,
+    kp_from_grip_margin,
+)
 from haptic.experiments.table1 import default_params
 from haptic.operator import SpiralPath, Trajectory, hold_still
 from haptic.scaling import AxisScaling, BilateralScaling, LinearScale
@@ -43,10 +50,8 @@ def test_force_reduction_ordering_on_a_short_spiral(short_spiral):
         log = BilateralLoop(default_params(mode), short_spiral).run()
         peaks[mode] = np.abs(log.operator_force[:, :3]).max(axis=0)
     assert np.all(peaks["none"] > 3.0 * peaks["pd"])
-    # X and Z: PD + SM below PD (the Y axis' limit cycle is reported by haptic table1, not hidden here).
-    assert peaks["pd_sm"][0] < 0.5 * peaks["pd"][0]
-    assert peaks["pd_sm"][2] < 0.5 * peaks["pd"][2]
-    assert peaks["pd_sm"][0] < 0.2
+    assert np.all(peaks["pd"] > 3.0 * peaks["pd_sm"])
+    assert np.all(peaks["pd_sm"] < 0.2)  # the Table 1 band, on one short turn
 
 
 def test_motors_off_means_no_current(short_spiral):
@@ -104,8 +109,19 @@ def test_bad_parameters_are_clear_errors():
         BilateralLoop(sim=MasterSim(scene="scene_master.xml"))
 
 
-def test_kp_rule():
+def test_gain_rules():
     assert kp_from_grip_margin(0.05, 10.0, 4e-4) == pytest.approx(11.5)
+    assert kd_from_grip_mode(11.5, 0.05, 500.0) == pytest.approx(12.5 / math.sqrt(12.5 * 500.0 / 0.05))
+
+
+def test_paper_compensator_limit_cycles_without_derivative_action(short_spiral):
+    """The notes' pitfall, kept visible: Gamma 0.5 N / T_f 1 ms and K_d = 0 is worse than PD alone."""
+    from controllers import PDParams
+
+    p = BilateralParams(mode="pd_sm", pd=(PDParams(kp=11.5),) * 6, axis_mass_offsets_kg=default_params("pd").axis_mass_offsets_kg)
+    f_sm = np.abs(BilateralLoop(p, short_spiral).run().operator_force[:, :3]).max()
+    f_pd = np.abs(BilateralLoop(p.replace(mode="pd"), short_spiral).run().operator_force[:, :3]).max()
+    assert f_sm > f_pd
 
 
 def test_bench_keys():
