@@ -11,7 +11,9 @@ by the grip F/T sensor. Master force control, per ``mode``:
 ``"pd"``     ``F_mot = K_p F_e + K_d dF_e/dt - F_rm``; in free space the operator feels
              ``(m a + friction)/(1 + K_p)``.
 ``"pd_sm"``  ``F_in = (1 + K_p) F_e + K_d dF_e/dt`` drives the reference model of the sliding-mode
-             compensator (``controllers.ModelFollowingCompensator``, Eqs. 28-30, Figs. 7-8),
+             compensator (``controllers.AxisModelFollowing`` per axis, the plain-float twin of
+             ``ModelFollowingCompensator``, sample-identical and ~3x cheaper for six axes;
+             Eqs. 28-30, Figs. 7-8),
              ``F_sys = F_in + F_comp``, and ``F_mot = F_sys - F_o`` so that the mechanism's total
              input is ``F_o + F_mot = F_sys``. The master then follows the light reference dynamics
              ``m_hat dv/dt + nu_hat v = (1 + K_p)(F_o - F_rm)``: the operator feels
@@ -51,7 +53,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from controllers import ModelFollowingCompensator, PDForceController, PDParams
+from controllers import AxisModelFollowing, PDForceController, PDParams
 from controllers.filters import zoh_first_order
 from haptic.master import MasterSim
 from haptic.operator import HandParams, Operator, Trajectory, hold_still
@@ -335,9 +337,13 @@ class BilateralLoop:
         self._kp_only = all(q.kd_s == 0.0 for q in p.pd)
         self._kp = np.array([q.kp for q in p.pd])
         self._u = np.zeros(6)
-        self.compensator = (
-            ModelFollowingCompensator(list(p.compensator), list(p.reference), dt, 6) if p.mode == "pd_sm" else None
+        # Six scalar compensators: for 6-vectors the numpy version's ~25 calls cost more than six
+        # plain-float steps (controllers' tests check that the two agree sample by sample).
+        self.compensators = (
+            [AxisModelFollowing(c, r, dt) for c, r in zip(p.compensator, p.reference)] if p.mode == "pd_sm" else None
         )
+        self._fsys = np.zeros(6)
+        self._fsys_l = [0.0] * 6
         self._mode = MODES.index(p.mode)
         self._force_limiter = SafetyLimiter(p.force_limits, dt)
         self._slave_limiter = SafetyLimiter(p.slave_limits, dt)
@@ -370,8 +376,9 @@ class BilateralLoop:
         self._sfrc[:] = 0.0
         mujoco.mj_forward(self.model, self.data)
         self.pd.reset()
-        if self.compensator is not None:
-            self.compensator.reset()
+        if self.compensators is not None:
+            for c in self.compensators:
+                c.reset()
         self._force_limiter.reset()
         self._slave_limiter.reset()
         self.operator.reset()
@@ -450,7 +457,15 @@ class BilateralLoop:
             else:
                 fin = self._fin
                 np.add(u, fe, out=fin)  # (1 + K_p) e + K_d de/dt
-                f_sys = self.compensator.step(fin, x_m)
+                fin_l = fin.tolist()
+                x_l = x_m.tolist()
+                fs = self._fsys_l
+                i = 0
+                for c in self.compensators:
+                    fs[i] = c.step(fin_l[i], x_l[i])
+                    i += 1
+                f_sys = self._fsys
+                f_sys[:] = fs
                 np.subtract(f_sys, f_o, out=fmot)
         # 6: slave position command
         np.subtract(x_m, self._x0, out=self._tmp)
