@@ -18,8 +18,11 @@ Settings, chosen on physical grounds and never fitted to the paper's PD or PD + 
   notes section 10; the rule was derived after seeing that failure, from the mode, never from
   Table 1's PD or PD + SM numbers. It barely changes the PD row (< 0.5 %).
 * Sliding mode, variant ``boundary`` (eqest with a boundary layer):
-  ``Gamma = 1.2 (F_C + F_S)`` per axis, i.e. the relay can always break the axis free (Eq. 43
-  with 20 % margin); ``T_f = 20 ms`` (the ``robust`` family of notes sections 4 and 10: the paper's
+  ``Gamma = max(1.2 (F_C + F_S), T_f D)`` per axis: the relay can always break the axis free
+  (Eq. 43 with 20 % margin), and the integrator slope Gamma/T_f keeps up with the rate of change D
+  of the equivalent control (Sect. 4.2: Gamma must exceed its change between switches) over the
+  design envelope, the spiral at +20 % speed: D = (m - m_hat)|jerk| + (nu - nu_hat)|a| = 135 / 454 /
+  174 N/s, so Gamma = 2.70 / 9.07 / 3.47 N on X / Y / Z (0.0168 N m on the rotations); ``T_f = 20 ms`` (the ``robust`` family of notes sections 4 and 10: the paper's
   1 ms integrator hunts with true stiction and limit-cycles through the grip, 20 ms puts its corner,
   8 Hz, below the hand-grip mode); ``phi = 2 v_s`` (the boundary layer spans the Stribeck region).
 * The Y, Z and rotational plant parameters are those of ``haptic.params.MASTER_AXES``, or their
@@ -30,6 +33,7 @@ Settings, chosen on physical grounds and never fitted to the paper's PD or PD + 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import statistics
@@ -83,17 +87,53 @@ def _calibrated_offsets() -> tuple[float, ...]:
     return tuple(AXIS_MASS_OFFSETS_KG)
 
 
+#: Fastest spiral the compensator is designed for: the top of the ``--sweep`` speed range.
+DESIGN_SPEED_SCALE: float = 1.2
+#: Relay-filter (integrator) time constant of every axis [s] (module docstring).
+RELAY_FILTER_TAU_S: float = 20e-3
+
+
+@functools.lru_cache(maxsize=4)
+def equivalent_control_rate(speed_scale: float = DESIGN_SPEED_SCALE) -> tuple[float, ...]:
+    """Largest rate of change of the equivalent control per translational axis [N/s] on the spiral.
+
+    With the master on its reference model the compensator must supply
+    ``gamma_eq = (m - m_hat) a + (nu - nu_hat) v + F_f(v)``; away from the friction reversals (which
+    the relay covers) it changes at ``D = (m - m_hat) |jerk|max + (nu - nu_hat) |a|max``, from the
+    axis' mass (calibrated), damping and the spiral's kinematics at ``speed_scale``.
+    """
+    tr = spiral_trajectory(speed_scale)
+    jerk = np.abs(np.gradient(tr.acc, tr.dt_s, axis=0)).max(axis=0)
+    acc = np.abs(tr.acc).max(axis=0)
+    offs = _calibrated_offsets()
+    out = []
+    for i in range(3):
+        p = MASTER_AXES[i]
+        m = p.mass_kg + offs[i]
+        out.append((m - REFERENCE_TRANSLATION.mass_kg) * jerk[i]
+                   + (p.damping_n_s_per_m - REFERENCE_TRANSLATION.damping_n_s_per_m) * acc[i])
+    return tuple(out)
+
+
 def default_compensator(switching_scale: float = 1.0) -> tuple[CompensatorParams, ...]:
-    """Per-axis SM settings (module docstring), Gamma times ``switching_scale``."""
+    """Per-axis SM settings (module docstring), Gamma times ``switching_scale``.
+
+    ``Gamma = max(1.2 (F_C + F_S), T_f D)``: able to break the axis free (Eq. 43 + 20 %), and an
+    integrator slope ``Gamma / T_f`` that keeps up with the equivalent control over the design
+    envelope (Sect. 4.2; ``equivalent_control_rate`` at ``DESIGN_SPEED_SCALE``). Rotations: the
+    spiral does not rotate, so only the breakaway term applies.
+    """
     if not (switching_scale > 0 and math.isfinite(switching_scale)):
         raise ValueError(f"switching-gain scale must be > 0 and finite, got {switching_scale!r}")
+    rate = equivalent_control_rate() + (0.0, 0.0, 0.0)
     out = []
-    for p in MASTER_AXES:
+    for i, p in enumerate(MASTER_AXES):
+        gamma = max(1.2 * p.breakaway_n, RELAY_FILTER_TAU_S * rate[i])
         out.append(
             CompensatorParams(
                 variant="boundary",
-                switching_gain_n=1.2 * p.breakaway_n * switching_scale,
-                relay_filter_tau_s=20e-3,
+                switching_gain_n=gamma * switching_scale,
+                relay_filter_tau_s=RELAY_FILTER_TAU_S,
                 boundary_layer_m_per_s=2.0 * p.stribeck_velocity_m_per_s,
             )
         )
