@@ -103,3 +103,9 @@ def test_contact_command_short(capsys):
     assert traj.pos[:, 0].max() == pytest.approx(0.33, abs=0.011)
     with pytest.raises(ValueError, match="workspace"):
         contact_trajectory(0, 0.3, 0.2)
+
+
+@pytest.mark.parametrize("argv", [["table1", "--speed-scale", "0"], ["table1", "--gamma-scale", "nan"]])
+def test_cli_rejects_bad_scales(argv, capsys):
+    assert main(argv) == 2
+    assert "error" in capsys.readouterr().err
