@@ -162,3 +162,27 @@ def test_lossy_delayed_link_keeps_running_reports_and_stays_within_limits(tmp_pa
     stats = json.loads(emu_out.split("emulator statistics:", 1)[1].strip().splitlines()[0])
     assert stats["max_force_n"] <= 60.0 + 1e-9, "force on the operator within the motor limit"
     assert stats["lost"] > 0 and stats["injected_dropped"] > 0
+
+
+def test_estop_reaches_the_device_and_clear_releases_it():
+    em = DeviceEmulator(port=0, lockstep=True).start()
+    try:
+        dev = SafeDevice(UdpBackend("127.0.0.1", em.port), SafetyLimits(ramp_in_s=0.0))
+        dev.open()
+        dev.enable()
+        e = np.zeros(6)
+        e[0] = 0.5
+        for _ in range(3):
+            dev.command(e)
+            dev.tick()
+        dev.estop()
+        dev.tick()
+        assert np.all(dev.last_written == 0.0)
+        time.sleep(0.05)
+        assert em._status & FaultCause.ESTOP, "the device latched its own e-stop"
+        assert dev.clear_fault()
+        time.sleep(0.05)
+        assert not em._status & FaultCause.ESTOP
+        dev.close()
+    finally:
+        em.stop()

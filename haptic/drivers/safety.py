@@ -339,6 +339,7 @@ class SafeDevice:
         """
         if self._state is not DeviceState.FAULT:
             return True
+        self.backend.clear()
         cause, _ = self.backend.fault()
         if cause:
             return False
@@ -415,8 +416,12 @@ class SafeDevice:
         lim = self.limits
         flags = Flag.NONE
         # 1-2. e-stop, device and link faults
-        if self._estop:
+        if self._estop and not self._cause & FaultCause.ESTOP:
             self._fault(FaultCause.ESTOP, "estop() called")
+            try:
+                self.backend.estop()
+            except Exception:  # noqa: BLE001 -- the host side is already at zero
+                pass
         cause, msg = self.backend.fault()
         if cause:
             self._fault(cause, msg)

@@ -314,6 +314,13 @@ class DeviceBackend(ABC):
     def write(self, effort: np.ndarray) -> None:
         """Apply a governed ``(6,)`` generalized effort [N, N m] until the next write."""
 
+    def estop(self) -> None:
+        """Forward an emergency stop to the device (brake, latch its own e-stop). Called by the safety
+        layer on the tick that sees ``SafeDevice.estop()``, after it has written zero. Default: no-op."""
+
+    def clear(self) -> None:
+        """Clear device-side latched faults (called by ``SafeDevice.clear_fault()``). Default: no-op."""
+
     def fault(self) -> tuple[FaultCause, str]:
         """Device- or link-side fault right now, with a message (default: none)."""
         return FaultCause.NONE, ""

@@ -105,6 +105,7 @@ class UdpBackend(DeviceBackend):
         period; commands still reach the device with the real link latency. Lockstep devices always
         wait for the answer to the last command."""
         self._queue: collections.deque = collections.deque(maxlen=4096)
+        self._unanswered = False
         self._sock: socket.socket | None = None
         self._link: FaultyLink | None = None
         self._addr: tuple[str, int] | None = None
@@ -232,6 +233,25 @@ class UdpBackend(DeviceBackend):
                     return
         raise DeviceError(f"{self.url}: device did not confirm RESET within {self.connect_timeout_s:g} s")
 
+    def _control(self, op: proto.ControlOp, copies: int = 3) -> None:
+        if self._sock is None:
+            return
+        for _ in range(copies):  # not acknowledged: a few copies survive a lossy link
+            try:
+                self._sock.sendto(proto.encode_control(self._ctl_seq, _now_us(), op, nonce=self._ctl_seq), self._addr)
+            except OSError:
+                pass
+            self._ctl_seq += 1
+
+    def estop(self) -> None:
+        """Latch the device-side e-stop (CONTROL ESTOP): the device outputs zero until CLEAR."""
+        self._powered = False
+        self._control(proto.ControlOp.ESTOP)
+
+    def clear(self) -> None:
+        """Clear device-side faults (CONTROL CLEAR)."""
+        self._control(proto.ControlOp.CLEAR)
+
     # ----------------------------------------------------------------------------- I/O
     def _send_command(self, effort) -> None:
         data = proto.encode_command(self._tx_seq, _now_us(), effort, ttl_us=int(self.ttl_s * 1e6),
@@ -354,33 +374,45 @@ class UdpBackend(DeviceBackend):
                 st = None
         else:
             if self.lockstep:
-                self._wait_state(self._returned_seq)
+                # a lockstep device only speaks when spoken to: it is dead when it stops answering,
+                # not when the host pauses between ticks
+                self._unanswered = not self._wait_state(self._returned_seq)
+                if self._unanswered:
+                    return invalid_sample(time.monotonic())
             else:
                 self._poll(0.0)
             st = self._state
             rx_s = self._state_rx_s
         now = time.monotonic()
-        if st is None or now - self._state_rx_s > self.link_timeout_s:
+        if st is None or (not self.lockstep and now - self._state_rx_s > self.link_timeout_s):
             return invalid_sample(now)
         self._returned_seq = st.seq
         v = np.asarray(st.values, dtype=np.float64)
         return Sample(st.seq, st.t_device_us * 1e-6, rx_s, True, v[0:6], v[6:12], v[12:18], v[18:24])
 
     # ----------------------------------------------------------------------------- health
+    def _silent_s(self) -> float:
+        """How long the device has been silent when it should have spoken [s]."""
+        if self.lockstep:
+            return math.inf if (self._unanswered or self._state is None) else 0.0
+        self._poll(0.0)  # judge on what arrived, not on how long the host itself paused
+        return time.monotonic() - self._state_rx_s
+
     def link_state(self) -> LinkState:
-        if self._sock is None or self._state is None or time.monotonic() - self._state_rx_s > self.link_timeout_s:
+        if self._sock is None or self._state is None or self._silent_s() > self.link_timeout_s:
             return LinkState.DOWN
         return LinkState.DEGRADED if self._degraded else LinkState.UP
 
     def fault(self) -> tuple[FaultCause, str]:
         if self._sock is None:
             return FaultCause.DISCONNECT, f"{self.url}: closed"
-        age = time.monotonic() - self._state_rx_s
+        age = self._silent_s()
         if age > self.link_timeout_s:
             if not getattr(self, "_down_latched", False):
                 self.counters["link_down_events"] += 1
                 self._down_latched = True
-            return FaultCause.LINK_DOWN, f"{self.url}: no valid STATE for {age * 1e3:.0f} ms"
+            what = "no answer to 4 COMMAND transmissions" if self.lockstep else f"no valid STATE for {age * 1e3:.0f} ms"
+            return FaultCause.LINK_DOWN, f"{self.url}: {what}"
         self._down_latched = False
         st = self._state
         if st is not None and st.status and self._powered:
