@@ -339,3 +339,50 @@ def test_quaternion_of_sample_is_unit_and_identity_at_home():
     assert np.allclose(s.quat_wxyz_base_handle, [1, 0, 0, 0])
     s = Sample(0, 0.0, 0.0, True, np.array([0, 0, 0, 0.3, -0.2, 0.9]), np.zeros(6), np.zeros(6), np.zeros(6))
     assert np.linalg.norm(s.quat_wxyz_base_handle) == pytest.approx(1.0)
+
+
+op = st.one_of(
+    st.tuples(st.just("cmd"), st.lists(st.one_of(st.floats(-200, 200), st.just(math.nan), st.just(math.inf)),
+                                       min_size=6, max_size=6)),
+    st.tuples(st.just("tick"), st.integers(1, 30)),
+    st.tuples(st.just("estop"), st.none()),
+    st.tuples(st.just("clear_enable"), st.none()),
+    st.tuples(st.just("disable"), st.none()),
+    st.tuples(st.just("push"), st.floats(-3.0, 3.0)),  # the operator shoves the handle
+)
+
+
+@given(st.lists(op, min_size=1, max_size=40))
+@settings(max_examples=120, deadline=None)
+def test_any_sequence_of_operations_stays_safe(ops):
+    """Whatever the application does, what reaches the backend is finite, within limits and rate,
+    and exactly zero whenever the device is not ENABLED."""
+    lim = SafetyLimits(ramp_in_s=0.004)
+    dev, be = make(lim)
+    dev.enable()
+    prev = np.zeros(6)
+    for name, arg in ops:
+        if name == "cmd":
+            dev.command(arg)
+        elif name == "estop":
+            dev.estop()
+        elif name == "clear_enable":
+            if dev.clear_fault():
+                dev.enable()
+        elif name == "disable":
+            dev.disable()
+            prev = np.zeros(6)
+        elif name == "push":
+            be.vel[0] = arg
+        else:
+            for _ in range(arg):
+                dev.tick()
+                w = be.writes[-1]
+                assert np.isfinite(w).all()
+                assert np.linalg.norm(w[:3]) <= 10.0 + 1e-9 and np.linalg.norm(w[3:]) <= 1.0 + 1e-9
+                if dev.state is not DeviceState.ENABLED:
+                    assert np.all(w == 0.0)
+                elif np.any(prev != 0.0) or np.any(w != 0.0):
+                    # slew applies to the unramped output; the ramp only scales it down
+                    assert np.linalg.norm(w[:3] - prev[:3]) <= lim.max_force_rate_n_per_s * DT + 10.0 * DT / 0.004 + 1e-9
+                prev = w.copy()
