@@ -42,21 +42,14 @@ def test_unreachable_spiral_is_an_error():
 
 
 @pytest.fixture(scope="module")
-def short_result(monkeypatch_module):
+def short_result():
     # One fast spiral turn instead of four keeps the test short; the full table is `haptic table1`.
     from haptic.operator import SpiralPath
 
     short = SpiralPath(turns=1.0, radius_start_m=0.05, radius_end_m=0.1, advance_m=0.05, ramp_s=0.3)
-    monkeypatch_module.setattr(table1, "spiral_trajectory",
-                               lambda speed_scale=1.0, freehand_seed=None: short.sample(4e-4))
-    return table1.run_table1()
-
-
-@pytest.fixture(scope="module")
-def monkeypatch_module():
-    mp = pytest.MonkeyPatch()
-    yield mp
-    mp.undo()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(table1, "spiral_trajectory", lambda speed_scale=1.0, freehand_seed=None: short.sample(4e-4))
+        return table1.run_table1()
 
 
 def test_run_table1_layout_and_physics(short_result):
@@ -86,7 +79,7 @@ def test_cli_json_and_plots(tmp_path, monkeypatch, short_result):
     assert all(isinstance(v, bool) for v in data["bands"].values())
 
 
-def test_plots_are_written(tmp_path, monkeypatch_module):
+def test_plots_are_written(tmp_path):
     from haptic.operator import SpiralPath
 
     traj = SpiralPath(turns=0.5, radius_start_m=0.05, radius_end_m=0.05, advance_m=0.0, ramp_s=0.2).sample(4e-4)
