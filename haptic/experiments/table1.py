@@ -102,7 +102,7 @@ def equivalent_control_rate(speed_scale: float = DESIGN_SPEED_SCALE) -> tuple[fl
     the relay covers) it changes at ``D = (m - m_hat) |jerk|max + (nu - nu_hat) |a|max``, from the
     axis' mass (calibrated), damping and the spiral's kinematics at ``speed_scale``.
     """
-    tr = spiral_trajectory(speed_scale)
+    tr = SpiralPath(frequency_hz=1.2 * speed_scale).sample(CONTROL_PERIOD_S)  # the design spiral itself
     jerk = np.abs(np.gradient(tr.acc, tr.dt_s, axis=0)).max(axis=0)
     acc = np.abs(tr.acc).max(axis=0)
     offs = _calibrated_offsets()
