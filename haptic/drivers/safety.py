@@ -179,16 +179,36 @@ def clamp_keep_direction(vec: np.ndarray, axis_limit: np.ndarray, norm_limit: fl
     return vec, False
 
 
-def _limit_change(prev: np.ndarray, target: np.ndarray, max_step: float) -> tuple[np.ndarray, bool]:
-    delta = target - prev
-    d = math.sqrt(float(np.dot(delta, delta)))
-    if d > max_step:
-        return prev + delta * (max_step / d), True
-    return target, False
+def _clamp3(x: float, y: float, z: float, lim: tuple[float, float, float], norm_limit: float):
+    """``clamp_keep_direction`` for one 3-vector in plain floats -> ([x, y, z], scaled)."""
+    scale = 1.0
+    n2 = x * x + y * y + z * z
+    if n2 > norm_limit * norm_limit:
+        scale = norm_limit / math.sqrt(n2)
+    r = max(abs(x) / lim[0], abs(y) / lim[1], abs(z) / lim[2])
+    if r * scale > 1.0:
+        scale = 1.0 / r
+    if scale < 1.0:
+        return [x * scale, y * scale, z * scale], True
+    return [x, y, z], False
+
+
+def _slew3(px: float, py: float, pz: float, t: list, max_step: float):
+    """Limit the change from (px, py, pz) to ``t`` to ``max_step`` keeping its direction."""
+    dx, dy, dz = t[0] - px, t[1] - py, t[2] - pz
+    d2 = dx * dx + dy * dy + dz * dz
+    if d2 > max_step * max_step:
+        k = max_step / math.sqrt(d2)
+        return [px + dx * k, py + dy * k, pz + dz * k], True
+    return t, False
 
 
 _ZERO6 = np.zeros(N_AXES)
 _ZERO6.setflags(write=False)
+# plain ints for the hot path (IntFlag arithmetic costs ~2 us per operation)
+_STALE, _WALL, _CLAMP, _SLEW, _RAMP, _GATED = (int(f) for f in (Flag.STALE, Flag.WALL, Flag.CLAMP, Flag.SLEW,
+                                                              Flag.RAMP, Flag.GATED))
+_ESTOP = int(FaultCause.ESTOP)
 
 
 class SafeDevice:
@@ -252,6 +272,9 @@ class SafeDevice:
         self.max_torque_n_m = min(spec.max_torque_n_m, lim.max_torque_n_m or math.inf)
         self._force_step = lim.max_force_rate_n_per_s * self.period_s
         self._torque_step = lim.max_torque_rate_n_m_per_s * self.period_s
+        self._lim_f = tuple(float(v) for v in self.effort_limit[:3])
+        self._lim_t = tuple(float(v) for v in self.effort_limit[3:])
+        self._vel_limit = tuple(float(v) for v in lim.velocity_limit)
         self._wall_lo = spec.workspace_lo + lim.wall_margin
         self._wall_hi = spec.workspace_hi - lim.wall_margin
 
@@ -414,9 +437,9 @@ class SafeDevice:
             raise DeviceError("tick(): device is not open")
         now = self._clock()
         lim = self.limits
-        flags = Flag.NONE
+        flags = 0
         # 1-2. e-stop, device and link faults
-        if self._estop and not self._cause & FaultCause.ESTOP:
+        if self._estop and not self._cause & _ESTOP:
             self._fault(FaultCause.ESTOP, "estop() called")
             try:
                 self.backend.estop()
@@ -437,7 +460,7 @@ class SafeDevice:
                 if age <= ttl:
                     target = cmd
                 else:
-                    flags |= Flag.STALE
+                    flags |= _STALE
                     late = age - ttl
                     target = cmd * (1.0 - late / lim.stale_decay_s) if late < lim.stale_decay_s else _ZERO6
                     if late > lim.stale_fault_after_s:
@@ -450,7 +473,7 @@ class SafeDevice:
                 over = x - self._wall_hi
                 under = self._wall_lo - x
                 if over.max() > 0.0 or under.max() > 0.0:
-                    flags |= Flag.WALL
+                    flags |= _WALL
                     v = s.joint_vel
                     pen = np.maximum(over, 0.0) - np.maximum(under, 0.0)  # signed penetration
                     outward = (pen * v) > 0.0
@@ -458,23 +481,24 @@ class SafeDevice:
             elif self._state is DeviceState.ENABLED:
                 target = _ZERO6  # no trustworthy position: no force
             if self._state is DeviceState.ENABLED:
-                # 5. clamp keeping direction (force and torque separately)
-                f, cf = clamp_keep_direction(target[:3], self.effort_limit[:3], self.max_force_n)
-                t, ct = clamp_keep_direction(target[3:], self.effort_limit[3:], self.max_torque_n_m)
+                # 5-7 in plain floats: ~15 numpy calls on 3-vectors cost more than the arithmetic
+                tl = target.tolist()
+                ol = out.tolist()
+                fl, cf = _clamp3(tl[0], tl[1], tl[2], self._lim_f, self.max_force_n)
+                tq, ct = _clamp3(tl[3], tl[4], tl[5], self._lim_t, self.max_torque_n_m)
                 if cf or ct:
-                    flags |= Flag.CLAMP
+                    flags |= _CLAMP
                 # 6. rate of change
-                f, sf = _limit_change(out[:3], f, self._force_step)
-                t, st = _limit_change(out[3:], t, self._torque_step)
+                fl, sf = _slew3(ol[0], ol[1], ol[2], fl, self._force_step)
+                tq, st = _slew3(ol[3], ol[4], ol[5], tq, self._torque_step)
                 if sf or st:
-                    flags |= Flag.SLEW
-                out[:3] = f
-                out[3:] = t
+                    flags |= _SLEW
                 # 7. ramp-in (applied to what is written; the slew state stays unramped)
                 ramp = 1.0 if lim.ramp_in_s == 0.0 else min(1.0, (now - self._t_enable) / lim.ramp_in_s)
                 self._ramp = ramp
+                out[:] = fl + tq
                 if ramp < 1.0:
-                    flags |= Flag.RAMP
+                    flags |= _RAMP
                     written = out * ramp
                 else:
                     written = out
@@ -483,11 +507,12 @@ class SafeDevice:
             out[:] = 0.0
             self._ramp = 0.0
             written = _ZERO6
-            flags |= Flag.GATED
+            flags |= _GATED
         self.backend.write(written)
         self.last_written[:] = written
-        fn = math.sqrt(float(np.dot(written[:3], written[:3])))
-        tn = math.sqrt(float(np.dot(written[3:], written[3:])))
+        wl = written.tolist()
+        fn = math.sqrt(wl[0] * wl[0] + wl[1] * wl[1] + wl[2] * wl[2])
+        tn = math.sqrt(wl[3] * wl[3] + wl[4] * wl[4] + wl[5] * wl[5])
         if fn > self.max_force_applied_n:
             self.max_force_applied_n = fn
         if tn > self.max_torque_applied_n_m:
@@ -497,27 +522,31 @@ class SafeDevice:
         self._ticks += 1
         c = self.counters
         c["ticks"] += 1
-        if sample.valid and not (np.isfinite(sample.joint_pos).all() and np.isfinite(sample.joint_vel).all()):
-            sample = invalid_sample(sample.t_host_s, sample.seq)
+        if sample.valid:
+            vl = sample.joint_vel.tolist()
+            total = sum(sample.joint_pos.tolist()) + sum(vl)  # NaN or Inf anywhere makes it non-finite
+            if total - total != 0.0:
+                sample = invalid_sample(sample.t_host_s, sample.seq)
         if sample.valid:
             self._invalid_run = 0
             self._last_valid = sample
-            v = np.abs(sample.joint_vel)
-            if (v > lim.velocity_limit).any():
-                i = int(np.argmax(v - lim.velocity_limit))
-                self._fault(FaultCause.VELOCITY, f"axis {i} at {v[i]:.3g} > limit {lim.velocity_limit[i]:.3g}")
+            vmax = self._vel_limit
+            for i in range(6):
+                if abs(vl[i]) > vmax[i]:
+                    self._fault(FaultCause.VELOCITY, f"axis {i} at {abs(vl[i]):.3g} > limit {vmax[i]:.3g}")
+                    break
         else:
             c["invalid_samples"] += 1
             self._invalid_run += 1
             if self._invalid_run >= lim.invalid_sample_fault_after and self._state is DeviceState.ENABLED:
                 self._fault(FaultCause.INVALID_SAMPLE, f"{self._invalid_run} consecutive invalid samples")
-        if flags & Flag.STALE:
+        if flags & _STALE:
             c["stale_ticks"] += 1
-        if flags & Flag.WALL:
+        if flags & _WALL:
             c["wall_ticks"] += 1
-        if flags & Flag.CLAMP:
+        if flags & _CLAMP:
             c["clamp_ticks"] += 1
-        if flags & Flag.SLEW:
+        if flags & _SLEW:
             c["slew_ticks"] += 1
         self._flags = flags
         self.sample = sample
