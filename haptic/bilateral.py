@@ -299,7 +299,13 @@ class BilateralLoop:
 
         # Calibrated extra equivalent mass: added to the master dofs' armature (runtime field).
         J = mujoco.mjtObj
-        self._base_armature = m.dof_armature.copy()
+        # The MJCF's armature is remembered on the MasterSim, so a second loop sharing the same sim
+        # sets the offsets again from the original values instead of adding them twice.
+        base = getattr(self.sim, "_bilateral_base_armature", None)
+        if base is None:
+            base = m.dof_armature.copy()
+            self.sim._bilateral_base_armature = base
+        self._base_armature = base
         for i, name in enumerate(AXIS_NAMES):
             j = mujoco.mj_name2id(m, J.mjOBJ_JOINT, "master/" + name)
             if j < 0:

@@ -128,3 +128,11 @@ def test_bench_keys():
     r = bench_bilateral(n_steps=300)
     for k in ("bilateral_us_per_step", "physics_us_per_step_combined", "bilateral_over_physics"):
         assert math.isfinite(r[k]) and r[k] > 0
+
+
+def test_calibrated_mass_offsets_are_not_applied_twice_on_a_shared_sim():
+    p = default_params("pd")
+    a = BilateralLoop(p, hold_still(0.01, DT))
+    arm = a.model.dof_armature.copy()
+    BilateralLoop(p, hold_still(0.01, DT), sim=a.sim)
+    np.testing.assert_array_equal(a.model.dof_armature, arm)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from haptic.bilateral import BilateralLoop
+from haptic.bilateral import BilateralLoop, SlaveEnvironment
 from haptic.experiments.table1 import CONFIGS, default_params
 from haptic.operator import Trajectory
 from haptic.params import CONTROL_PERIOD_S
@@ -81,13 +81,14 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03) -> dict:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENVIRONMENTS)}")
     axis, sign, alpha_f = ENVIRONMENTS[env]
     params = default_params(mode).replace(scaling=_scaling(alpha_f))
-    loop = BilateralLoop(params)
-    e = loop.environment
+    from haptic.assets import load_model
+
+    e = SlaveEnvironment.from_model(load_model("scene.xml"))
     contact_slave = e.wall_pos_x_m if env == "wall" else e.sample_surface_z_m
     k_env = e.wall_stiffness_n_per_m if env == "wall" else e.sample_stiffness_n_per_m
     contact_m = contact_slave / ALPHA_P
     traj, ph = contact_trajectory(axis, contact_m, depth_m)
-    loop = BilateralLoop(params, traj, sim=loop.sim)
+    loop = BilateralLoop(params, traj, environment=e)
     log = loop.run()
     xm = log.master_pos[:, axis]
     fo = log.operator_force[:, axis]
