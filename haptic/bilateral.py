@@ -392,6 +392,7 @@ class BilateralLoop:
         self._fr[:] = 0.0
         self._fr_raw[:] = 0.0
         self._fenv[:] = 0.0
+        self._fr_idle = True
         self.sim.set_operator_wrench(self.operator.force)
 
     @property
@@ -437,15 +438,27 @@ class BilateralLoop:
         # 3: slave environment and force sensor (strictly proper low-pass)
         self._environment()
         fr = self._fr
-        fr *= self._fr_a
-        fr -= self._fr_b * self._fr_raw  # F_r = -F_env of the previous sample
-        self._fr_raw[:] = self._fenv
-        # 4: force scaling and safety
-        if self._force_linear:
-            np.multiply(fr, self._force_gain, out=self._tmp)
-            frm = self._force_limiter.step(self._tmp)
+        fenv = self._fenv
+        if self._fr_idle and fenv[0] == 0.0 and fenv[2] == 0.0:
+            # Free space and a settled sensor: F_r = 0 exactly, the limiter output stays 0 (same
+            # result as the full path, without its dozen calls).
+            frm = self._force_limiter.y
         else:
-            frm = self._force_limiter.step(p.scaling.force.forward(fr))
+            fr *= self._fr_a
+            fr -= self._fr_b * self._fr_raw  # F_r = -F_env of the previous sample
+            self._fr_raw[:] = fenv
+            # 4: force scaling and safety
+            if self._force_linear:
+                np.multiply(fr, self._force_gain, out=self._tmp)
+                frm = self._force_limiter.step(self._tmp)
+            else:
+                frm = self._force_limiter.step(p.scaling.force.forward(fr))
+            # Back to the fast path once the sensor has decayed below 1e-15 N (no denormal tail).
+            if fenv[0] == 0.0 and fenv[2] == 0.0 and np.abs(fr).max() < 1e-15 and not frm.any():
+                fr[:] = 0.0
+                self._fr_idle = True
+            else:
+                self._fr_idle = False
         # 5: master force control
         fmot = self._fmot
         if self._mode == 0:
