@@ -21,7 +21,8 @@ def test_conformance(kind, request):
         factory, name = SimBackend, "sim://"
     else:
         em = request.getfixturevalue("lockstep_emulator")
-        factory, name = (lambda: UdpBackend("127.0.0.1", em.port)), em.url
+        # generous link timeout: CI machines stall; the checks are about semantics, not timing
+        factory, name = (lambda: UdpBackend("127.0.0.1", em.port, link_timeout_s=2.0)), em.url
     report = run_conformance(factory, name=name)
     print(report.format())
     assert {r.name for r in report.results} == set(CHECKS) | {"samples_valid_or_nan"}

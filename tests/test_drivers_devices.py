@@ -65,7 +65,9 @@ def test_pulses_over_udp_reproduce_the_simulated_device(emulator):
     from haptic.experiments.pulses import run_pulse
 
     runs = {}
-    for url in ("sim://", emulator.url):
+    # A generous link timeout: this test is about equality, and CI machines stall for 100+ ms.
+    udp_url = emulator.url + "?link_timeout_ms=3000"
+    for url in ("sim://", udp_url):
         plant = pulse_plant_from_url(url, axis=0)
         try:
             runs[url] = run_pulse(plant, 0.1, compensator=ROBUST_COMPENSATOR, period_s=2.0, n_periods=2,
@@ -74,11 +76,11 @@ def test_pulses_over_udp_reproduce_the_simulated_device(emulator):
         finally:
             plant.close()
     v_sim = runs["sim://"].steady_velocity_m_per_s
-    v_udp = runs[emulator.url].steady_velocity_m_per_s
+    v_udp = runs[udp_url].steady_velocity_m_per_s
     assert v_sim == pytest.approx(runs["sim://"].reference_velocity_m_per_s, rel=0.05)
     assert v_udp == pytest.approx(v_sim, rel=0.05)
     assert stats["rx_states"] > 10000 and stats["lost"] == 0 and stats["corrupt"] == 0
-    assert stats["link"] == "up"
+    assert stats["faults"] == 0
 
 
 def test_record_then_replay(tmp_path):

@@ -342,9 +342,11 @@ class UdpBackend(DeviceBackend):
             self._win_t0, self._win_recv, self._win_lost, self._win_late = now, 0, 0, 0
 
     def _wait_state(self, after_seq: int) -> bool:
-        """Lockstep: wait for a STATE newer than ``after_seq``, retransmitting the command on timeout."""
-        for attempt in range(4):
-            end = time.monotonic() + self.read_timeout_s
+        """Lockstep: wait for a STATE newer than ``after_seq``, retransmitting the command every
+        ``read_timeout_s``; give up (link dead) after ``link_timeout_s`` without an answer."""
+        give_up = time.monotonic() + self.link_timeout_s
+        while True:
+            end = min(time.monotonic() + self.read_timeout_s, give_up)
             while True:
                 st = self._state
                 if st is not None and st.seq > after_seq:
@@ -354,10 +356,11 @@ class UdpBackend(DeviceBackend):
                     break
                 self._poll(left)
             self.counters["read_timeouts"] += 1
-            if self._last_cmd is not None and attempt < 3:
+            if time.monotonic() >= give_up:
+                return False
+            if self._last_cmd is not None:
                 self.counters["retransmits"] += 1
                 self._link.sendto(self._last_cmd, self._addr)  # same seq: the device answers, not re-steps
-        return False
 
     def read(self) -> Sample:
         if self._sock is None:
@@ -411,7 +414,8 @@ class UdpBackend(DeviceBackend):
             if not getattr(self, "_down_latched", False):
                 self.counters["link_down_events"] += 1
                 self._down_latched = True
-            what = "no answer to 4 COMMAND transmissions" if self.lockstep else f"no valid STATE for {age * 1e3:.0f} ms"
+            what = (f"COMMAND unanswered for {self.link_timeout_s * 1e3:.0f} ms" if self.lockstep
+                    else f"no valid STATE for {age * 1e3:.0f} ms")
             return FaultCause.LINK_DOWN, f"{self.url}: {what}"
         self._down_latched = False
         st = self._state
