@@ -31,7 +31,8 @@ Checks (each opens a fresh device):
     paper's sliding-mode compensator) moves the handle at 0.25 m/s along +axis within 2 %, and
     -0.1 N at -0.25 m/s: SI units, sign convention and axis order end to end.
 ``samples_valid_or_nan``
-    Every sample seen is either valid and finite, or invalid with NaN everywhere.
+    Every sample seen is either valid with finite joint positions and velocities, or invalid with
+    NaN everywhere.
 """
 
 from __future__ import annotations
@@ -90,11 +91,11 @@ class _Seen:
 
     def check(self, s: Sample) -> Sample:
         self.n += 1
-        arrays = (s.joint_pos, s.joint_vel, s.wrench_applied)
+        arrays = (s.joint_pos, s.joint_vel)  # wrenches may be NaN when the device does not measure them
         if s.valid:
             if not all(np.isfinite(a).all() for a in arrays):
                 self.bad.append(f"valid sample {s.seq} has non-finite values")
-        elif not all(np.isnan(a).all() for a in arrays + (s.wrench_measured,)):
+        elif not all(np.isnan(a).all() for a in arrays + (s.wrench_measured, s.wrench_applied)):
             self.bad.append(f"invalid sample {s.seq} has non-NaN values")
         return s
 

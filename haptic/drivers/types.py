@@ -201,7 +201,8 @@ class Sample:
     wrench_measured: np.ndarray
     """(6,) operator wrench on the handle, base frame [N, N m]; NaN without a sensor."""
     wrench_applied: np.ndarray
-    """(6,) generalized effort the actuators applied this tick, after device clipping [N, N m]."""
+    """(6,) generalized effort the actuators applied this tick, after device clipping [N, N m]; NaN
+    when the device cannot report it."""
 
     @property
     def pos_m_in_base(self) -> np.ndarray:
