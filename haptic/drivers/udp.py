@@ -319,7 +319,7 @@ class UdpBackend(DeviceBackend):
         self._win_recv += 1
         self._state = pkt
         self._state_rx_s = now
-        if self.wait_for_new:
+        if self.wait_for_new and not self.lockstep:
             self._queue.append((pkt, now))
             if len(self._queue) > c.get("backlog_max", 0):
                 c["backlog_max"] = len(self._queue)
