@@ -59,7 +59,8 @@ def _emulator(args) -> int:
         print(f"haptic device-emulator: WARNING: serving on {args.host}, reachable from other hosts",
               file=sys.stderr)
     em = DeviceEmulator(host=args.host, port=args.port, friction=args.friction, lockstep=args.lockstep,
-                        faults=_faults(args), batch_ticks=args.batch_ticks)
+                        faults=_faults(args), batch_ticks=args.batch_ticks, rt_priority=args.rt_priority,
+                        spin_s=args.spin_ms * 1e-3)
     port = em.bind()
     # SIGTERM (and SIGINT where a background shell ignores it) ends the session cleanly: zero
     # effort, statistics printed, recording saved.
@@ -245,7 +246,10 @@ def register(sub) -> None:
     p.add_argument("--friction", choices=["stiction", "smooth", "none"], default="stiction", help="friction law")
     p.add_argument("--duration-s", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--batch-ticks", type=int, default=4, help="real-time loop batch size")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="serve under SCHED_FIFO priority N (Linux, root/CAP_SYS_NICE; default off)")
     p.add_argument("--save", default=None, metavar="FILE.rrd", help="record the served session to a rerun file")
+    p.add_argument("--spin-ms", type=float, default=1.0, help="spin instead of sleeping for the last MS of a wait")
     _add_fault_flags(p)
     p.set_defaults(func=_emulator)
 

@@ -57,16 +57,23 @@ class DeviceEmulator:
         faults: fault injection on outgoing STATE datagrams.
         batch_ticks: real-time loop batch size.
         backend: a ``SimBackend`` to serve (default: a new one).
+        rt_priority: run the real-time loop under ``SCHED_FIFO`` at this priority (see ``RealtimeLoop``);
+            keep the loop's duty cycle below the kernel's 95 % RT budget (a batch of 1 with the default
+            spin spins all the time and gets throttled for 50 ms every second).
+        spin_s: the real-time loop's spin time before each batch [s].
     """
 
     def __init__(self, *, host: str = "127.0.0.1", port: int = DEFAULT_PORT, friction: str = "stiction",
                  control_period_s: float = CONTROL_PERIOD_S, lockstep: bool = False,
-                 faults: LinkFaults | None = None, batch_ticks: int = 4, backend: SimBackend | None = None) -> None:
+                 faults: LinkFaults | None = None, batch_ticks: int = 4, backend: SimBackend | None = None,
+                 rt_priority: int | None = None, spin_s: float = 1.0e-3) -> None:
         self.host = host
         self.port = int(port)
         self.lockstep = lockstep
         self.faults = faults or LinkFaults()
         self.batch_ticks = batch_ticks
+        self.rt_priority = rt_priority
+        self.spin_s = spin_s
         self.backend = backend or SimBackend(friction=friction, control_period_s=control_period_s)
         self._sock: socket.socket | None = None
         self._link: FaultyLink | None = None
@@ -275,7 +282,8 @@ class DeviceEmulator:
                     self._link.pump()
                 return None
             rate = self.backend.spec.nominal_rate_hz
-            self._loop = RealtimeLoop(self._rt_tick, rate, batch_ticks=self.batch_ticks)
+            self._loop = RealtimeLoop(self._rt_tick, rate, batch_ticks=self.batch_ticks, rt_priority=self.rt_priority,
+                                      spin_s=self.spin_s)
             if self._stop.is_set():
                 return None
             return self._loop.run(duration_s)
