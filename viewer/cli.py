@@ -18,7 +18,7 @@ import sys
 import threading
 import time
 
-__all__ = ["register", "serve"]
+__all__ = ["register", "serve", "make_server", "BROWSER_ARGS"]
 
 
 def register(subparsers) -> None:
@@ -81,25 +81,41 @@ BROWSER_ARGS = [
 ]
 
 
-def serve(args) -> int:
-    """Run the server until Ctrl-C (or for ``--bench-s``)."""
+def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0, mode: str = "pd_sm",
+                friction: str = "stiction", save: str | None = None, in_process: bool = False,
+                deadline_ms: float = 2.0):
+    """Build (not start) the session and the viser server exactly as ``haptic serve`` does.
+
+    ``host=None`` binds 127.0.0.1; an explicit host is the user's opt-in to bind it (the
+    ``--host`` rule), anything else refuses non-loopback addresses.
+    """
     from viewer.process import SessionProcess
-    from viewer.server import ViewerServer, is_loopback
+    from viewer.server import ViewerServer
     from viewer.session import Session, SessionConfig
 
-    host = args.host or "127.0.0.1"
-    if args.host is None and not is_loopback(host):  # pragma: no cover - default is loopback
-        raise ValueError(f"refusing to bind {host!r}")
-    cfg = SessionConfig(mode=args.mode)
-    if args.in_process:
+    cfg = SessionConfig(mode=mode)
+    if in_process:
         # Finer GIL hand-over: the physics thread wakes every ~1 ms and must not wait 5 ms (the
         # default switch interval) for the render or websocket threads to yield.
         sys.setswitchinterval(5e-4)
-        session = Session(cfg, friction=args.friction, deadline_s=args.deadline_ms * 1e-3)
+        session = Session(cfg, friction=friction, deadline_s=deadline_ms * 1e-3)
     else:
-        session = SessionProcess(cfg, friction=args.friction, deadline_s=args.deadline_ms * 1e-3)
-    srv = ViewerServer(session, host=host, port=args.port, fps=min(60.0, max(1.0, args.fps)),
-                       save_path=args.save, record_now=bool(args.save), allow_remote=args.host is not None)
+        session = SessionProcess(cfg, friction=friction, deadline_s=deadline_ms * 1e-3)
+    try:
+        srv = ViewerServer(session, host=host or "127.0.0.1", port=port, fps=min(60.0, max(1.0, fps)),
+                           save_path=save, record_now=bool(save), allow_remote=host is not None)
+    except BaseException:
+        session.stop()
+        raise
+    return session, srv
+
+
+def serve(args) -> int:
+    """Run the server until Ctrl-C (or for ``--bench-s``)."""
+    session, srv = make_server(host=args.host, port=args.port, fps=args.fps, mode=args.mode,
+                               friction=args.friction, save=args.save, in_process=args.in_process,
+                               deadline_ms=args.deadline_ms)
+    host = srv.host
     url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{srv.port}/"
     print(f"haptic serve: {url}  (Ctrl-C to stop)", flush=True)
     # SIGTERM closes the recording like Ctrl-C does.

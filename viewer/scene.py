@@ -137,6 +137,9 @@ def add_model(scene, model, data, root: str, *, skip_groups: tuple[int, ...] = (
             np.concatenate(faces).astype(np.uint32),
             color=rgb,
             flat_shading=True,
+            # Shadow maps dominate the frame time of software WebGL (headless CI) for little gain.
+            cast_shadow=False,
+            receive_shadow=False,
             position=tuple(scale * data.xpos[body]),
             wxyz=tuple(data.xquat[body]),
         )

@@ -195,6 +195,7 @@ class _ClientUi:
             "/operator/hand_gizmo",
             scale=0.25,
             disable_rotations=True,
+            disable_sliders=True,  # axis arrows only: a drag moves the hand along one axis
             translation_limits=lim,
             position=tuple(s.handle_pos_m()),
             depth_test=False,
@@ -246,6 +247,10 @@ class ViewerServer:
         self.frames = 0
         self.frame_cost_s = 0.0
         self.last_action = ""
+        self.live_plots = True
+        """Send the uPlot windows each frame (off: plots freeze; the scene still updates)."""
+        self.live_trails = True
+        """Send the trajectory and force-space trails each frame."""
         self._uis: dict[int, _ClientUi] = {}
         self._order: list[int] = []
         self._lock = threading.Lock()
@@ -494,7 +499,7 @@ class ViewerServer:
             step = max(1, nt // TRAIL_POINTS)
             tr = rows[-nt::step]
             p = s.grip_home_m + tr[:, col("pos_m")]
-            if p.shape[0] >= 2:
+            if p.shape[0] >= 2 and self.live_trails:
                 seg = np.stack([p[:-1], p[1:]], axis=1)
                 fmag = np.linalg.norm(tr[1:, col("f_felt_n")], axis=1)
                 c = _color_by_force(fmag)
@@ -519,6 +524,9 @@ class ViewerServer:
                 if ui.gizmo is not None and not ui.dragging and s.hand_target_m is None:
                     ui.gizmo.position = tuple(grip)
             # Plots: the last PLOT_WINDOW_S, min/max-decimated so chattering stays visible.
+            self.readout.content = self._readout(rows, n_plot)
+            if not self.live_plots:
+                return
             w = rows[-n_plot:]
             tw = t[-n_plot:] - t_now
             sel = np.stack([w[:, col("v_m_per_s")][:, ax], w[:, col("v_ref_m_per_s")][:, ax],
@@ -531,7 +539,6 @@ class ViewerServer:
             thr = np.full(td.shape[0], PERCEPTION_THRESHOLD_N)
             self.plot_felt.data = (td, yd[:, 5], yd[:, 6], yd[:, 7], thr, -thr)
             self.plot_s.data = (td, yd[:, 4])
-            self.readout.content = self._readout(rows, n_plot)
 
     def _readout(self, rows: np.ndarray, n_plot: int) -> str:
         s, st, cfg = self.session, self.session.stats, self.session.config
