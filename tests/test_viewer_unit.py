@@ -1,0 +1,171 @@
+"""viewer without a browser: loopback rule, MJCF -> meshes, session physics and roles, CLI Ctrl-C."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from viewer.scene import add_model, geom_mesh
+from viewer.server import ViewerServer, arrow_length_m, is_loopback
+from viewer.session import Session, SessionConfig, col
+
+ROOT = Path(__file__).resolve().parent.parent
+
+TINY_MJCF = """
+<mujoco>
+  <worldbody>
+    <geom name="floor" type="plane" size="1 1 0.1"/>
+    <body name="a" pos="0 0 0.1">
+      <joint name="j" type="slide" axis="1 0 0"/>
+      <geom type="box" size="0.1 0.2 0.3" rgba="1 0 0 1"/>
+      <geom type="capsule" size="0.02 0.1" pos="0 0 0.2" rgba="1 0 0 1"/>
+      <geom type="sphere" size="0.05" rgba="0 1 0 1"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+class _FakeScene:
+    def __init__(self):
+        self.meshes = {}
+
+    def add_frame(self, name, **kw):
+        return None
+
+    def add_mesh_simple(self, name, vertices, faces, **kw):
+        self.meshes[name] = (vertices, faces, kw)
+        return type("H", (), {"position": None, "wxyz": None})()
+
+
+def test_loopback_rule():
+    assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1") and is_loopback("127.0.0.5")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.10") and not is_loopback("example.org")
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.10", "::"])
+def test_server_refuses_non_loopback(host):
+    with pytest.raises(ValueError, match="loopback"):
+        ViewerServer(object(), host=host, port=0)  # refused before anything is built
+
+
+def test_geoms_to_meshes_merged_per_body_and_colour():
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(TINY_MJCF)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    assert geom_mesh(model, 0) is None  # the plane is skipped (the page has a grid)
+    v, f = geom_mesh(model, 1)
+    np.testing.assert_allclose(v.max(axis=0), [0.1, 0.2, 0.3])
+    scene = _FakeScene()
+    vis = add_model(scene, model, data, "/m", scale=10.0)
+    assert len(scene.meshes) == 2  # red box + capsule merged, green sphere apart
+    red = next(m for n, m in scene.meshes.items() if n.endswith("ff0000"))
+    assert red[0][:, 1].max() == pytest.approx(10 * 0.2, rel=1e-6)  # magnified box half-width (y)
+    assert list(vis.body_ids) == [1, 1]
+    data.qpos[0] = 0.05
+    mujoco.mj_kinematics(model, data)
+    vis.update(data)
+    assert vis.handles[0].position[0] == pytest.approx(10 * 0.05)
+
+
+def test_arrow_length_is_logarithmic():
+    assert np.linalg.norm(arrow_length_m(np.array([0.01, 0, 0]))) == pytest.approx(0.1 * np.log10(2))
+    assert np.linalg.norm(arrow_length_m(np.array([0, 0, 10.0]))) == pytest.approx(0.3, abs=1e-3)
+    assert not arrow_length_m(np.zeros(3)).any()
+
+
+def _run(session: Session, n: int) -> np.ndarray:
+    for _ in range(n):
+        session.step()
+    return session.ring.latest(n)[1]
+
+
+def test_released_hand_applies_exactly_zero_force():
+    s = Session(SessionConfig(mode="pd"))
+    rows = _run(s, 200)
+    assert not rows[:, col("f_felt_n")].any()
+    s.hand_target_m = s.grip_home_m + np.array([0.02, 0.0, 0.0])
+    rows = _run(s, 250)
+    assert rows[:, col("f_felt_n")][:, 0].max() > 0.5  # the spring pulls +x
+    s.hand_target_m = None  # what a disconnect does
+    rows = _run(s, 3)
+    assert not rows[:, col("f_felt_n")].any()
+
+
+def test_spiral_force_felt_orders_of_magnitude():
+    """Table 1's ordering on the first second of the spiral (short run, x axis)."""
+    peak = {}
+    for mode in ("none", "pd", "pd_sm"):
+        s = Session(SessionConfig(mode=mode))
+        s.run_script("spiral")
+        rows = _run(s, 2500)
+        peak[mode] = np.abs(rows[:, col("f_felt_n")][:, 0]).max()
+    assert peak["none"] > 3 * peak["pd"] > 3 * peak["pd_sm"]
+    assert peak["pd_sm"] < 0.2
+
+
+def test_pulses_apply_square_operator_force():
+    s = Session(SessionConfig(mode="pd_sm", pulse_amplitude_n=0.01, pulse_period_s=0.2))
+    s.run_script("pulses")
+    rows = _run(s, 500)
+    fx = rows[:, col("f_felt_n")][:, 0]
+    assert set(np.round(fx, 6)) == {0.01, -0.01}
+
+
+def test_session_process_shares_ring_and_takes_commands():
+    from viewer.process import SessionProcess
+
+    s = SessionProcess(SessionConfig(mode="pd"))
+    try:
+        s.start()
+        time.sleep(0.3)
+        assert s.stats.steps > 250 and s.ring.count > 250
+        s.hand_target_m = s.grip_home_m + np.array([0.0, 0.0, 0.03])
+        time.sleep(0.3)
+        assert s.ring.latest(1)[1][-1, col("f_felt_n")][2] != 0.0
+        s.hand_target_m = None
+        time.sleep(0.1)
+        assert not s.ring.latest(50)[1][:, col("f_felt_n")].any()
+    finally:
+        s.stop()
+
+
+def test_cli_serve_ctrl_c_closes_recording(tmp_path):
+    from rerun.chunk import RrdReader
+
+    rrd = tmp_path / "serve.rrd"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "haptic", "serve", "--port", "0", "--save", str(rrd)],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        url = None
+        t_end = time.monotonic() + 60
+        while url is None and time.monotonic() < t_end:
+            line = proc.stdout.readline()
+            m = re.search(r"haptic serve: (http://127\.0\.0\.1:\d+/)", line)
+            url = m.group(1) if m else None
+        assert url, "server did not print its URL"
+        assert b"<html" in urllib.request.urlopen(url, timeout=10).read(2000).lower()
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    reader = RrdReader(rrd)
+    assert reader.blueprints(), "blueprint missing"
+    rows = sum(c.num_rows for c in reader.stream() if c.entity_path == "/plots/felt/f_felt_n" and not c.is_static)
+    assert rows > 1000  # every 2.5 kHz step of the ~1 s run
