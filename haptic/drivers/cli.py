@@ -185,6 +185,11 @@ def _run(args) -> int:
     limits = SafetyLimits(command_ttl_s=ttl) if ttl else SafetyLimits()
     dev = SafeDevice(backend, limits)
     dev.open()
+    device_paced = hasattr(backend, "wait_for_new") and not getattr(backend, "lockstep", False)
+    if device_paced:
+        # A free-running network device paces the loop: each tick consumes the next STATE in order
+        # (blocking until it arrives), so the host never reuses one stale position for several ticks.
+        backend.wait_for_new = True
     comp = None if args.compensator == "none" else COMPENSATOR_PRESETS[args.compensator]
     rate = args.rate_hz or dev.spec.nominal_rate_hz
     n_ticks = int(round(args.duration_s * rate))
@@ -201,7 +206,10 @@ def _run(args) -> int:
         dev.enable()
         if args.realtime:
             rt = RealtimeLoop(loop.tick, rate, batch_ticks=args.batch_ticks, spin_s=args.spin_ms * 1e-3,
-                              rt_priority=args.rt_priority)
+                              rt_priority=args.rt_priority, paced=not device_paced)
+            if device_paced:
+                print("  paced by the device's STATE stream: deadlines below are measured from the first sample and "
+                      "include the device's own stalls; the device reports its loop statistics itself")
             stats = rt.run(n_ticks=n_ticks)
             if args.rt_priority is not None:
                 print(f"SCHED_FIFO priority {args.rt_priority}: {'granted' if rt.rt_applied else 'refused'}")

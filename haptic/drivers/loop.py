@@ -101,13 +101,15 @@ class RealtimeLoop:
         rt_priority: if set, run the loop thread under ``SCHED_FIFO`` at this priority (1-99; Linux,
             needs root or CAP_SYS_NICE; restored afterwards). The loop sleeps part of every batch,
             and the kernel's RT throttling (95 %) keeps a runaway from locking up the machine.
+        paced: False for a device-paced tick (one that blocks until the device's next sample):
+            no sleeping or spinning; the schedule is anchored at the first tick's completion.
         pause_gc: collect, then disable the cyclic garbage collector while running (a gen-2 pass
             can take milliseconds; reference counting still frees everything the tick allocates).
     """
 
     def __init__(self, tick: Callable[[], object], rate_hz: float = 2500.0, *, batch_ticks: int = 8,
                  spin_s: float = 1.0e-3, switch_interval_s: float = 5.0e-4, pause_gc: bool = True,
-                 rt_priority: int | None = None) -> None:
+                 rt_priority: int | None = None, paced: bool = True) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be finite and > 0, got {rate_hz!r}")
         if not isinstance(batch_ticks, int) or batch_ticks < 1:
@@ -122,6 +124,7 @@ class RealtimeLoop:
         self.switch_interval_s = switch_interval_s
         self.pause_gc = pause_gc
         self.rt_priority = rt_priority
+        self.paced = paced
         self.rt_applied = False
         """Whether ``SCHED_FIFO`` was granted on the last run."""
         self._stop = threading.Event()
@@ -196,14 +199,24 @@ class RealtimeLoop:
         misses = 0
         self._stop.clear()
         t0 = clock() + 1.0e-3
+        if not self.paced and n_ticks > 0:
+            # Device-paced: the first tick blocks until the device's stream arrives; the schedule
+            # is anchored there, so the statistics measure the stream as the host sees it.
+            t_a = clock()
+            tick()
+            t_b = clock()
+            t0 = t_b - period
+            tick_time[0], lateness[0] = t_b - t_a, 0.0
+            k = 1
         try:
             while k < n_ticks and not self._stop.is_set():
                 release = t0 + k * period
-                rem = release - clock()
-                if rem > spin:
-                    sleep(rem - spin)
-                while clock() < release:
-                    pass
+                if self.paced:
+                    rem = release - clock()
+                    if rem > spin:
+                        sleep(rem - spin)
+                    while clock() < release:
+                        pass
                 start = clock()
                 if b < n_batches:
                     wake[b] = start - release

@@ -105,6 +105,8 @@ class UdpBackend(DeviceBackend):
         period; commands still reach the device with the real link latency. Lockstep devices always
         wait for the answer to the last command."""
         self._queue: collections.deque = collections.deque(maxlen=4096)
+        self.max_backlog = 8
+        """With ``wait_for_new``: more queued STATEs than this -> skip to the newest (3.2 ms at 2.5 kHz)."""
         self._unanswered = False
         self._sock: socket.socket | None = None
         self._link: FaultyLink | None = None
@@ -204,6 +206,11 @@ class UdpBackend(DeviceBackend):
 
     def enable(self) -> None:
         self._powered = True
+        self._poll(0.0)
+        if len(self._queue) > 1:  # start in step with the device, not behind it
+            last = self._queue[-1]
+            self._queue.clear()
+            self._queue.append(last)
 
     def disable(self) -> None:
         self._powered = False
@@ -371,8 +378,15 @@ class UdpBackend(DeviceBackend):
             end = time.monotonic() + self.link_timeout_s
             while not self._queue and time.monotonic() < end:
                 self._poll(min(0.005, max(end - time.monotonic(), 0.0)))
-            if self._queue:
-                st, rx_s = self._queue.popleft()
+            q = self._queue
+            if len(q) > self.max_backlog:
+                # fallen behind the device (a host stall, or STATEs queued before the loop started):
+                # skip to the newest instead of running late for ever
+                self.counters["backlog_dropped"] = self.counters.get("backlog_dropped", 0) + len(q) - 1
+                while len(q) > 1:
+                    q.popleft()
+            if q:
+                st, rx_s = q.popleft()
             else:
                 st = None
         else:
