@@ -91,8 +91,9 @@ def _run(session: Session, n: int) -> np.ndarray:
     return session.ring.latest(n)[1]
 
 
-def test_released_hand_applies_exactly_zero_force():
-    s = Session(SessionConfig(mode="pd"))
+@pytest.mark.parametrize("backend", ["bilateral", "master"])
+def test_released_hand_applies_exactly_zero_force(backend):
+    s = Session(SessionConfig(mode="pd"), backend=backend)
     rows = _run(s, 200)
     assert not rows[:, col("f_felt_n")].any()
     s.hand_target_m = s.grip_home_m + np.array([0.02, 0.0, 0.0])
@@ -104,10 +105,10 @@ def test_released_hand_applies_exactly_zero_force():
 
 
 def test_spiral_force_felt_orders_of_magnitude():
-    """Table 1's ordering on the first second of the spiral (short run, x axis)."""
+    """Table 1's ordering on the first second of the spiral (bilateral loop, documented settings)."""
     peak = {}
     for mode in ("none", "pd", "pd_sm"):
-        s = Session(SessionConfig(mode=mode))
+        s = Session(SessionConfig.table1(mode, wall_enabled=False))
         s.run_script("spiral")
         rows = _run(s, 2500)
         peak[mode] = np.abs(rows[:, col("f_felt_n")][:, 0]).max()
@@ -115,8 +116,9 @@ def test_spiral_force_felt_orders_of_magnitude():
     assert peak["pd_sm"] < 0.2
 
 
-def test_pulses_apply_square_operator_force():
-    s = Session(SessionConfig(mode="pd_sm", pulse_amplitude_n=0.01, pulse_period_s=0.2))
+@pytest.mark.parametrize("backend", ["bilateral", "master"])
+def test_pulses_apply_square_operator_force(backend):
+    s = Session(SessionConfig(mode="pd_sm", pulse_amplitude_n=0.01, pulse_period_s=0.2), backend=backend)
     s.run_script("pulses")
     rows = _run(s, 500)
     fx = rows[:, col("f_felt_n")][:, 0]

@@ -34,6 +34,9 @@ def register(subparsers) -> None:
     p.add_argument("--port", type=int, default=8080, help="TCP port (0: any free port; default 8080)")
     p.add_argument("--fps", type=float, default=30.0, help="viewer update rate [Hz] (default 30, max 60)")
     p.add_argument("--mode", choices=("none", "pd", "pd_sm"), default="pd_sm", help="initial controller")
+    p.add_argument("--backend", choices=("bilateral", "master"), default="bilateral",
+                   help="bilateral: haptic.bilateral master + slave loop (default); master: the master alone "
+                        "with a kinematic slave")
     p.add_argument("--friction", choices=("stiction", "smooth", "none"), default="stiction",
                    help="master friction law (default stiction)")
     p.add_argument("--save", metavar="FILE.rrd", default=None,
@@ -82,8 +85,8 @@ BROWSER_ARGS = [
 
 
 def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0, mode: str = "pd_sm",
-                friction: str = "stiction", save: str | None = None, in_process: bool = False,
-                deadline_ms: float = 2.0):
+                friction: str = "stiction", backend: str = "bilateral", save: str | None = None,
+                in_process: bool = False, deadline_ms: float = 2.0):
     """Build (not start) the session and the viser server exactly as ``haptic serve`` does.
 
     ``host=None`` binds 127.0.0.1; an explicit host is the user's opt-in to bind it (the
@@ -93,14 +96,15 @@ def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0,
     from viewer.server import ViewerServer
     from viewer.session import Session, SessionConfig
 
-    cfg = SessionConfig(mode=mode)
+    # Bilateral: the documented Table 1 settings (free space; the environment is a checkbox).
+    cfg = SessionConfig.table1(mode, wall_enabled=False) if backend == "bilateral" else SessionConfig(mode=mode)
     if in_process:
         # Finer GIL hand-over: the physics thread wakes every ~1 ms and must not wait 5 ms (the
         # default switch interval) for the render or websocket threads to yield.
         sys.setswitchinterval(5e-4)
-        session = Session(cfg, friction=friction, deadline_s=deadline_ms * 1e-3)
+        session = Session(cfg, friction=friction, backend=backend, deadline_s=deadline_ms * 1e-3)
     else:
-        session = SessionProcess(cfg, friction=friction, deadline_s=deadline_ms * 1e-3)
+        session = SessionProcess(cfg, friction=friction, backend=backend, deadline_s=deadline_ms * 1e-3)
     try:
         srv = ViewerServer(session, host=host or "127.0.0.1", port=port, fps=min(60.0, max(1.0, fps)),
                            save_path=save, record_now=bool(save), allow_remote=host is not None)
@@ -113,7 +117,8 @@ def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0,
 def serve(args) -> int:
     """Run the server until Ctrl-C (or for ``--bench-s``)."""
     session, srv = make_server(host=args.host, port=args.port, fps=args.fps, mode=args.mode,
-                               friction=args.friction, save=args.save, in_process=args.in_process,
+                               friction=args.friction, backend=args.backend, save=args.save,
+                               in_process=args.in_process,
                                deadline_ms=args.deadline_ms)
     host = srv.host
     url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{srv.port}/"

@@ -79,7 +79,7 @@ def _raise_priority() -> float:
 
 
 def _worker(ring_name: str, state_name: str, capacity: int, nq: int, conn, config: SessionConfig,
-            friction: str, deadline_s: float, realtime: bool) -> None:
+            friction: str, backend: str, deadline_s: float, realtime: bool) -> None:
     from viewer.session import Session
 
     ring_shm = _SharedBlock(SignalRing.nbytes(ROW_WIDTH, capacity), ring_name)
@@ -88,7 +88,7 @@ def _worker(ring_name: str, state_name: str, capacity: int, nq: int, conn, confi
         ring = SignalRing(ROW_WIDTH, capacity, buffer=ring_shm.buf)
         state = np.frombuffer(state_shm.buf, dtype=np.float64, count=_N_STATS + nq)
         stats, qpos_out = state[:_N_STATS], state[_N_STATS:]
-        session = Session(config, friction=friction, ring=ring, deadline_s=deadline_s)
+        session = Session(config, friction=friction, backend=backend, ring=ring, deadline_s=deadline_s)
         stats[_S_PRIO] = _raise_priority() if realtime else 0.0
         parent = os.getppid()
         qpos = session.sim.data.qpos
@@ -150,17 +150,23 @@ class SessionProcess:
     Args:
         config: initial ``SessionConfig``.
         friction: master friction law.
+        backend: ``"bilateral"`` (haptic.bilateral on scene.xml) or ``"master"``.
         deadline_s: missed-deadline threshold of the loop statistics [s].
         ring_capacity: rows of the shared signal ring.
         realtime: let the worker raise its scheduling priority.
     """
 
     def __init__(self, config: SessionConfig | None = None, *, friction: str = "stiction",
-                 deadline_s: float = 2.0e-3, ring_capacity: int = 20_000, realtime: bool = True) -> None:
+                 backend: str = "bilateral", deadline_s: float = 2.0e-3, ring_capacity: int = 20_000,
+                 realtime: bool = True) -> None:
         from haptic.master import MasterSim
+        from viewer.session import BACKENDS
 
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+        self.backend = backend
         # A local, never-stepped master: the model for the scene and MjData for the viewer's poses.
-        self.sim = MasterSim(friction=friction)
+        self.sim = MasterSim(friction=friction, scene="scene.xml" if backend == "bilateral" else "scene_master.xml")
         self.dt_s = self.sim.control_period_s
         self._config = config or SessionConfig()
         self.grip_home_m = self.sim.data.xpos[self.sim._grip_id].copy()
@@ -176,7 +182,7 @@ class SessionProcess:
         self._proc = ctx.Process(
             target=_worker,
             args=(self._ring_shm.path, self._state_shm.path, ring_capacity, nq, self._conn_r, self._config,
-                  friction, deadline_s, realtime),
+                  friction, backend, deadline_s, realtime),
             name="haptic-physics",
             daemon=True,
         )

@@ -64,6 +64,8 @@ class ModelVisual:
     handles: list = field(default_factory=list)
     scale: float = 1.0
     """Geometric magnification applied to vertices and body positions (relative to the root)."""
+    origin_m: np.ndarray | None = None
+    """(3,) [m] model point placed at the root (subtracted before scaling)."""
 
     def update(self, data, *, offset_m: np.ndarray | None = None, motion_gain: float = 1.0,
                home_xpos: np.ndarray | None = None) -> None:
@@ -79,6 +81,8 @@ class ModelVisual:
         if motion_gain != 1.0 and home_xpos is not None:
             h = home_xpos[self.body_ids]
             xpos = h + motion_gain * (xpos - h)
+        if self.origin_m is not None:
+            xpos = xpos - self.origin_m
         if self.scale != 1.0:
             xpos = xpos * self.scale
         if offset_m is not None:
@@ -90,7 +94,8 @@ class ModelVisual:
 
 
 def add_model(scene, model, data, root: str, *, skip_groups: tuple[int, ...] = (3, 4, 5),
-              position_m=(0.0, 0.0, 0.0), scale: float = 1.0, static_bodies: bool = False) -> ModelVisual:
+              position_m=(0.0, 0.0, 0.0), scale: float = 1.0, static_bodies: bool = False,
+              origin_m=None, body_filter=None, geom_filter=None) -> ModelVisual:
     """Add every visible geom of ``model`` under the viser node ``root``.
 
     Args:
@@ -101,6 +106,9 @@ def add_model(scene, model, data, root: str, *, skip_groups: tuple[int, ...] = (
         position_m: (3,) [m] where the model's world origin is placed in the page.
         scale: geometric magnification of the whole model (the slave is micrometre-sized).
         static_bodies: also create nodes for bodies welded to the world (always drawn once).
+        origin_m: (3,) [m] model point placed at ``position_m`` (default the model's origin).
+        body_filter: ``name -> bool``, bodies to draw (e.g. one device of a two-device scene).
+        geom_filter: ``name -> bool``, geoms to draw among those bodies' geoms.
 
     Returns:
         The ``ModelVisual`` whose ``update(data)`` poses the moving bodies.
@@ -109,8 +117,16 @@ def add_model(scene, model, data, root: str, *, skip_groups: tuple[int, ...] = (
     # children by every viser client version).
     scene.add_frame(root, show_axes=False, position=tuple(position_m))
     groups: dict[tuple[int, tuple[int, ...]], list[tuple[np.ndarray, np.ndarray]]] = {}
+    import mujoco
+
+    origin = np.zeros(3) if origin_m is None else np.asarray(origin_m, dtype=float)
     for g in range(model.ngeom):
         if int(model.geom_group[g]) in skip_groups or model.geom_rgba[g, 3] == 0.0:
+            continue
+        body_name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.geom_bodyid[g])) or ""
+        if body_filter is not None and not body_filter(body_name):
+            continue
+        if geom_filter is not None and not geom_filter(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""):
             continue
         mesh = geom_mesh(model, g)
         if mesh is None:
@@ -120,7 +136,8 @@ def add_model(scene, model, data, root: str, *, skip_groups: tuple[int, ...] = (
         v = v @ R.T + model.geom_pos[g]
         rgb = tuple(int(c) for c in np.clip(model.geom_rgba[g, :3] * 255, 0, 255))
         groups.setdefault((int(model.geom_bodyid[g]), rgb), []).append((v, f))
-    visual = ModelVisual(root=root, body_ids=np.zeros(0, dtype=int), scale=float(scale))
+    visual = ModelVisual(root=root, body_ids=np.zeros(0, dtype=int), scale=float(scale),
+                         origin_m=origin if origin_m is not None else None)
     ids = []
     for (body, rgb), parts in sorted(groups.items()):
         verts, faces, off = [], [], 0
@@ -128,8 +145,6 @@ def add_model(scene, model, data, root: str, *, skip_groups: tuple[int, ...] = (
             verts.append(v)
             faces.append(f + off)
             off += v.shape[0]
-        import mujoco
-
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body) or f"body{body}"
         h = scene.add_mesh_simple(
             f"{root}/{name.replace('/', '_')}_{rgb[0]:02x}{rgb[1]:02x}{rgb[2]:02x}",
@@ -140,7 +155,7 @@ def add_model(scene, model, data, root: str, *, skip_groups: tuple[int, ...] = (
             # Shadow maps dominate the frame time of software WebGL (headless CI) for little gain.
             cast_shadow=False,
             receive_shadow=False,
-            position=tuple(scale * data.xpos[body]),
+            position=tuple(scale * (data.xpos[body] - origin)),
             wxyz=tuple(data.xquat[body]),
         )
         if body != 0 and (static_bodies or int(model.body_weldid[body]) != 0):

@@ -109,7 +109,7 @@ class _ClientUi:
             self.kp = gui.add_vector3("K_p x,y,z", cfg.kp, min=(0, 0, 0), step=0.5)
             self.alpha_p = gui.add_number("alpha_p (slave/master pos)", cfg.position_scale, min=1e-6, step=1e-5)
             self.alpha_f = gui.add_number("alpha_f (master/slave force)", cfg.force_scale, min=1.0, step=100.0)
-            self.wall = gui.add_checkbox("Slave wall (+x)", cfg.wall_enabled)
+            self.wall = gui.add_checkbox("Slave environment (wall +x, sample -z)", cfg.wall_enabled)
             self.hold = gui.add_checkbox("Hold hand after drag", False,
                                          hint="off: the hand lets go of the grip when the drag ends")
         g = gui.add_folder("Scripts", order=3)
@@ -280,21 +280,45 @@ class ViewerServer:
         self.server.initial_camera.position = (1.45, -1.35, 0.75)
         self.server.initial_camera.look_at = (0.4, 0.35, -0.15)
         s = self.session
-        self.master_vis = add_model(sc, s.sim.model, s.sim.data, "/master")
+        model = s.sim.model
+        bilateral = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "slave/base") >= 0
+        self.bilateral = bilateral
+        if bilateral:
+            # One scene holds both devices: the master 1:1, the slave (its own bodies) magnified.
+            self.master_vis = add_model(sc, model, s.sim.data, "/master",
+                                        body_filter=lambda n: not n.startswith("slave/"),
+                                        geom_filter=lambda n: n not in ("wall", "sample"))
+            self.slave_model, self.slave_data = model, s.sim.data
+            base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "slave/base")
+            slave_filter = lambda n: n.startswith("slave/")  # noqa: E731
+            joints = [f"slave/{n}_flexure" for n in ("x", "y", "z")]
+            from haptic.bilateral import SlaveEnvironment
+
+            self.environment = SlaveEnvironment.from_model(model)
+        else:
+            self.master_vis = add_model(sc, model, s.sim.data, "/master")
+            # Slave: device model, posed kinematically from x_s = alpha_p x_m.
+            self.slave_model = load_model("slave.xml")
+            self.slave_data = mujoco.MjData(self.slave_model)
+            mujoco.mj_forward(self.slave_model, self.slave_data)
+            base = mujoco.mj_name2id(self.slave_model, mujoco.mjtObj.mjOBJ_BODY, "base")
+            slave_filter = None
+            joints = ["x", "y", "z"]
+            self.environment = None
         sc.add_label("/master/label", "master (1:1)", position=(-0.45, -0.45, 0.1))
-        # Slave: device model, magnified, posed kinematically from x_s = alpha_p x_m.
-        self.slave_model = load_model("slave.xml")
-        self.slave_data = mujoco.MjData(self.slave_model)
-        mujoco.mj_forward(self.slave_model, self.slave_data)
         self.slave_home_xpos = self.slave_data.xpos.copy()
         self.slave_vis = add_model(sc, self.slave_model, self.slave_data, "/slave", position_m=SLAVE_POSITION_M,
-                                   scale=SLAVE_GEOMETRY_SCALE)
+                                   scale=SLAVE_GEOMETRY_SCALE, origin_m=self.slave_home_xpos[base].copy(),
+                                   body_filter=slave_filter)
         self._slave_qadr = [int(self.slave_model.jnt_qposadr[mujoco.mj_name2id(self.slave_model, mujoco.mjtObj.mjOBJ_JOINT, n)])
-                            for n in ("x", "y", "z")]
+                            for n in joints]
         self.slave_label = sc.add_label("/slave_label", "", position=tuple(np.add(SLAVE_POSITION_M, (-0.25, 0.0, 0.3))))
         self.wall_node = sc.add_box("/slave/wall", color=(120, 150, 220),
                                     dimensions=(0.005, 0.3, 0.3), opacity=0.4,
                                     position=(0.0, 0.0, 0.0), visible=False)
+        self.sample_node = sc.add_box("/slave/sample", color=(230, 130, 130),
+                                      dimensions=(0.4, 0.4, 0.004), opacity=0.4,
+                                      position=(0.0, 0.0, 0.0), visible=False)
         # Operator hand marker (everyone sees it), trails and arrows.
         self.hand_marker = sc.add_icosphere("/operator/hand", radius=0.018, color=(40, 110, 230), opacity=0.7)
         self.trail = sc.add_line_segments("/trail/handle", np.zeros((1, 2, 3)), colors=(200, 200, 200),
@@ -477,21 +501,29 @@ class ViewerServer:
         with self.server.atomic():
             s.refresh_kinematics()
             self.master_vis.update(s.sim.data)
-            # Slave: x_s = alpha_p x_m, displayed with motion gain so it moves like the master.
-            sd = self.slave_data
-            for i, a in enumerate(self._slave_qadr):
-                sd.qpos[a] = cfg.position_scale * q[i]
-            import mujoco
-
-            mujoco.mj_kinematics(self.slave_model, sd)
+            # Slave: displayed with a motion gain so it moves like the master on screen.
             gain = 1.0 / (SLAVE_GEOMETRY_SCALE * cfg.position_scale)
+            sd = self.slave_data
+            if not self.bilateral:  # kinematic slave: x_s = alpha_p x_m
+                for i, a in enumerate(self._slave_qadr):
+                    sd.qpos[a] = cfg.position_scale * q[i]
+                import mujoco
+
+                mujoco.mj_kinematics(self.slave_model, sd)
             self.slave_vis.update(sd, motion_gain=gain, home_xpos=self.slave_home_xpos)
+            xs = [sd.qpos[a] for a in self._slave_qadr]
             self.slave_label.text = (f"slave x{SLAVE_GEOMETRY_SCALE:g} size, motion x{SLAVE_GEOMETRY_SCALE * gain:g}; "
-                                     f"x_s = ({1e6 * cfg.position_scale * q[0]:+.1f}, {1e6 * cfg.position_scale * q[1]:+.1f}, "
-                                     f"{1e6 * cfg.position_scale * q[2]:+.1f}) um")
-            self.wall_node.visible = cfg.wall_enabled
-            if cfg.wall_enabled:
-                self.wall_node.position = (SLAVE_GEOMETRY_SCALE * gain * cfg.wall_m, 0.0, 0.0)
+                                     f"x_s = ({1e6 * xs[0]:+.1f}, {1e6 * xs[1]:+.1f}, {1e6 * xs[2]:+.1f}) um")
+            env_on = cfg.wall_enabled
+            self.wall_node.visible = env_on
+            k = SLAVE_GEOMETRY_SCALE * gain
+            if env_on:
+                if self.environment is not None:
+                    self.wall_node.position = (k * self.environment.wall_pos_x_m, 0.0, 0.0)
+                    self.sample_node.position = (0.0, 0.0, k * self.environment.sample_surface_z_m - 0.002)
+                else:
+                    self.wall_node.position = (k * cfg.wall_m, 0.0, 0.0)
+            self.sample_node.visible = env_on and self.environment is not None
             hand = s.grip_home_m + last[col("hand_m")]
             self.hand_marker.position = tuple(hand)
             # Trail of the handle (Fig. 24), coloured by |F_felt|.

@@ -44,6 +44,7 @@ from haptic.params import CONTROL_PERIOD_S, REFERENCE_TRANSLATION
 from viewer.ring import SignalRing
 
 __all__ = [
+    "BACKENDS",
     "MODES",
     "SIGNALS",
     "SessionConfig",
@@ -53,6 +54,9 @@ __all__ = [
 ]
 
 MODES = ("none", "pd", "pd_sm")
+#: ``bilateral``: haptic.bilateral.BilateralLoop on scene.xml (master + slave + environment);
+#: ``master``: MasterSim alone with this module's controllers and a kinematic slave.
+BACKENDS = ("bilateral", "master")
 
 #: Row layout of the session ring: name -> columns (x, y, z). Names follow viewer.recording.
 SIGNALS: dict[str, int] = {
@@ -108,7 +112,8 @@ class SessionConfig:
     force_scale: float = 1.0e3
     """alpha_f: master force per slave force (1 mN -> 1 N, notes section 11)."""
     wall_enabled: bool = False
-    """Virtual wall on the slave's +x side."""
+    """Slave environment on: the scene's wall and sample (bilateral backend), or a virtual wall on
+    the slave's +x side (master backend)."""
     wall_m: float = 2.0e-5
     """Wall position on the slave's x axis [m] (20 um = 0.2 m of master travel at alpha_p 1e-4)."""
     wall_stiffness_n_per_m: float = 1.0e4
@@ -132,6 +137,27 @@ class SessionConfig:
                 raise ValueError(f"{name} must be three non-negative numbers, got {v!r}")
         # Builds (and so validates) the compensator settings.
         self.compensators()
+
+    @staticmethod
+    def table1(mode: str = "pd_sm", **changes) -> "SessionConfig":
+        """The documented Table 1 settings (``haptic.experiments.table1.default_params``) as a config."""
+        from haptic.experiments.table1 import default_params
+
+        p = default_params(mode)
+        values = dict(
+            mode=mode,
+            variant=p.compensator[0].variant,
+            switching_gain_n=tuple(round(float(c.switching_gain_n), 3) for c in p.compensator[:3]),
+            relay_filter_tau_s=tuple(float(c.relay_filter_tau_s) for c in p.compensator[:3]),
+            kp=tuple(round(float(q.kp), 3) for q in p.pd[:3]),
+            grip_stiffness_n_per_m=p.hand.grip_stiffness_n_per_m,
+            grip_damping_n_s_per_m=p.hand.grip_damping_n_s_per_m,
+            position_scale=float(p.scaling.position.translation.gain_at_zero),
+            force_scale=float(p.scaling.force.translation.gain_at_zero),
+            wall_enabled=True,
+        )
+        values.update(changes)
+        return SessionConfig(**values)
 
     def compensators(self) -> list[CompensatorParams]:
         """One ``CompensatorParams`` per translation axis."""
@@ -245,6 +271,31 @@ def spiral_duration_s(turns: float = 4.0, freq_hz: float = 1.2, ramp_s: float = 
     return turns / freq_hz + 2 * ramp_s
 
 
+class _LiveOperator:
+    """Stands in for ``haptic.operator.Operator`` inside ``BilateralLoop``: the force comes from the
+    session (gizmo hand, the Table 1 spiral through the hand model, or square pulses)."""
+
+    __slots__ = ("session", "force", "traj")
+
+    def __init__(self, session: "Session") -> None:
+        self.session = session
+        self.force = np.zeros(6)
+        """(6,) the last grip force/torque on the handle [N, N m]: the force felt."""
+        self.traj = None
+
+    def reset(self) -> None:
+        self.force[:] = 0.0
+
+    def intended_pose(self) -> np.ndarray:
+        out = np.zeros(6)
+        out[:3] = self.session._hand_f
+        return out
+
+    def step(self, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        self.session._operator_force(pos, vel, self.force)
+        return self.force
+
+
 class Session:
     """A master (``haptic.master.MasterSim``) with operator, controllers and a paced physics thread.
 
@@ -259,11 +310,21 @@ class Session:
     """
 
     def __init__(self, config: SessionConfig | None = None, *, friction: str = "stiction",
-                 ring: SignalRing | None = None, ring_capacity: int = 20_000, batch_s: float = 1.0e-3, lead_s: float | None = None,
-                 deadline_s: float = 2.0e-3, max_lag_s: float = 0.1) -> None:
+                 backend: str = "bilateral", ring: SignalRing | None = None, ring_capacity: int = 20_000,
+                 batch_s: float = 1.0e-3, lead_s: float | None = None, deadline_s: float = 2.0e-3,
+                 max_lag_s: float = 0.1) -> None:
         from haptic.master import MasterSim
 
-        self.sim = MasterSim(friction=friction)
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+        self.backend = backend
+        self.friction = friction
+        self.loop = None
+        """The ``haptic.bilateral.BilateralLoop`` (backend ``"bilateral"``), else None."""
+        if backend == "bilateral":
+            self.sim = MasterSim(friction=friction, scene="scene.xml")
+        else:
+            self.sim = MasterSim(friction=friction)
         self.dt_s = self.sim.control_period_s
         self.config = config or SessionConfig()
         self.ring = ring if ring is not None else SignalRing(ROW_WIDTH, ring_capacity)
@@ -301,15 +362,23 @@ class Session:
         self._hand_alpha = 1.0 - math.exp(-self.dt_s / 0.02)
         # The spiral is tabulated once per control step: evaluating it per step would cost more
         # than the physics.
+        self._spiral_operator = None
+        self._spiral_traj = None
         self._spiral_table = spiral_intent(np.arange(int(spiral_duration_s() / self.dt_s) + 1) * self.dt_s)
         self._script_k = 0
         self.grip_home_m = self.sim.data.xpos[self.sim._grip_id].copy()
         """Grip position at home, world frame (3,) [m]; joint coordinates are offsets from it."""
+        self._k_g = self.config.grip_stiffness_n_per_m
+        self._b_g = self.config.grip_damping_n_s_per_m
         self._build_controllers()
+        if backend == "bilateral":
+            self.step = self._step_bilateral
 
     # ------------------------------------------------------------------ control
     def _build_controllers(self) -> None:
         c = self.config
+        if self.backend == "bilateral":
+            self._build_loop()
         self._pd = PDForceController([PDParams(kp=k, kd_s=c.kd_s) for k in c.kp], self.dt_s, 3)
         self._mfc = ModelFollowingCompensator(c.compensators(), REFERENCE_TRANSLATION, self.dt_s, 3)
         self._pd_is_p = c.kd_s == 0.0  # a pure P gain needs no filter state: one numpy call
@@ -451,6 +520,150 @@ class Session:
         sim.step()
         self.session_time_s += self.dt_s
         self.ring.append(self.session_time_s, row)
+
+    # ------------------------------------------------------------------ bilateral backend
+    def bilateral_params(self):
+        """``haptic.bilateral.BilateralParams`` for the current config.
+
+        Starts from ``haptic.experiments.table1.default_params(mode)`` (the documented Table 1
+        settings, calibrated masses) and overrides the translations with the GUI's K_p (K_d from
+        ``kd_from_grip_mode``), compensator variant, Gamma and T_f, and the scaling factors.
+        """
+        from haptic.bilateral import kd_from_grip_mode
+        from haptic.experiments.table1 import default_params
+        from haptic.scaling import AxisScaling, BilateralScaling, LinearScale
+
+        c = self.config
+        base = default_params(c.mode)
+        hand = base.hand
+        pd = list(base.pd)
+        comp = list(base.compensator)
+        for i in range(3):
+            kd = kd_from_grip_mode(c.kp[i], REFERENCE_TRANSLATION.mass_kg, hand.grip_stiffness_n_per_m)
+            pd[i] = PDParams(kp=c.kp[i], kd_s=kd if c.kd_s == 0.0 else c.kd_s)
+            comp[i] = comp[i].replace(variant=c.variant, switching_gain_n=float(c.switching_gain_n[i]),
+                                      relay_filter_tau_s=float(c.relay_filter_tau_s[i]))
+        comp[3:] = [p.replace(variant=c.variant) for p in comp[3:]]
+        ds = base.scaling
+        scaling = BilateralScaling(
+            position=AxisScaling(translation=LinearScale(gain=c.position_scale), rotation=ds.position.rotation),
+            force=AxisScaling(translation=LinearScale(gain=c.force_scale), rotation=ds.force.rotation),
+        )
+        return base.replace(pd=tuple(pd), compensator=tuple(comp), scaling=scaling, friction=self.friction)
+
+    def _build_loop(self) -> None:
+        from haptic.bilateral import BilateralLoop, SlaveEnvironment
+
+        d = self.sim.data
+        qpos, qvel = d.qpos.copy(), d.qvel.copy()
+        old = self.loop
+        env = SlaveEnvironment.from_model(self.sim.model, enabled=self.config.wall_enabled)
+        loop = BilateralLoop(self.bilateral_params(), sim=self.sim, environment=env)  # resets the sim
+        if old is not None:
+            # A settings change keeps the devices where they are (and the slave's reference point).
+            import mujoco
+
+            d.qpos[:] = qpos
+            d.qvel[:] = qvel
+            mujoco.mj_forward(self.sim.model, d)
+            loop._x0[:] = old._x0  # noqa: SLF001
+        loop.operator = _LiveOperator(self)
+        self.loop = loop
+        self._slave_q = loop._sq  # noqa: SLF001 - slave joint positions (6,) view
+
+    def _step_bilateral(self) -> None:
+        """One control period through ``BilateralLoop.step`` with the live operator."""
+        loop = self.loop
+        sim = self.sim
+        if self._pending_reset:
+            self._pending_reset = False
+            loop.reset()
+            self._mfc.reset()
+            self._hand_active = False
+        pc = self._pending_config
+        if pc is not None:
+            self._pending_config = None
+            self.config = pc
+            self._build_controllers()
+            loop = self.loop
+        row = self._row
+        q = sim.pos[:3]
+        row[_COL["pos_m"]] = q
+        row[_COL["v_m_per_s"]] = sim.vel[:3]
+        loop.step()  # operator (self._live_force) -> controller -> physics
+        f_o = loop.operator.force[:3]
+        row[_COL["f_felt_n"]] = f_o
+        row[_COL["hand_m"]] = self._hand_f if self._hand_active else q
+        row[_COL["f_env_scaled_n"]] = loop._frm[:3]  # noqa: SLF001
+        f_mot = loop._fmot[:3]  # noqa: SLF001
+        row[_COL["f_mot_n"]] = f_mot
+        np.add(f_o, f_mot, out=row[_COL["f_sys_n"]])
+        mode = self._mode
+        f_in = row[_COL["f_in_n"]]
+        if mode == 0:
+            f_in[:] = f_o
+        else:
+            np.add(loop._fe[:3], loop._u[:3], out=f_in)  # noqa: SLF001 - (1 + K_p) F_e (+ K_d term)
+        if mode == 2:
+            comps = loop.compensators
+            v_ref = row[_COL["v_ref_m_per_s"]]
+            s_var = row[_COL["s_m_per_s"]]
+            f_c = row[_COL["f_comp_n"]]
+            for i in range(3):
+                c = comps[i]
+                v_ref[i] = c.v_ref
+                s_var[i] = c.s
+                f_c[i] = c.f_comp
+        else:
+            # Display only: what the reference model would do with this F_in.
+            self._mfc.step(f_in, q)
+            row[_COL["v_ref_m_per_s"]] = self._mfc.v_ref
+            row[_COL["s_m_per_s"]] = self._mfc.s
+            row[_COL["f_comp_n"]] = 0.0
+        self.session_time_s += self.dt_s
+        self.ring.append(self.session_time_s, row)
+
+    def _operator_force(self, pos6: np.ndarray, vel6: np.ndarray, out6: np.ndarray) -> None:
+        """The operator's force on the grip (6,) for the bilateral loop (hand, spiral, pulses)."""
+        c = self.config
+        script = self.script
+        out6[:] = 0.0
+        if script == "pulses":
+            t = self.session_time_s - self._script_t0
+            out6[0] = c.pulse_amplitude_n if (t % c.pulse_period_s) < 0.5 * c.pulse_period_s else -c.pulse_amplitude_n
+            self._hand_active = False
+            return
+        if script == "spiral":
+            op = self._spiral_operator
+            if op is None or op.step_index >= op.traj.n_steps:
+                from haptic.experiments.table1 import spiral_trajectory
+                from haptic.operator import Operator
+
+                if self._spiral_traj is None:
+                    self._spiral_traj = spiral_trajectory()
+                op = Operator(self._spiral_traj, self.bilateral_params().hand, home=pos6.copy())
+                op.reset()
+                self._spiral_operator = op
+            out6[:] = op.step(pos6, vel6)
+            self._hand_f[:] = op.x_h[:3]
+            self._hand_active = True
+            return
+        self._spiral_operator = None
+        target = self.hand_target_m
+        if target is None:
+            self._hand_active = False
+            return
+        q = pos6[:3]
+        if not self._hand_active:
+            self._hand_f[:] = q
+            self._hand_prev[:] = q
+            self._hand_active = True
+        self._hand_prev[:] = self._hand_f
+        self._hand_f += self._hand_alpha * ((target - self.grip_home_m) - self._hand_f)
+        f = out6[:3]
+        np.subtract(self._hand_f, q, out=f)
+        f *= self._k_g
+        f += self._b_g * ((self._hand_f - self._hand_prev) / self.dt_s - vel6[:3])
 
     # ------------------------------------------------------------------ thread
     def start(self) -> None:
