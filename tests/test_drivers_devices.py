@@ -165,3 +165,8 @@ def test_realtime_sim_device_in_a_background_thread():
     assert stats is not None and stats.ticks > 0
     assert dev.state is DeviceState.ENABLED and dev.sample.joint_vel[0] > 0
     dev.close()
+
+
+def test_run_without_device_is_a_clean_error(capsys):
+    assert main(["run", "--device", "udp://127.0.0.1:9?link_timeout_ms=100", "--duration-s", "0.1"]) == 2
+    assert "no INFO answer" in capsys.readouterr().err

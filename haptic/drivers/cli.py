@@ -61,7 +61,11 @@ def _emulator(args) -> int:
     em = DeviceEmulator(host=args.host, port=args.port, friction=args.friction, lockstep=args.lockstep,
                         faults=_faults(args), batch_ticks=args.batch_ticks, rt_priority=args.rt_priority,
                         spin_s=args.spin_ms * 1e-3)
-    port = em.bind()
+    try:
+        port = em.bind()
+    except OSError as exc:
+        print(f"haptic device-emulator: error: cannot bind udp://{args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 2
     # SIGTERM (and SIGINT where a background shell ignores it) ends the session cleanly: zero
     # effort, statistics printed, recording saved.
     import signal
@@ -166,6 +170,16 @@ class _PulseLoop:
 
 
 def _run(args) -> int:
+    from haptic.drivers.types import DeviceError
+
+    try:
+        return _run_device(args)
+    except DeviceError as exc:  # typed and loud, but a message, not a traceback
+        print(f"haptic run: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run_device(args) -> int:
     from haptic.drivers.loop import RealtimeLoop, run_lockstep
     from haptic.drivers.replay import SessionRecorder
     from haptic.drivers.safety import SafeDevice, SafetyLimits
