@@ -5,7 +5,8 @@ Run it on any backend, without pytest::
     python -m haptic.drivers.conformance sim://
     python -m haptic.drivers.conformance udp://127.0.0.1:7700      # a running device-emulator
 
-or from Python with ``run_conformance(factory)``, where ``factory()`` returns a new, unopened
+(a free-running UDP device is ticked once per STATE it streams) or from Python with
+``run_conformance(factory)``, where ``factory()`` returns a new, unopened
 ``DeviceBackend`` for the device under test. tests/test_conformance.py runs it on the simulated
 and the UDP device in CI; on a real device run it on the bench with the handle free to move along
 the tested axis (about 0.3 m of travel, at most a few newtons).
@@ -106,8 +107,14 @@ def _written(dev: SafeDevice) -> np.ndarray:
 
 
 def _device(factory, limits: SafetyLimits) -> SafeDevice:
-    dev = SafeDevice(factory(), limits)
+    backend = factory()
+    dev = SafeDevice(backend, limits)
     dev.open()
+    if hasattr(backend, "wait_for_new") and not getattr(backend, "lockstep", True):
+        # A free-running network device: tick once per device sample, in order, so one tick is one
+        # device period (the suite is not paced by a wall-clock loop).
+        backend.wait_for_new = True
+        dev._clock = dev._lockstep_clock
     try:
         dev.backend.reset()
     except DeviceError:
