@@ -3,7 +3,8 @@
 Drivers cannot bypass it: ``SafeDevice`` is the only object that calls ``backend.write``. One servo
 tick (``SafeDevice.tick``) does, in this fixed order:
 
-1. **E-stop**: if ``estop()`` was called (from any thread), FAULT(ESTOP).
+1. **E-stop**: if ``estop()`` was called (from any thread or a signal handler: it only sets a
+   flag), FAULT(ESTOP), and ``backend.estop()`` forwards it to the device.
 2. **Device / link faults**: ``backend.fault()`` (link down, device watchdog, hardware) -> FAULT.
 3. **Command time-to-live**: the mailbox command is used as is while ``age <= ttl``; then it decays
    linearly to exactly zero over ``stale_decay_s`` (flag STALE); at ``age > ttl +
@@ -11,8 +12,9 @@ tick (``SafeDevice.tick``) does, in this fixed order:
    (rejected in ``command()``, before any limiter: a NaN-unsafe limiter cannot be fooled);
    ``nan_fault_after`` consecutive rejections -> FAULT(NAN_INPUT).
 4. **Position gate and soft workspace walls**: without a valid sample (before the first tick's
-   read, or when the latest sample is invalid) the target is zero; otherwise a spring-damper pushes back inside ``wall_margin`` of each joint limit
-   (added to the command, so the clamp below still bounds the total).
+   read, or when the latest sample is invalid) the target is zero; otherwise a spring-damper
+   pushes back inside ``wall_margin`` of each joint limit (added to the command, so the clamp
+   below still bounds the total).
 5. **Clamp keeping direction**: the force (first three axes) and the torque (last three) are each
    scaled by one factor so that every axis is within its effort limit and the norm within
    ``max_force_n`` / ``max_torque_n_m`` (Force Dimension's MOTOR_SATURATED semantics, not a per-axis
@@ -22,8 +24,9 @@ tick (``SafeDevice.tick``) does, in this fixed order:
    again scaling the change vector so it keeps its direction.
 7. **Ramp-in**: after ``enable()`` the output is multiplied by ``min(1, t / ramp_in_s)``.
 8. **Gate**: anything but ENABLED outputs exactly zero. A fault zeroes the output on the same tick
-   (no slew limit on the way to zero: zero is always safe) and latches with its cause until
-   ``clear_fault()``, which succeeds only once the cause is gone.
+   (no slew limit on the way to zero: zero is always safe), powers the backend off
+   (``backend.disable()``) and latches with its cause and message until ``clear_fault()``, which
+   succeeds only once the cause is gone.
 
 After ``backend.write`` and ``backend.read`` the new sample is checked: a non-finite sample is
 replaced by an invalid (NaN) one, ``invalid_sample_fault_after`` consecutive invalid samples ->
