@@ -149,11 +149,17 @@ def test_scene_renders_and_drag_moves_joystick(served):
 
     shot_path = os.environ.get("HAPTIC_SCREENSHOT")
     if shot_path:
+        session.reset()
         session.update_config(mode="pd_sm")
+        time.sleep(0.5)
         session.run_script("spiral")
-        time.sleep(4.5)
+        page.set_viewport_size({"width": 1280, "height": 800})
+        time.sleep(5.5)
         page.evaluate("() => document.querySelectorAll('.mantine-Notification-root').forEach(e => e.remove())")
+        page.get_by_text("Force felt per axis").first.scroll_into_view_if_needed()
+        time.sleep(1.0)
         page.screenshot(path=shot_path)
+        page.set_viewport_size(VIEWPORT)
         session.run_script(None)
         session.update_config(mode="pd")
         time.sleep(0.3)

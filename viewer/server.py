@@ -40,9 +40,9 @@ LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 #: Geometric magnification of the slave in the page (its base plate is 40 mm wide).
 SLAVE_GEOMETRY_SCALE = 10.0
 #: Where the slave stands in the page, world frame [m].
-SLAVE_POSITION_M = (0.0, 1.1, -0.25)
+SLAVE_POSITION_M = (0.95, 0.85, -0.3)
 #: Where the 3-D force-felt plot (Fig. 25 analogue) stands [m].
-FORCE_SPACE_POSITION_M = (1.0, -0.2, -0.1)
+FORCE_SPACE_POSITION_M = (1.05, -0.55, -0.1)
 #: Half size of the force-space cube [m].
 FORCE_SPACE_HALF_M = 0.3
 PLOT_WINDOW_S = 5.0
@@ -277,8 +277,8 @@ class ViewerServer:
         sc = self.server.scene
         sc.set_up_direction("+z")
         sc.add_grid("/grid", width=3.0, height=3.0, position=(0.3, 0.3, -0.5), cell_size=0.1)
-        self.server.initial_camera.position = (1.45, -1.35, 0.75)
-        self.server.initial_camera.look_at = (0.4, 0.35, -0.15)
+        self.server.initial_camera.position = (1.75, -1.75, 0.95)
+        self.server.initial_camera.look_at = (0.5, 0.15, -0.2)
         s = self.session
         model = s.sim.model
         bilateral = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "slave/base") >= 0

@@ -364,6 +364,8 @@ class Session:
         # than the physics.
         self._spiral_operator = None
         self._spiral_traj = None
+        self._spiral_home = np.zeros(6)
+        self._spiral_leg = 0
         self._spiral_table = spiral_intent(np.arange(int(spiral_duration_s() / self.dt_s) + 1) * self.dt_s)
         self._script_k = 0
         self.grip_home_m = self.sim.data.xpos[self.sim._grip_id].copy()
@@ -412,6 +414,7 @@ class Session:
         self._script_t0 = self.session_time_s
         self._script_k = 0
         self._script_origin = self.sim.pos[:3].copy()
+        self._spiral_operator = None
         self.script = name
 
     def handle_pos_m(self) -> np.ndarray:
@@ -444,12 +447,12 @@ class Session:
         f_o = row[_COL["f_felt_n"]]
         hand = None
         if script == "spiral":
-            k = self._script_k
-            if k >= self._spiral_table.shape[0]:
-                k = 0  # loop the spiral from where the handle is
-                self._script_origin = q.copy()
-            self._script_k = k + 1
-            hand = self._script_origin + self._spiral_table[k]
+            # The spiral repeats as a palindrome (there and back along the same path): it starts
+            # and ends at rest, so the intent stays continuous and never drifts out of the workspace.
+            n = self._spiral_table.shape[0]
+            k = self._script_k % (2 * n)
+            self._script_k += 1
+            hand = self._script_origin + self._spiral_table[k if k < n else 2 * n - 1 - k]
         elif script == "pulses":
             t = self.session_time_s - self._script_t0
             f_o[:] = 0.0
@@ -636,12 +639,21 @@ class Session:
         if script == "spiral":
             op = self._spiral_operator
             if op is None or op.step_index >= op.traj.n_steps:
+                # The Table 1 spiral through the hand model, repeated as a palindrome about the pose
+                # where the script started (it begins and ends at rest: no jump, no drift).
                 from haptic.experiments.table1 import spiral_trajectory
-                from haptic.operator import Operator
+                from haptic.operator import Operator, Trajectory
 
                 if self._spiral_traj is None:
-                    self._spiral_traj = spiral_trajectory()
-                op = Operator(self._spiral_traj, self.bilateral_params().hand, home=pos6.copy())
+                    fwd = spiral_trajectory()
+                    back = Trajectory(fwd.dt_s, fwd.pos[::-1].copy(), -fwd.vel[::-1], fwd.acc[::-1].copy())
+                    self._spiral_traj = (fwd, back)
+                if op is None:
+                    self._spiral_home = pos6.copy()
+                    self._spiral_leg = 0
+                else:
+                    self._spiral_leg ^= 1
+                op = Operator(self._spiral_traj[self._spiral_leg], self.bilateral_params().hand, home=self._spiral_home)
                 op.reset()
                 self._spiral_operator = op
             out6[:] = op.step(pos6, vel6)
