@@ -135,3 +135,22 @@ def test_minmax_decimate_keeps_chatter_band():
     assert yd.shape[0] <= 600 and td.shape[0] == yd.shape[0]
     assert yd.max() == 0.5 and yd.min() == -0.5  # a stride would alias; min/max keeps the band
     assert td[-1] == t[-1]
+
+
+def test_bilateral_runlog_round_trip(tmp_path):
+    """What ``haptic table1 --save`` writes: every control step of each configuration."""
+    from haptic.bilateral import BilateralLoop
+    from haptic.experiments.table1 import default_params, spiral_trajectory
+    from viewer.recording import runlog_signals
+
+    traj = spiral_trajectory()
+    signals, times = {}, None
+    for mode in ("none", "pd_sm"):
+        log = BilateralLoop(default_params(mode), traj).run(500)
+        sig, times = runlog_signals(log, mode)
+        signals.update(sig)
+    out = save_run(tmp_path / "table1.rrd", signals, times, params={"experiment": "Table 1 (spiral)"})
+    t, y = _scalars(out, "/plots/felt/pd_sm/f_felt_n")
+    assert y.shape == (500, 6)
+    np.testing.assert_allclose(y, signals["pd_sm/f_felt_n"])
+    assert "/viewport" in _blueprint_entities(out)

@@ -4,7 +4,7 @@
 functions of ``haptic`` import ``viewer.recording`` lazily, see docs/architecture.md).
 """
 
-from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder, paper_blueprint, save_run
+from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder, paper_blueprint, runlog_signals, save_run
 from viewer.ring import SignalRing, minmax_decimate
 
 __all__ = [
@@ -13,5 +13,6 @@ __all__ = [
     "SignalRing",
     "minmax_decimate",
     "paper_blueprint",
+    "runlog_signals",
     "save_run",
 ]

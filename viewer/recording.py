@@ -62,6 +62,7 @@ __all__ = [
     "Recorder",
     "entity_path",
     "paper_blueprint",
+    "runlog_signals",
     "save_run",
 ]
 
@@ -326,6 +327,34 @@ def save_run(
         rec.flush()
         rec.disconnect()
     return path
+
+
+#: ``haptic.bilateral.RunLog`` field -> signals-dict name (see the module docstring's table).
+RUNLOG_NAMES = {
+    "operator_force": "f_felt_n",
+    "master_pos": "pos_m",
+    "intended_pos": "intended_pos_m",
+    "motor_force": "f_mot_n",
+    "slave_pos": "slave_pos_m",
+    "slave_ref": "slave_ref_m",
+    "slave_force": "slave_force_n",
+    "scaled_force": "scaled_force_n",
+}
+
+
+def runlog_signals(log, prefix: str = "") -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Signals dict and times of a ``haptic.bilateral.RunLog`` (all six axes per signal).
+
+    For ``haptic table1 --save``: ``save_run(path, {**runlog_signals(log_none, "none")[0], ...},
+    times_s)``, one prefix per configuration.
+
+    Returns:
+        ``(signals, times_s)`` with ``times_s = k * log.dt_s``.
+    """
+    n = int(log.n_steps) if getattr(log, "n_steps", 0) else int(np.asarray(log.operator_force).shape[0])
+    pre = f"{prefix.strip('/')}/" if prefix else ""
+    signals = {f"{pre}{name}": np.asarray(getattr(log, field))[:n] for field, name in RUNLOG_NAMES.items()}
+    return signals, np.arange(n) * float(log.dt_s)
 
 
 class Recorder:
