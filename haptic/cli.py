@@ -61,6 +61,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("haptic: interrupted", file=sys.stderr)
         return 130
+    except RuntimeError as exc:
+        # A device that cannot be reached or faulted (haptic.drivers.DeviceError) is a user-facing
+        # condition, not a bug: one line, exit 2. Imported here so the CLI starts without drivers.
+        from haptic.drivers.types import DeviceError
+
+        if isinstance(exc, DeviceError):
+            print(f"haptic: device error: {exc}", file=sys.stderr)
+            return 2
+        raise
 
 
 if __name__ == "__main__":  # pragma: no cover

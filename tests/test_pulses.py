@@ -134,3 +134,9 @@ def test_save_writes_rrd_files(tmp_path, capsys):
                  "--save", str(out)]) == 0
     assert out.stat().st_size > 10_000
     assert (tmp_path / "pulses_Ts0.1ms.rrd").is_file()
+
+
+def test_unreachable_device_is_a_one_line_error(capsys):
+    assert main(["pulses", "--device", "udp://127.0.0.1:9", "--amplitudes", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "device error" in err and "Traceback" not in err
