@@ -2,6 +2,9 @@
 
 ``viewer`` may import ``haptic`` and ``controllers``; neither imports ``viewer`` (the command
 functions of ``haptic`` import ``viewer.recording`` lazily, see docs/architecture.md).
+
+The recording names load eagerly (numpy only; rerun is imported when a file is written). The
+server and session names load on first use, so ``haptic pulses --save`` never imports viser.
 """
 
 from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder, paper_blueprint, runlog_signals, save_run
@@ -10,9 +13,31 @@ from viewer.ring import SignalRing, minmax_decimate
 __all__ = [
     "PERCEPTION_THRESHOLD_N",
     "Recorder",
+    "Session",
+    "SessionConfig",
+    "SessionProcess",
     "SignalRing",
+    "ViewerServer",
+    "make_server",
     "minmax_decimate",
     "paper_blueprint",
     "runlog_signals",
     "save_run",
 ]
+
+_LAZY = {
+    "Session": "viewer.session",
+    "SessionConfig": "viewer.session",
+    "SessionProcess": "viewer.process",
+    "ViewerServer": "viewer.server",
+    "make_server": "viewer.cli",
+}
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'viewer' has no attribute {name!r}")
+    import importlib
+
+    return getattr(importlib.import_module(module), name)
