@@ -65,6 +65,8 @@ __all__ = [
     "SlaveEnvironment",
     "BilateralParams",
     "BilateralLoop",
+    "MasterForceController",
+    "contact_wrench",
     "RunLog",
     "SLAVE_STROKE",
     "bench_bilateral",
@@ -168,6 +170,33 @@ class SlaveEnvironment:
         return SlaveEnvironment(enabled=enabled, **values)
 
 
+def contact_wrench(env: SlaveEnvironment, x_m: float, vx_m_per_s: float, z_m: float, vz_m_per_s: float,
+                   out: np.ndarray) -> None:
+    """Wall (x) and sample (z) forces of ``env`` on the slave tool, written to ``out[0]``, ``out[2]``.
+
+    The one implementation of the contact laws, shared by ``BilateralLoop`` and the device loop
+    (``haptic.experiments.bilateral_device``). Plain floats: two scalar laws.
+
+    Args:
+        env: the environment (``enabled`` is not checked here).
+        x_m, vx_m_per_s: tool position [m] and velocity [m/s] along x.
+        z_m, vz_m_per_s: tool position [m] and velocity [m/s] along z.
+        out: (6,) force on the tool [N]; other entries untouched.
+    """
+    pen = x_m - env.wall_pos_x_m
+    if pen > 0.0:
+        f = -env.wall_stiffness_n_per_m * pen - env.wall_damping_n_s_per_m * vx_m_per_s
+        out[0] = f if f < 0.0 else 0.0
+    else:
+        out[0] = 0.0
+    pen = env.sample_surface_z_m - z_m
+    if pen > 0.0:
+        f = env.sample_stiffness_n_per_m * pen - env.sample_damping_n_s_per_m * vz_m_per_s
+        out[2] = f if f > 0.0 else 0.0
+    else:
+        out[2] = 0.0
+
+
 def _six(values, what: str) -> tuple:
     t = tuple(values) if isinstance(values, (list, tuple)) else (values,) * 6
     if len(t) != 6:
@@ -265,6 +294,97 @@ class RunLog:
         )
 
 
+class MasterForceController:
+    """Step 5 of the loop: the master's force control law, ``F_mot = f(F_o, F_rm, x_m)``.
+
+    The one implementation of the three modes of the module docstring, shared by ``BilateralLoop``
+    (master and slave in one MuJoCo scene) and ``haptic.experiments.bilateral_device`` (the master is
+    a driver's device, the slave runs locally): the same code, sample for sample.
+
+    Args:
+        params: ``mode``, ``pd``, ``compensator`` and ``reference`` are used.
+        dt_s: control period [s].
+        none_output: (6,) effort returned in mode ``"none"`` [N, N m] (default zero). The in-process
+            loop passes ``-F_off`` so MasterSim's electronics offset is cancelled (windings open).
+
+    ``step`` returns a preallocated (6,) array that the next call overwrites (copy it to keep it).
+    Intermediate buffers (``_fe`` = F_e, ``_u`` = K_p F_e, ``_fin`` = F_in) and the per-axis
+    ``compensators`` (``v_ref``, ``s``, ``f_comp``) stay readable after each step.
+    """
+
+    def __init__(self, params: BilateralParams, dt_s: float = CONTROL_PERIOD_S, *, none_output=None) -> None:
+        p = params
+        self.params = p
+        self.dt_s = dt_s
+        self.mode = p.mode
+        self.pd = PDForceController(list(p.pd), dt_s, 6)
+        self.kp1 = np.array([1.0 + q.kp for q in p.pd])
+        # K_d = 0 on every axis: the PD is a gain; skip its derivative filter (ten numpy calls).
+        self._kp_only = all(q.kd_s == 0.0 for q in p.pd)
+        self._kp = np.array([q.kp for q in p.pd])
+        self._u = np.zeros(6)
+        # Six scalar compensators: for 6-vectors the numpy version's ~25 calls cost more than six
+        # plain-float steps (controllers' tests check that the two agree sample by sample).
+        self.compensators = (
+            [AxisModelFollowing(c, r, dt_s) for c, r in zip(p.compensator, p.reference)]
+            if p.mode == "pd_sm" else None
+        )
+        self._fsys = np.zeros(6)
+        self._fsys_l = [0.0] * 6
+        self._mode = MODES.index(p.mode)
+        self._none = np.zeros(6) if none_output is None else np.array(none_output, dtype=np.float64).reshape(6)
+        self._fe = np.zeros(6)
+        self._fin = np.zeros(6)
+        self._fmot = np.zeros(6)
+
+    def reset(self) -> None:
+        """PD derivative filter and compensators at rest."""
+        self.pd.reset()
+        if self.compensators is not None:
+            for c in self.compensators:
+                c.reset()
+        self._fmot[:] = 0.0
+
+    def step(self, f_o: np.ndarray, f_rm: np.ndarray, x_m: np.ndarray) -> np.ndarray:
+        """One control period.
+
+        Args:
+            f_o: (6,) operator wrench measured by the grip F/T sensor [N, N m].
+            f_rm: (6,) scaled slave force after its safety limiter [N, N m].
+            x_m: (6,) master pose [m, rad] (the compensators' position input).
+
+        Returns:
+            (6,) motor effort ``F_mot`` [N, N m] (an internal buffer).
+        """
+        fmot = self._fmot
+        if self._mode == 0:
+            fmot[:] = self._none  # motors off
+            return fmot
+        fe = self._fe
+        np.subtract(f_o, f_rm, out=fe)
+        if self._kp_only:
+            u = self._u
+            np.multiply(self._kp, fe, out=u)
+        else:
+            u = self.pd.step(fe)  # K_p e + K_d de/dt
+        if self._mode == 1:
+            np.subtract(u, f_rm, out=fmot)
+        else:
+            fin = self._fin
+            np.add(u, fe, out=fin)  # (1 + K_p) e + K_d de/dt
+            fin_l = fin.tolist()
+            x_l = x_m.tolist()
+            fs = self._fsys_l
+            i = 0
+            for c in self.compensators:
+                fs[i] = c.step(fin_l[i], x_l[i])
+                i += 1
+            f_sys = self._fsys
+            f_sys[:] = fs
+            np.subtract(f_sys, f_o, out=fmot)
+        return fmot
+
+
 class BilateralLoop:
     """One bilateral master-slave system on ``scene.xml``, stepped at Ts.
 
@@ -337,20 +457,14 @@ class BilateralLoop:
         self.environment = environment if environment is not None else SlaveEnvironment.from_model(m)
 
         p = params
-        self.pd = PDForceController(list(p.pd), dt, 6)
-        self.kp1 = np.array([1.0 + q.kp for q in p.pd])
-        # K_d = 0 on every axis: the PD is a gain; skip its derivative filter (ten numpy calls).
-        self._kp_only = all(q.kd_s == 0.0 for q in p.pd)
-        self._kp = np.array([q.kp for q in p.pd])
-        self._u = np.zeros(6)
-        # Six scalar compensators: for 6-vectors the numpy version's ~25 calls cost more than six
-        # plain-float steps (controllers' tests check that the two agree sample by sample).
-        self.compensators = (
-            [AxisModelFollowing(c, r, dt) for c, r in zip(p.compensator, p.reference)] if p.mode == "pd_sm" else None
-        )
-        self._fsys = np.zeros(6)
-        self._fsys_l = [0.0] * 6
-        self._mode = MODES.index(p.mode)
+        self._no_current = -np.array([a.offset_n for a in self.sim.axes])
+        # Step 5 is the shared master force controller (also run against a device by
+        # haptic.experiments.bilateral_device); "none" cancels MasterSim's F_off (no current).
+        self.controller = MasterForceController(p, dt, none_output=self._no_current)
+        c = self.controller
+        # Aliases of the controller's objects and in-place buffers (read by viewer/session.py).
+        self.pd, self.compensators, self.kp1 = c.pd, c.compensators, c.kp1
+        self._fe, self._u, self._fmot, self._fin = c._fe, c._u, c._fmot, c._fin
         self._force_limiter = SafetyLimiter(p.force_limits, dt)
         self._slave_limiter = SafetyLimiter(p.slave_limits, dt)
         self._fr_b, self._fr_a = zoh_first_order(p.slave_force_filter_tau_s, dt)
@@ -364,13 +478,9 @@ class BilateralLoop:
         self._fr_raw = np.zeros(6)
         self._fenv = np.zeros(6)
         self._frm = np.zeros(6)
-        self._fe = np.zeros(6)
-        self._fmot = np.zeros(6)
-        self._fin = np.zeros(6)
         self._xref = np.zeros(6)
         self._x0 = np.zeros(6)
         self._tmp = np.zeros(6)
-        self._no_current = -np.array([a.offset_n for a in self.sim.axes])
         self.log: RunLog | None = None
         self.reset()
 
@@ -381,10 +491,7 @@ class BilateralLoop:
         self._sctrl[:] = 0.0
         self._sfrc[:] = 0.0
         mujoco.mj_forward(self.model, self.data)
-        self.pd.reset()
-        if self.compensators is not None:
-            for c in self.compensators:
-                c.reset()
+        self.controller.reset()
         self._force_limiter.reset()
         self._slave_limiter.reset()
         self.operator.reset()
@@ -408,24 +515,10 @@ class BilateralLoop:
     def _environment(self) -> None:
         """Step 3: wall and sample forces on the tool (plain floats: two scalar laws)."""
         env = self.environment
-        fenv = self._fenv
         if not env.enabled:
             return
         q, v = self.data.qpos, self.data.qvel
-        x = q[self._iqx]
-        pen = x - env.wall_pos_x_m
-        if pen > 0.0:
-            f = -env.wall_stiffness_n_per_m * pen - env.wall_damping_n_s_per_m * v[self._idx]
-            fenv[0] = f if f < 0.0 else 0.0
-        else:
-            fenv[0] = 0.0
-        z = q[self._iqz]
-        pen = env.sample_surface_z_m - z
-        if pen > 0.0:
-            f = env.sample_stiffness_n_per_m * pen - env.sample_damping_n_s_per_m * v[self._idz]
-            fenv[2] = f if f > 0.0 else 0.0
-        else:
-            fenv[2] = 0.0
+        contact_wrench(env, q[self._iqx], v[self._idx], q[self._iqz], v[self._idz], self._fenv)
 
     def step(self) -> None:
         """One control period (order of operations in the module docstring)."""
@@ -460,32 +553,7 @@ class BilateralLoop:
             else:
                 self._fr_idle = False
         # 5: master force control
-        fmot = self._fmot
-        if self._mode == 0:
-            fmot[:] = self._no_current  # windings open: cancel MasterSim's F_off, no current at all
-        else:
-            fe = self._fe
-            np.subtract(f_o, frm, out=fe)
-            if self._kp_only:
-                u = self._u
-                np.multiply(self._kp, fe, out=u)
-            else:
-                u = self.pd.step(fe)  # K_p e + K_d de/dt
-            if self._mode == 1:
-                np.subtract(u, frm, out=fmot)
-            else:
-                fin = self._fin
-                np.add(u, fe, out=fin)  # (1 + K_p) e + K_d de/dt
-                fin_l = fin.tolist()
-                x_l = x_m.tolist()
-                fs = self._fsys_l
-                i = 0
-                for c in self.compensators:
-                    fs[i] = c.step(fin_l[i], x_l[i])
-                    i += 1
-                f_sys = self._fsys
-                f_sys[:] = fs
-                np.subtract(f_sys, f_o, out=fmot)
+        fmot = self.controller.step(f_o, frm, x_m)
         # 6: slave position command
         np.subtract(x_m, self._x0, out=self._tmp)
         if self._pos_linear:
