@@ -43,6 +43,8 @@ __all__ = [
     "WORKSPACE_HALF_WIDTH_M",
     "TILT_LIMIT_RAD",
     "hold_still",
+    "OPERATOR_KINDS",
+    "rig_operator",
 ]
 
 #: Half width of the master's 800 mm workspace cube [m] (paper Sect. 2; master.xml joint range).
@@ -415,3 +417,52 @@ class Operator:
         self.x_h += tmp
         self._k += 1
         return f
+
+
+#: Operators a simulated device can carry on its grip (``haptic device-emulator --operator``).
+OPERATOR_KINDS: tuple[str, ...] = ("none", "spiral", "freehand")
+
+
+def rig_operator(
+    kind: str,
+    *,
+    spiral_freq_hz: float = 1.2,
+    start_delay_s: float = 1.0,
+    seed: int = 0,
+    hand: HandParams = HandParams(),
+    dt_s: float = 4.0e-4,
+) -> "Operator | None":
+    """The hand of a test rig: an ``Operator`` that holds the grip at home, then draws a spiral.
+
+    The hold (``start_delay_s``) lets a host connect, enable and ramp its force in before the hand
+    moves; the path is the Table 1 ``SpiralPath`` at ``spiral_freq_hz`` (``"spiral"``) or its
+    ``FreehandSpiral`` with ``seed`` (``"freehand"``). After the path the hand stays where it ended.
+
+    Args:
+        kind: ``"none"`` (no hand: returns None), ``"spiral"`` or ``"freehand"``.
+        spiral_freq_hz: spiral frequency [Hz] (Table 1: 1.2).
+        start_delay_s: time at rest at home before the path starts [s] (>= 0).
+        seed: freehand seed.
+        hand: hand impedance.
+        dt_s: control period the hand is stepped at [s].
+
+    Raises:
+        ValueError: unknown kind, or a non-finite / out-of-range number.
+    """
+    if kind not in OPERATOR_KINDS:
+        raise ValueError(f"unknown operator {kind!r}; choose one of {', '.join(OPERATOR_KINDS)}")
+    if not (math.isfinite(spiral_freq_hz) and spiral_freq_hz > 0):
+        raise ValueError(f"spiral_freq_hz must be finite and > 0, got {spiral_freq_hz!r}")
+    if not (math.isfinite(start_delay_s) and start_delay_s >= 0):
+        raise ValueError(f"start_delay_s must be finite and >= 0, got {start_delay_s!r}")
+    if kind == "none":
+        return None
+    base = SpiralPath(frequency_hz=spiral_freq_hz)
+    path = base if kind == "spiral" else FreehandSpiral(base=base, seed=seed)
+    tr = path.sample(dt_s)
+    n_hold = int(round(start_delay_s / dt_s))
+    if n_hold:
+        hold = np.zeros((n_hold, 6))
+        tr = Trajectory(dt_s, np.concatenate((hold + tr.pos[0], tr.pos)), np.concatenate((hold, tr.vel)),
+                        np.concatenate((hold, tr.acc)))
+    return Operator(tr, hand)

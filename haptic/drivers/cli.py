@@ -58,9 +58,15 @@ def _emulator(args) -> int:
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"haptic device-emulator: WARNING: serving on {args.host}, reachable from other hosts",
               file=sys.stderr)
+    from haptic.drivers.sim import SimBackend
+    from haptic.operator import rig_operator
+
+    # The hand on the rig lives in the device's world: its grip wrench is what the F/T sensor reports.
+    hand = rig_operator(args.operator, spiral_freq_hz=args.spiral_freq_hz, start_delay_s=args.start_delay_s,
+                        seed=args.operator_seed)
     em = DeviceEmulator(host=args.host, port=args.port, friction=args.friction, lockstep=args.lockstep,
                         faults=_faults(args), batch_ticks=args.batch_ticks, rt_priority=args.rt_priority,
-                        spin_s=args.spin_ms * 1e-3)
+                        spin_s=args.spin_ms * 1e-3, backend=SimBackend(friction=args.friction, operator=hand))
     try:
         port = em.bind()
     except OSError as exc:
@@ -88,6 +94,9 @@ def _emulator(args) -> int:
     mode = "lockstep (one period per COMMAND)" if args.lockstep else f"real time, {em.backend.spec.nominal_rate_hz:g} Hz"
     print(f"haptic device-emulator: serving the MuJoCo master on udp://{em.host}:{port} ({mode}); Ctrl-C stops",
           flush=True)
+    if hand is not None:
+        print(f"  operator on the grip: {args.operator} at {args.spiral_freq_hz:g} Hz after {args.start_delay_s:g} s at "
+              f"rest ({hand.traj.duration_s:.2f} s in all; RESET restarts it)")
     if em.faults.active:
         print(f"  injecting: loss {100 * em.faults.loss:g} %, delay {em.faults.delay_s * 1e3:g} ms on outgoing STATE")
     stats = em.serve(args.duration_s)
@@ -272,6 +281,12 @@ def register(sub) -> None:
                    help="serve under SCHED_FIFO priority N (Linux, root/CAP_SYS_NICE; default off)")
     p.add_argument("--save", default=None, metavar="FILE.rrd", help="record the served session to a rerun file")
     p.add_argument("--spin-ms", type=float, default=1.0, help="spin instead of sleeping for the last MS of a wait")
+    p.add_argument("--operator", choices=["none", "spiral", "freehand"], default="none",
+                   help="a simulated hand on the grip drawing the Table 1 spiral (default none: a free handle)")
+    p.add_argument("--spiral-freq-hz", type=float, default=1.2, help="operator spiral frequency [Hz] (default 1.2)")
+    p.add_argument("--start-delay-s", type=float, default=1.0,
+                   help="the operator holds the grip at home this long before the spiral [s] (default 1)")
+    p.add_argument("--operator-seed", type=int, default=0, help="freehand spiral seed (default 0)")
     _add_fault_flags(p)
     p.set_defaults(func=_emulator)
 

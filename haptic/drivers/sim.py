@@ -8,6 +8,13 @@ Two modes:
 * **real time** (``Pacing.HOST_PACED``): the same stepping, paced against the wall clock by
   ``haptic.drivers.RealtimeLoop``; the safety layer uses ``time.monotonic``.
 
+Operator on the rig (``operator=``): a ``haptic.operator.Operator`` -- the hand model pushing the
+grip along its path, as a robot operator would on a test rig -- is stepped inside ``write`` with the
+pose and velocity at the start of the period (the order of ``haptic.bilateral``), and its grip
+wrench is applied for that period. The F/T sensor then reads it back as ``Sample.wrench_measured``
+(``MasterSim.handle_wrench``): what the hand feels. ``reset``/``open`` put the hand back at its
+path start. Without an operator the handle is free (or pushed by ``set_operator_wrench``).
+
 Frames: MasterSim's joint order is ``AXIS_NAMES`` and its world frame is the base frame; the grip
 sensor's ``handle_wrench()`` is already in the world frame, so no conversion is needed here.
 """
@@ -41,10 +48,12 @@ class SimBackend(DeviceBackend):
         realtime: pace against the wall clock (``HOST_PACED``) instead of lockstep.
         scene: MJCF scene passed to MasterSim (None: its default).
         master: an already-built MasterSim-like object (tests); overrides the arguments above.
+        operator: hand model on the grip (``haptic.operator.Operator``), stepped once per ``write``;
+            None: no hand.
     """
 
     def __init__(self, *, friction: str = "stiction", control_period_s: float = CONTROL_PERIOD_S,
-                 realtime: bool = False, scene: str | None = None, master=None) -> None:
+                 realtime: bool = False, scene: str | None = None, master=None, operator=None) -> None:
         if not (math.isfinite(control_period_s) and control_period_s > 0):
             raise ValueError(f"control_period_s must be finite and > 0, got {control_period_s!r}")
         self.friction = friction
@@ -52,6 +61,7 @@ class SimBackend(DeviceBackend):
         self.realtime = realtime
         self.scene = scene
         self.sim = master
+        self.operator = operator
         self._powered = False
         self._zero = np.zeros(N_AXES)
         self._operator = np.zeros(N_AXES)
@@ -96,6 +106,12 @@ class SimBackend(DeviceBackend):
         self.sim.reset()
         self._powered = False
         self.sim.set_motor_force(self._zero)
+        self._reset_operator()
+
+    def _reset_operator(self) -> None:
+        if self.operator is not None:
+            self.operator.reset()
+            self.sim.set_operator_wrench(self.operator.force)
 
     def close(self) -> None:
         self._powered = False
@@ -115,6 +131,7 @@ class SimBackend(DeviceBackend):
         self.sim.reset()
         self._powered = False
         self.sim.set_operator_wrench(self._operator * 0.0)
+        self._reset_operator()
 
     def set_operator_wrench(self, wrench) -> None:
         """(6,) external force/torque of the operator on the grip, world (= base) frame [N, N m]."""
@@ -125,6 +142,9 @@ class SimBackend(DeviceBackend):
         """Apply ``effort`` for one control period and advance the simulation by that period."""
         sim = self.sim
         sim.set_motor_force(effort if self._powered else self._zero)
+        op = self.operator
+        if op is not None:
+            sim.set_operator_wrench(op.step(sim.pos, sim.vel))  # the hand reacts to x_m[k], v_m[k]
         sim.step()
 
     def read(self) -> Sample:
