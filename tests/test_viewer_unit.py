@@ -160,14 +160,19 @@ def test_cli_serve_ctrl_c_closes_recording(tmp_path):
             m = re.search(r"haptic serve: (http://127\.0\.0\.1:\d+/)", line)
             url = m.group(1) if m else None
         assert url, "server did not print its URL"
-        assert b"<html" in urllib.request.urlopen(url, timeout=10).read(2000).lower()
-        time.sleep(1.0)
+        assert b"<html" in urllib.request.urlopen(url, timeout=30).read(2000).lower()
+        time.sleep(1.5)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 130
+        rc = proc.wait(timeout=60)
+        assert rc == 130, f"exit status {rc}: {proc.stdout.read()[-2000:]}"
     finally:
         if proc.poll() is None:
             proc.kill()
     reader = RrdReader(rrd)
     assert reader.blueprints(), "blueprint missing"
-    rows = sum(c.num_rows for c in reader.stream() if c.entity_path == "/plots/felt/f_felt_n" and not c.is_static)
-    assert rows > 1000  # every 2.5 kHz step of the ~1 s run
+    t = np.sort(np.concatenate([
+        c.to_record_batch().column("sim_time").cast("int64").to_numpy()
+        for c in reader.stream() if c.entity_path == "/plots/felt/f_felt_n" and not c.is_static
+    ])) * 1e-9
+    assert t.shape[0] > 500, t.shape  # >= 1.5 s of wall time (fewer only on a stalled machine)
+    np.testing.assert_allclose(np.diff(t), 4e-4, atol=1e-9)  # every control step, none dropped

@@ -121,6 +121,11 @@ def serve(args) -> int:
                                in_process=args.in_process,
                                deadline_ms=args.deadline_ms)
     host = srv.host
+    from viewer.server import is_loopback
+
+    if not is_loopback(host):
+        print(f"haptic serve: WARNING: serving on {host}: anyone who can reach this port can drive the "
+              "simulation (no authentication)", file=sys.stderr)
     url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{srv.port}/"
     print(f"haptic serve: {url}  (Ctrl-C to stop)", flush=True)
     # SIGTERM closes the recording like Ctrl-C does.
