@@ -605,8 +605,12 @@ class Session:
         f_in = row[_COL["f_in_n"]]
         if mode == 0:
             f_in[:] = f_o
+        elif mode == 1:
+            # PD: F_mot = u - F_rm, so the PD output u = F_mot + F_rm and F_in = F_e + u.
+            np.add(loop._fe[:3], f_mot, out=f_in)  # noqa: SLF001
+            f_in += loop._frm[:3]  # noqa: SLF001
         else:
-            np.add(loop._fe[:3], loop._u[:3], out=f_in)  # noqa: SLF001 - (1 + K_p) F_e (+ K_d term)
+            f_in[:] = loop._fin[:3]  # noqa: SLF001 - (1 + K_p) F_e + K_d dF_e/dt, the reference model's input
         if mode == 2:
             comps = loop.compensators
             v_ref = row[_COL["v_ref_m_per_s"]]
