@@ -1,0 +1,173 @@
+"""The bilateral loop with the master behind a driver: UDP (lockstep emulator) vs sim://, the
+ordering of the controllers, a dead link, bad input."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from haptic.bilateral import BilateralLoop, MasterForceController
+from haptic.drivers import DeviceEmulator, SimBackend
+from haptic.experiments import bilateral_device as bd
+from haptic.operator import rig_operator
+
+ROOT = Path(__file__).resolve().parent.parent
+#: Short runs: 0.6 s at rest (the 0.5 s force ramp-in), then the first 0.8 s of the Table 1 spiral.
+START_DELAY_S = 0.6
+DURATION_S = 1.4
+
+
+def _python_env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """pd and pd_sm, each over UDP (in-process lockstep emulator with the hand) and over sim://."""
+    out = {}
+    for mode in ("pd", "pd_sm"):
+        em = DeviceEmulator(port=0, lockstep=True,
+                            backend=SimBackend(operator=rig_operator("spiral", start_delay_s=START_DELAY_S))).start()
+        try:
+            out[mode, "udp"] = bd.run_bilateral_device(em.url, mode, DURATION_S)
+        finally:
+            em.stop()
+        out[mode, "sim"] = bd.run_bilateral_device("sim://", mode, DURATION_S, start_delay_s=START_DELAY_S)
+    return out
+
+
+@pytest.mark.parametrize("mode", ["pd", "pd_sm"])
+def test_udp_felt_force_agrees_with_sim(runs, mode):
+    """Lockstep emulator + float64 wire + the same SimBackend on both ends: one command per period,
+    nothing host-timed, so the UDP run must be the in-process run, sample for sample. The tolerance
+    is float round-off only (1e-9 relative); anything larger is a real divergence (a dropped or
+    repeated tick, a reordered operation), which a loose tolerance would hide."""
+    u, s = runs[mode, "udp"], runs[mode, "sim"]
+    assert u.n_ticks == s.n_ticks == round(DURATION_S / u.dt_s)
+    assert not u.fault and not s.fault and u.invalid_samples == 0
+    mu, ms = u.metrics(), s.metrics()
+    assert mu["felt_max"][:3] == pytest.approx(ms["felt_max"][:3], rel=1e-9, abs=1e-12)
+    np.testing.assert_allclose(u.felt_force, s.felt_force, rtol=1e-9, atol=1e-12)
+    assert min(ms["felt_max"][:3]) > 0.01, "the hand really moved the handle"
+    st = u.device_stats
+    assert st["rx_states"] >= u.n_ticks and st["lost"] == 0 and st["link"] == "up"
+
+
+def test_pd_sm_below_pd_on_every_translational_axis(runs):
+    for link in ("udp", "sim"):
+        pd = runs["pd", link].metrics()
+        sm = runs["pd_sm", link].metrics()
+        for i, ax in enumerate("xyz"):
+            assert sm["felt_max"][i] < pd["felt_max"][i], (link, ax, sm["felt_max"], pd["felt_max"])
+        assert max(sm["slave_tracking_error_max_m"]) < 1e-6
+        assert max(sm["motor_peak"][:3]) <= 60.0 + 1e-9
+
+
+def test_controller_is_the_one_bilateral_loop_runs():
+    """No copy of the control law: both loops hold a MasterForceController."""
+    from haptic.experiments.table1 import default_params
+
+    loop = BilateralLoop(default_params("pd_sm"))
+    assert isinstance(loop.controller, MasterForceController)
+    assert loop._fmot is loop.controller._fmot  # noqa: SLF001 -- the viewer reads these aliases
+    dev_loop = bd.DeviceBilateralLoop(_sim_device(), bd.device_params("pd_sm"))
+    assert type(dev_loop.controller) is MasterForceController
+    dev_loop.dev.close()
+
+
+def _sim_device():
+    from haptic.drivers import SafeDevice
+
+    return SafeDevice(SimBackend(operator=rig_operator("spiral"))).open()
+
+
+def test_dead_link_ends_in_zero_force_and_a_reported_fault():
+    emu = subprocess.Popen(
+        [sys.executable, "-m", "haptic", "device-emulator", "--port", "0", "--lockstep", "--operator", "spiral",
+         "--start-delay-s", "0.2", "--duration-s", "60"],
+        cwd=ROOT, env=_python_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    box: dict = {}
+    try:
+        line = emu.stdout.readline()
+        m = re.search(r"udp://127\.0\.0\.1:(\d+)", line)
+        assert m, line
+        url = f"udp://127.0.0.1:{m.group(1)}?link_timeout_ms=100"
+
+        def run():
+            try:
+                box["result"] = bd.run_bilateral_device(url, "pd", 60.0)
+            except BaseException as exc:  # noqa: BLE001 -- the test asserts that nothing escapes
+                box["error"] = exc
+
+        t = threading.Thread(target=run, daemon=True)
+        t.start()
+        # let the loop run with force on, then kill the device
+        deadline = 20.0
+        import time
+
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < deadline and t.is_alive():
+            time.sleep(0.1)
+            if time.monotonic() - t0 > 1.5:
+                break
+        emu.kill()
+        t.join(30.0)
+        assert not t.is_alive(), "the loop must end by itself once the link is dead"
+    finally:
+        if emu.poll() is None:
+            emu.kill()
+        emu.communicate(timeout=10)
+    assert "error" not in box, f"an exception escaped: {box.get('error')!r}"
+    r = box["result"]
+    assert r.n_ticks > 1000, "the loop ran with the device alive first"
+    assert np.abs(r.written[: r.n_ticks]).max() > 0.0, "force was on before the kill"
+    assert "LINK_DOWN" in r.fault and r.device_state == "fault", r.fault
+    assert np.all(r.written[r.n_ticks - 1] == 0.0), "zero force once the fault latched"
+    assert r.metrics()["final_written"] == [0.0] * 6
+    assert r.device_stats["link_down_events"] >= 1
+
+
+def test_bad_input_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown bilateral mode 'pid'"):
+        bd.run_bilateral_device("sim://", "pid", 1.0)
+    for bad in (math.nan, math.inf, 0.0, -1.0):
+        with pytest.raises(ValueError, match="duration_s must be finite and > 0"):
+            bd.run_bilateral_device("sim://", "pd", bad)
+    with pytest.raises(ValueError, match="unknown device URL"):
+        bd.run_bilateral_device("tcp://x:1", "pd", 1.0)
+    with pytest.raises(ValueError, match="unknown operator"):
+        rig_operator("robot")
+    parser = argparse.ArgumentParser()
+    bd.register(parser.add_subparsers())
+    with pytest.raises(SystemExit):
+        parser.parse_args(["bilateral", "--mode", "pid"])
+    args = parser.parse_args(["bilateral", "--duration-s", "nan"])
+    with pytest.raises(ValueError, match="finite"):
+        args.func(args)
+
+
+def test_command_prints_forces_and_link_stats(tmp_path, capsys):
+    parser = argparse.ArgumentParser()
+    bd.register(parser.add_subparsers())
+    out = tmp_path / "r.json"
+    args = parser.parse_args(["bilateral", "--device", "sim://", "--mode", "pd", "--duration-s", "0.2",
+                              "--json", str(out)])
+    assert args.func(args) == 0
+    text = capsys.readouterr().out
+    assert "max |F_o|" in text and "slave tracking error" in text and "link/device stats()" in text
+    import json
+
+    rep = json.loads(out.read_text())
+    assert rep["metrics"]["n_ticks"] == 500 and len(rep["metrics"]["felt_max"]) == 6
