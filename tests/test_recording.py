@@ -154,3 +154,20 @@ def test_bilateral_runlog_round_trip(tmp_path):
     assert y.shape == (500, 6)
     np.testing.assert_allclose(y, signals["pd_sm/f_felt_n"])
     assert "/viewport" in _blueprint_entities(out)
+
+
+def test_table1_command_save_holds_every_step_and_the_layout(tmp_path, capsys):
+    """``haptic table1 --save`` end to end: the three configurations at full rate plus the blueprint."""
+    from haptic.cli import main
+
+    out = tmp_path / "t1.rrd"
+    assert main(["table1", "--save", str(out)]) == 0
+    res_lines = capsys.readouterr().out
+    assert "PD with SM compensation" in res_lines
+    entities = {c.entity_path for c in RrdReader(out).stream() if not c.is_static}
+    for mode in ("none", "pd", "pd_sm"):
+        assert f"/plots/felt/{mode}/f_felt_n" in entities
+    t, y = _scalars(out, "/plots/felt/pd_sm/f_felt_n")
+    np.testing.assert_allclose(np.diff(t), DT_S, atol=1e-9)  # every 0.4 ms control step
+    assert t.shape[0] > 8000 and y.shape[1] == 6  # the whole ~3.8 s spiral
+    assert "/viewport" in _blueprint_entities(out)

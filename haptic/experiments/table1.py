@@ -37,6 +37,7 @@ import functools
 import json
 import math
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -244,8 +245,13 @@ def run_table1(
     t0 = time.perf_counter()
     traj = spiral_trajectory(speed_scale, freehand_seed=freehand_seed)
     out_cfg, logs = {}, {}
+    interrupted = False
     for mode in configs:
-        met, log = run_config(mode, traj, default_params(mode, switching_scale=switching_scale))
+        try:
+            met, log = run_config(mode, traj, default_params(mode, switching_scale=switching_scale))
+        except KeyboardInterrupt:  # Ctrl-C: keep the configurations that completed
+            interrupted = True
+            break
         met.update({ax: met["max"][i] for i, ax in enumerate("xyz")})
         out_cfg[mode] = met
         if keep_logs:
@@ -261,6 +267,7 @@ def run_table1(
         "switching_scale": switching_scale,
         "spiral_duration_s": traj.duration_s,
         "wall_s": time.perf_counter() - t0,
+        "interrupted": interrupted,
     }
     if keep_logs:
         result["_logs"] = logs
@@ -350,9 +357,32 @@ def _sweep() -> dict:
     return {"runs": runs, "band_frequency": freq, "median": median_cfg, "median_bands": median_bands}
 
 
+def save_rrd(path: str | Path, res: dict) -> Path:
+    """Record every configuration's full-rate signals (one prefix per configuration) to ``path``."""
+    from viewer.recording import runlog_signals, save_run  # composition root: see docs/architecture.md
+
+    signals: dict = {}
+    times = None
+    for mode, log in res["_logs"].items():
+        sig, t = runlog_signals(log, mode)
+        n = t.shape[0] if times is None else min(times.shape[0], t.shape[0])
+        times = t[:n] if times is None else times[:n]
+        signals = {k: v[:n] for k, v in signals.items()}
+        signals.update({k: v[:n] for k, v in sig.items()})
+    params = {"experiment": "Table 1 spiral", "configurations": ", ".join(res["_logs"]),
+              "speed_scale": res["speed_scale"], "switching_scale": res["switching_scale"]}
+    return save_run(path, signals, times, params=params)
+
+
 def _cmd(args: argparse.Namespace) -> int:
     res = run_table1(speed_scale=args.speed_scale, switching_scale=args.gamma_scale,
-                     freehand_seed=args.freehand_seed, keep_logs=bool(args.plot_dir))
+                     freehand_seed=args.freehand_seed, keep_logs=bool(args.plot_dir or args.save))
+    if args.save:
+        print(f"wrote {save_rrd(args.save, res)}")
+    if res["interrupted"]:
+        print(f"haptic: interrupted after {len(res['configs'])} configuration(s); "
+              f"{'the recording holds them' if args.save else 'nothing else was written'}", file=sys.stderr)
+        return 130
     _print_table(res)
     if args.plot_dir:
         for p in _plots(res, Path(args.plot_dir)):
@@ -383,6 +413,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("table1", help="Table 1 spiral: max operator force with none / PD / PD+SM")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--plot-dir", metavar="DIR", help="write Fig. 24/25-style 3-D plots per configuration")
+    p.add_argument("--save", metavar="FILE.rrd", help="record every configuration's signals at full rate (rerun)")
     p.add_argument("--sweep", action="store_true", help="repeat over spiral speed +-20%% and Gamma 0.5x-2x")
     p.add_argument("--speed-scale", type=float, default=1.0, help="spiral speed factor (default 1)")
     p.add_argument("--gamma-scale", type=float, default=1.0, help="switching-gain factor (default 1)")
