@@ -32,6 +32,14 @@ the device's master has no calibrated mass offsets (``axis_mass_offsets_kg`` are
 MJCF armature change), the safety layer ramps the force in over ``ramp_in_s`` and limits its rate,
 and mode ``none`` commands zero: a device's electronics offset (MasterSim's F_off) is not known to
 the host, so it is not cancelled as the in-process loop does.
+
+Measured (sim:// = lockstep udp://, 5 s: 1 s at rest + the 1.2 Hz spiral), max |F_o| x/y/z [N]:
+none 9.88/34.0/13.7, pd 0.706/2.19/0.950, pd_sm 0.099/0.176/0.108 (Table 1 in-process:
+9.95/32.0/14.0, 0.706/2.09/0.966, 0.103/0.116/0.092). The pd_sm gap on y is the safety layer's
+force-rate limit (``SafetyLimits.max_force_rate_n_per_s`` = 1e4 N/s, 4 N per tick): in the
+bilateral loop ``F_mot = F_sys - F_o`` carries the (1 + K_p)-amplified chatter and moves faster
+than the 1 N relay step the limit was sized for, so it acts on ~27 % of the ticks; with
+``--max-force-rate-n-per-s 1e7`` the same run gives 0.095/0.121/0.092.
 """
 
 from __future__ import annotations
@@ -349,7 +357,7 @@ def _backend(url: str, operator: str, spiral_freq_hz: float, start_delay_s: floa
 
 def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: str = "spiral",
                          spiral_freq_hz: float = 1.2, start_delay_s: float = 1.0, seed: int = 0,
-                         limits=None) -> DeviceRunResult:
+                         limits=None, max_force_rate_n_per_s: float | None = None) -> DeviceRunResult:
     """Open ``url``, run the bilateral loop in ``mode`` for ``duration_s``, close; return the result.
 
     Args:
@@ -359,6 +367,8 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
         duration_s: run length [s] (> 0, finite).
         operator, spiral_freq_hz, start_delay_s, seed: the hand on a ``sim://`` device.
         limits: ``SafetyLimits`` (default: the backend's TTL, other limits default).
+        max_force_rate_n_per_s: override of the safety layer's force-rate limit [N/s] (module
+            docstring); None: keep the limits' value.
 
     Raises:
         ValueError: unknown mode, bad duration or URL.
@@ -375,6 +385,8 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
     if limits is None:
         ttl = getattr(backend, "ttl_s", None)
         limits = SafetyLimits(command_ttl_s=ttl) if ttl else SafetyLimits()
+    if max_force_rate_n_per_s is not None:
+        limits = limits.replace(max_force_rate_n_per_s=max_force_rate_n_per_s)  # validated there
     dev = SafeDevice(backend, limits)
     dev.open()
     try:
@@ -405,7 +417,7 @@ def _cmd(args: argparse.Namespace) -> int:
     try:
         res = run_bilateral_device(args.device, args.mode, args.duration_s, operator=args.operator,
                                    spiral_freq_hz=args.spiral_freq_hz, start_delay_s=args.start_delay_s,
-                                   seed=args.operator_seed)
+                                   seed=args.operator_seed, max_force_rate_n_per_s=args.max_force_rate_n_per_s)
     except DeviceError as exc:
         print(f"haptic bilateral: error: {exc}", file=sys.stderr)
         return 2
@@ -441,6 +453,8 @@ def register(subparsers) -> None:
     p.add_argument("--spiral-freq-hz", type=float, default=1.2, help="sim:// hand: spiral frequency [Hz]")
     p.add_argument("--start-delay-s", type=float, default=1.0, help="sim:// hand: rest before the spiral [s]")
     p.add_argument("--operator-seed", type=int, default=0, help="sim:// hand: freehand seed")
+    p.add_argument("--max-force-rate-n-per-s", type=float, default=None, metavar="N_PER_S",
+                   help="safety layer's force-rate limit [N/s] (default 1e4; see above)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the metrics and link stats as JSON")
     p.add_argument("--save", default=None, metavar="FILE.rrd", help="record the run to a rerun file")
     p.set_defaults(func=_cmd)
