@@ -105,7 +105,9 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
             out["bilateral"] = "not available in this checkout"
         else:
             b = bench_bilateral(n_steps)
-            out.update(b)
+            # Its own step count and substeps are reported under bilateral_* names.
+            out.update({(k if k.startswith(("bilateral", "physics_us_per_step_combined")) else f"bilateral_{k}"): v
+                        for k, v in b.items()})
     if with_table1:
         try:
             from haptic.experiments.table1 import run_table1
@@ -130,6 +132,7 @@ def _cmd(args) -> int:
     print(f"  loop / bare physics                  {r['loop_over_physics']:8.2f}   (target <= 3)")
     print(f"  real-time factor of the pulse loop   {r['realtime_factor']:8.1f} x (target >= 20)")
     if "bilateral_us_per_step" in r:
+        print(f"  bare mj_step, master + slave scene   {r['physics_us_per_step_combined']:8.2f} us")
         print(f"  bilateral step (master + slave)      {r['bilateral_us_per_step']:8.2f} us")
         print(f"  bilateral / bare physics (combined)  {r['bilateral_over_physics']:8.2f}   (target <= 3)")
     if r.get("table1_wall_s") is not None:
