@@ -40,6 +40,12 @@ force-rate limit (``SafetyLimits.max_force_rate_n_per_s`` = 1e4 N/s, 4 N per tic
 bilateral loop ``F_mot = F_sys - F_o`` carries the (1 + K_p)-amplified chatter and moves faster
 than the 1 N relay step the limit was sized for, so it acts on ~27 % of the ticks; with
 ``--max-force-rate-n-per-s 1e7`` the same run gives 0.095/0.121/0.092.
+
+Against a free-running emulator (``haptic device-emulator --operator spiral``, real time, loopback
+RTT ~1 ms, i.e. ~2.5 periods of extra delay) the loop is device-paced (each tick takes the next
+STATE in order) and one measured run gave pd 0.706/2.19/0.950 (as in lockstep) but pd_sm
+0.142/1.29/0.160: the compensator loses most of its benefit on y with the link's delay (not
+separated here from the 19 STATEs the host skipped to catch up on a shared 2-core machine).
 """
 
 from __future__ import annotations
@@ -389,6 +395,10 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
         limits = limits.replace(max_force_rate_n_per_s=max_force_rate_n_per_s)  # validated there
     dev = SafeDevice(backend, limits)
     dev.open()
+    if hasattr(backend, "wait_for_new") and not getattr(backend, "lockstep", False):
+        # A free-running network device paces the loop (as in ``haptic run``): each tick consumes
+        # the next STATE in order, so one tick is one device period, never a reused stale sample.
+        backend.wait_for_new = True
     try:
         loop = DeviceBilateralLoop(dev, params)
         n = int(round(duration_s / loop.dt_s))
