@@ -102,8 +102,12 @@ class SafetyLimits:
     max_torque_n_m: float | None = None
     """Torque norm cap [N m]; None: the device's ``max_torque_n_m``."""
     max_force_rate_n_per_s: float = 1.0e4
-    """Largest change of the force vector per second [N/s]: 4 N per 0.4 ms tick, above the 1 N relay
-    step (2 Gamma) of the sliding-mode compensator so it never distorts the paper's loop."""
+    """Largest change of the force vector per second [N/s]: 4 N per 0.4 ms tick. That is above the
+    1 N relay step (2 Gamma) of the paper's pulse compensator, but below the 18 N step of the Table 1
+    PD + SM compensator on Y (Gamma = 9.07 N): over a device that loop is slew-limited on ~27 % of
+    the ticks and the felt force on Y rises from 0.12 to 0.18 N (``haptic bilateral --device sim://
+    --mode pd_sm`` vs ``--max-force-rate-n-per-s 1e7``). Kept as a safety default; raise it
+    knowingly."""
     max_torque_rate_n_m_per_s: float = 250.0
     """Largest change of the torque vector per second [N m/s] (0.1 N m per tick)."""
     ramp_in_s: float = 0.5
