@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers._checks import as_axes, check_positive
+from controllers._checks import check_positive
 from controllers.filters import zoh_first_order
 
 __all__ = ["PDParams", "PDForceController"]

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers._checks import as_axes, check_positive
+from controllers._checks import check_positive
 from controllers.filters import zoh_first_order
 from controllers.reference_model import ReferenceModelParams, reference_model_coefficients
 

@@ -132,7 +132,7 @@ class OneDofPlant:
         else:
             # Exact ZOH step of m dv/dt = f - nu v.
             t = self.dt_s
-            if nu_pos := self._nu > 0.0:
+            if self._nu > 0.0:
                 k = self._nu * self._m_inv
                 e = math.exp(-k * t)
                 v_inf = f / self._nu
@@ -141,7 +141,6 @@ class OneDofPlant:
             else:
                 x += v * t + 0.5 * f * self._m_inv * t * t
                 v += f * self._m_inv * t
-            del nu_pos
         self.x, self.v = x, v
         self.time_s += self.dt_s
         r = self.encoder_resolution_m

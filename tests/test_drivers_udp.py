@@ -18,7 +18,6 @@ from haptic.drivers import (
     DeviceEmulator,
     DeviceState,
     FaultCause,
-    LinkFaults,
     LinkState,
     SafeDevice,
     SafetyLimits,

@@ -2,10 +2,9 @@
 
 import math
 
-import numpy as np
 import pytest
 
-from haptic.friction import friction_force, smooth_friction_peak, smooth_sign, stribeck_level
+from haptic.friction import smooth_friction_peak, smooth_sign, stribeck_level
 from haptic.params import X_AXIS_IDENTIFIED as X
 from haptic.params import AxisPlantParams
 from haptic.plant import OneDofPlant

@@ -16,7 +16,6 @@ import argparse
 import json
 import math
 import sys
-import time
 
 import numpy as np
 

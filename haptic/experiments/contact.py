@@ -105,7 +105,7 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03) -> dict:
     else:
         k_felt, ef_rms, ref_rms = 0.0, math.nan, 0.0
     ex = log.slave_pos[:, :3] - ALPHA_P * log.master_pos[:, :3]
-    hs, he = ph["hold_start"], ph["hold_end"]
+    he = ph["hold_end"]
     tail = fo[he - int(0.5 / CONTROL_PERIOD_S) : he]
     p2p = float(np.ptp(tail))
     mean_contact = float(np.mean(np.abs(tail)))

@@ -292,7 +292,7 @@ def _print_table(res: dict) -> None:
             print(f"ratio {a}/{b_}: " + " / ".join(f"{v:.1f}" for v in sim) + "   (paper " + " / ".join(f"{v:.1f}" for v in pap) + ")")
     for m, c in cf.items():
         print(f"{m}: motor peak [N] " + "/".join(f"{v:.1f}" for v in c["motor_peak"][:3])
-              + f", tracking error max [mm] " + "/".join(f"{v * 1e3:.1f}" for v in c["tracking_error_max_m"])
+              + ", tracking error max [mm] " + "/".join(f"{v * 1e3:.1f}" for v in c["tracking_error_max_m"])
               + f", slave clamps {c['slave_clamps']}")
     if res["bands"]:
         held = [k for k, v in res["bands"].items() if v]
