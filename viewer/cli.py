@@ -7,6 +7,7 @@ Examples::
     haptic serve --save run.rrd           # record every 2.5 kHz step from the start
     haptic serve --bench-s 20 --bench-browser   # spiral + headless client, print RTF / misses
     haptic serve --host 0.0.0.0           # expose on the network (explicit opt-in)
+    haptic serve --device udp://127.0.0.1:7700   # show and drive a device (sim://, udp://, replay://)
 """
 
 from __future__ import annotations
@@ -47,6 +48,9 @@ def register(subparsers) -> None:
                    help="with --bench-s: connect a headless chromium client (needs playwright + chromium)")
     p.add_argument("--deadline-ms", type=float, default=2.0,
                    help="a step is a missed deadline when it finishes this late [ms] (default 2 = one batch)")
+    p.add_argument("--device", default=None, metavar="URL",
+                   help="show a device instead of the simulation: sim://, udp://host:port or replay://FILE.npz; "
+                        "the compensated loop runs on it (--mode none or pd_sm = compensated)")
     p.add_argument("--in-process", action="store_true",
                    help="run the physics as a thread of this process (default: its own process)")
     p.set_defaults(func=_cmd)
@@ -86,12 +90,17 @@ BROWSER_ARGS = [
 
 def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0, mode: str = "pd_sm",
                 friction: str = "stiction", backend: str = "bilateral", save: str | None = None,
-                in_process: bool = False, deadline_ms: float = 2.0):
+                in_process: bool = False, deadline_ms: float = 2.0, device: str | None = None):
     """Build (not start) the session and the viser server exactly as ``haptic serve`` does.
 
     ``host=None`` binds 127.0.0.1; an explicit host is the user's opt-in to bind it (the
-    ``--host`` rule), anything else refuses non-loopback addresses.
+    ``--host`` rule), anything else refuses non-loopback addresses. With ``device`` (a URL) the
+    session is the device loop (``viewer.device_session``), already running: the device is opened
+    here, so an absent device raises ``DeviceConnectionError`` before any port is bound.
     """
+    if device is not None:
+        return _make_device_server(device, host=host, port=port, fps=fps, mode=mode, save=save,
+                                   in_process=in_process, deadline_ms=deadline_ms)
     from viewer.process import SessionProcess
     from viewer.server import ViewerServer
     from viewer.session import Session, SessionConfig
@@ -114,12 +123,47 @@ def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0,
     return session, srv
 
 
+#: ``--mode`` -> device mode (the device loop has no PD: it is the compensated pulse loop).
+DEVICE_MODE_OF = {"none": "none", "pd_sm": "compensated"}
+
+
+def _make_device_server(url: str, *, host, port, fps, mode, save, in_process, deadline_ms):
+    from viewer.device_server import DeviceViewerServer
+    from viewer.device_session import DeviceConfig, DeviceSession, DeviceSessionProcess
+
+    if mode not in DEVICE_MODE_OF:
+        raise ValueError(f"--mode {mode} has no device equivalent; use none or pd_sm (= compensated)")
+    cfg = DeviceConfig(mode=DEVICE_MODE_OF[mode])
+    if in_process:
+        sys.setswitchinterval(5e-4)
+        session = DeviceSession(url, cfg, deadline_s=deadline_ms * 1e-3)
+    else:
+        session = DeviceSessionProcess(url, cfg, deadline_s=deadline_ms * 1e-3)
+    try:
+        session.start()
+        srv = DeviceViewerServer(session, host=host or "127.0.0.1", port=port, fps=min(60.0, max(1.0, fps)),
+                                 save_path=save, record_now=bool(save), allow_remote=host is not None)
+    except BaseException:
+        session.stop()
+        raise
+    return session, srv
+
+
 def serve(args) -> int:
     """Run the server until Ctrl-C (or for ``--bench-s``)."""
-    session, srv = make_server(host=args.host, port=args.port, fps=args.fps, mode=args.mode,
-                               friction=args.friction, backend=args.backend, save=args.save,
-                               in_process=args.in_process,
-                               deadline_ms=args.deadline_ms)
+    from haptic.drivers.types import DeviceError
+
+    device = getattr(args, "device", None)
+    try:
+        session, srv = make_server(host=args.host, port=args.port, fps=args.fps, mode=args.mode,
+                                   friction=args.friction, backend=args.backend, save=args.save,
+                                   in_process=args.in_process,
+                                   deadline_ms=args.deadline_ms, device=device)
+    except (DeviceError, ValueError) as exc:
+        if device is None:  # the simulated session's errors stay as they were
+            raise
+        print(f"haptic serve: error: {exc}", file=sys.stderr)
+        return 2
     host = srv.host
     from viewer.server import is_loopback
 
@@ -142,7 +186,7 @@ def serve(args) -> int:
             while not srv.client_roles() and time.time() < t_wait:
                 time.sleep(0.2)
         time.sleep(0.5)
-        session.run_script("spiral")
+        session.run_script("pulses" if device is not None else "spiral")
         st = session.stats
         s0, m0, k0, w0 = st.steps, st.missed, st.skipped, time.perf_counter()
         h0 = list(st.late_hist)

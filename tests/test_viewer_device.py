@@ -1,0 +1,317 @@
+"""``haptic serve --device URL``: the compensated loop on a device, its status, a dead link, the page.
+
+Unit tests run the device loop in process (sim://, a NaN-sensor device, a lockstep UDP emulator in a
+thread) and step it by hand; the end-to-end tests start ``haptic device-emulator`` (free-running)
+as a process and the server as ``haptic serve`` does (``viewer.cli.make_server``: the loop in its
+worker process), then kill the emulator. The browser test drives the page's pulse button.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from haptic.drivers import DeviceEmulator, DeviceSpec, SafeDevice, SimBackend, UdpBackend
+from viewer.device_server import DeviceViewerServer
+from viewer.device_session import DeviceConfig, DeviceSession, dcol
+
+ROOT = Path(__file__).resolve().parent.parent
+DT = 4e-4
+#: 20/(s+8): 0.1 N -> 0.25 m/s.
+V_STEADY = 0.25
+
+
+def _env():
+    return dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+
+
+def _steps(s: DeviceSession, n: int) -> np.ndarray:
+    for _ in range(n):
+        s.step()
+    return s.ring.latest(n)[1]
+
+
+def _pulse_velocity(rows: np.ndarray, axis: int = 0) -> tuple[float, float]:
+    """Mean v and v_ref over 0.6-1.0 s of the first (positive) half-pulse in ``rows``."""
+    fb = rows[:, dcol("f_button_n")][:, axis]
+    assert (fb != 0).any(), "no pulse in the window"
+    i0 = int(np.argmax(fb != 0))
+    seg = rows[i0 + int(0.6 / DT): i0 + int(1.0 / DT)]
+    assert seg.shape[0] > 500, "window too short"
+    return float(seg[:, dcol("v_m_per_s")][:, axis].mean()), float(seg[:, dcol("v_ref_m_per_s")][:, axis].mean())
+
+
+# ----------------------------------------------------------------------------------- unit (no network)
+def test_sim_device_compensated_pulse_follows_reference_and_none_sticks():
+    s = DeviceSession("sim://", DeviceConfig(mode="compensated"), display=False)
+    try:
+        _steps(s, int(0.6 / DT))  # the safety layer's 0.5 s ramp-in, at rest
+        s.update_config(pulse_amplitude_n=0.1, pulse_axis=0)
+        s.run_script("pulses")
+        rows = _steps(s, int(1.0 / DT))
+        v, vr = _pulse_velocity(rows)
+        assert vr == pytest.approx(V_STEADY, rel=0.01)
+        assert v == pytest.approx(V_STEADY, rel=0.03)
+        # what was commanded is what the safety layer wrote (no clamp, no ramp any more)
+        np.testing.assert_allclose(rows[-100:, dcol("f_written_n")], rows[-100:, dcol("f_cmd_n")], atol=1e-9)
+        assert np.isfinite(rows[:, dcol("f_felt_n")]).all(), "the simulated grip has an F/T sensor"
+        assert s.publish_status()["sensor_seen"]
+        # mode none: F_sys = F_in = 0.1 N is below the stiction breakaway
+        s.update_config(mode="none")
+        s.run_script("pulses")
+        rows = _steps(s, int(1.0 / DT))
+        v_none, _ = _pulse_velocity(rows)
+        assert abs(v_none) < 0.05 * V_STEADY
+        np.testing.assert_allclose(rows[:, dcol("f_sys_n")], rows[:, dcol("f_in_n")])
+    finally:
+        s.stop()
+    assert s.status()["state"] == "disconnected"
+
+
+class _NoSensorBackend(SimBackend):
+    """The simulated master without an F/T sensor: ``wrench_measured`` is NaN, as the contract says."""
+
+    def open(self) -> None:
+        super().open()
+        import dataclasses
+
+        self.spec = dataclasses.replace(self.spec, has_force_sensor=False)
+
+    def read(self):
+        import dataclasses
+
+        return dataclasses.replace(super().read(), wrench_measured=np.full(6, np.nan))
+
+
+def test_device_without_sensor_is_nan_safe_and_says_so():
+    dev = SafeDevice(_NoSensorBackend()).open()
+    s = DeviceSession("sim://no-sensor", device=dev, display=False)
+    try:
+        _steps(s, int(0.6 / DT))
+        s.run_script("pulses")
+        rows = _steps(s, int(1.0 / DT))
+        assert np.isnan(rows[:, dcol("f_felt_n")]).all()
+        assert np.isfinite(rows[:, dcol("f_in_n")]).all(), "F_in falls back to the buttons alone"
+        np.testing.assert_array_equal(rows[:, dcol("f_in_n")], rows[:, dcol("f_button_n")])
+        v, _ = _pulse_velocity(rows)
+        assert v == pytest.approx(V_STEADY, rel=0.03)
+        info = s.publish_status()
+        assert info["has_sensor"] is False and info["sensor_seen"] is False
+        assert "no F/T sensor" in DeviceViewerServer.status_text(info)
+    finally:
+        s.stop()
+
+
+def test_fault_latches_zero_force_and_stops_commanding_until_reenabled():
+    s = DeviceSession("sim://", display=False)
+    try:
+        _steps(s, int(0.6 / DT))
+        s.run_script("pulses")
+        _steps(s, 500)
+        sent = s.commands_sent
+        s.device.estop()
+        rows = _steps(s, 200)
+        assert s.device.state.value == "fault"
+        assert s.commands_sent == sent + 1, "the tick that saw the e-stop was the last command"
+        assert not rows[1:, dcol("f_written_n")].any(), "exactly zero force from the e-stop tick on"
+        assert np.isnan(rows[1:, dcol("f_cmd_n")]).all(), "nothing commanded while faulted"
+        info = s.publish_status()
+        assert info["cause"] == "ESTOP"
+        assert "FAULT" in DeviceViewerServer.status_text(info) and "ESTOP" in DeviceViewerServer.status_text(info)
+        s.reenable()
+        _steps(s, 10)
+        assert s.device.state.value == "enabled" and s.commands_sent > sent + 1
+    finally:
+        s.stop()
+
+
+def test_lockstep_udp_device_same_velocity_as_sim():
+    """Over a lockstep UDP emulator (in a thread), stepped by hand: the 0.1 N pulse gives 0.25 m/s."""
+    em = DeviceEmulator(port=0, lockstep=True).start()
+    try:
+        s = DeviceSession(f"udp://127.0.0.1:{em.port}", display=False)
+        try:
+            assert not s.device_paced  # lockstep: paced by the host's wall-clock loop
+            _steps(s, int(0.6 / DT))
+            s.run_script("pulses")
+            rows = _steps(s, int(1.0 / DT))
+            v, _ = _pulse_velocity(rows)
+            assert v == pytest.approx(V_STEADY, rel=0.03)
+            info = s.publish_status()
+            assert info["link"] == "up" and info["counters"]["rx_states"] > 3000
+        finally:
+            s.stop()
+    finally:
+        em.stop()
+
+
+# ----------------------------------------------------------------------------------- end to end
+def _start_emulator(*extra: str) -> tuple[subprocess.Popen, str]:
+    emu = subprocess.Popen(
+        [sys.executable, "-m", "haptic", "device-emulator", "--port", "0", "--duration-s", "60", *extra],
+        cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    line = emu.stdout.readline()
+    m = re.search(r"udp://127\.0\.0\.1:(\d+)", line)
+    if not m:
+        emu.kill()
+        raise AssertionError(f"emulator did not start: {line!r}")
+    return emu, f"udp://127.0.0.1:{m.group(1)}"
+
+
+def _wait(predicate, timeout_s: float = 10.0, what: str = "condition"):
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _assert_dead_link_zero_force(session) -> None:
+    info = _wait(lambda: (i := session.status()).get("state") == "fault" and i, 5.0, "a latched fault")
+    assert info["cause"] == "LINK_DOWN", info
+    assert info["link"] == "down"
+    t, rows = session.ring.latest(20_000)
+    faulted = rows[:, dcol("device_state")] == 3.0
+    assert faulted.any()
+    after = rows[int(np.argmax(faulted)):]
+    assert not after[:, dcol("f_written_n")].any(), "zero force from the fault on"
+    assert np.isnan(after[:, dcol("f_cmd_n")]).all(), "never commanding after the fault"
+
+
+def test_serve_device_udp_page_pulse_and_killed_emulator():
+    from viewer.cli import make_server
+
+    emu, url = _start_emulator()
+    session = srv = None
+    try:
+        session, srv = make_server(port=0, device=url)
+        srv.start()
+        html = urllib.request.urlopen(f"http://127.0.0.1:{srv.port}/", timeout=20).read(2000)
+        assert b"<html" in html.lower()
+        _wait(lambda: session.status().get("ramp") == 1.0, 10.0, "ramp-in complete")
+        srv.start_pulses(0.1, 0)  # what the page's "Pulses 0.1 N" button does
+        _wait(lambda: session.session_time_s > 0 and
+              (session.ring.latest(1)[1][-1, dcol("f_button_n")][0] != 0), 5.0, "pulses running")
+        time.sleep(1.2)
+        v, vr = _pulse_velocity(session.ring.latest(5000)[1])
+        print(f"free-running UDP device: v {v:.5f} m/s, v_ref {vr:.5f} m/s")
+        assert v == pytest.approx(V_STEADY, rel=0.05)
+        srv.render_once()
+        assert "link up" in srv.status_md.content and "ENABLED" in srv.status_md.content
+        emu.kill()
+        emu.wait(timeout=10)
+        _assert_dead_link_zero_force(session)
+        time.sleep(0.2)
+        srv.render_once()
+        assert "link DOWN" in srv.status_md.content and "LINK_DOWN" in srv.status_md.content
+    finally:
+        if srv is not None:
+            srv.close()
+        elif session is not None:
+            session.stop()
+        if emu.poll() is None:
+            emu.kill()
+            emu.wait()
+
+
+def test_cli_serve_device_unreachable_is_one_line_error():
+    r = subprocess.run([sys.executable, "-m", "haptic", "serve", "--device", "udp://127.0.0.1:9", "--port", "0"],
+                       cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "haptic serve: error:" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_cli_serve_device_sim_save_records_every_tick(tmp_path):
+    from rerun.chunk import RrdReader
+
+    rrd = tmp_path / "device.rrd"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "haptic", "serve", "--device", "sim://", "--port", "0", "--save", str(rrd)],
+        cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        url = None
+        t_end = time.monotonic() + 60
+        while url is None and time.monotonic() < t_end:
+            m = re.search(r"haptic serve: (http://127\.0\.0\.1:\d+/)", proc.stdout.readline())
+            url = m.group(1) if m else None
+        assert url, "server did not print its URL"
+        assert b"<html" in urllib.request.urlopen(url, timeout=30).read(2000).lower()
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    reader = RrdReader(rrd)
+    assert reader.blueprints()
+    t = np.sort(np.concatenate([
+        c.to_record_batch().column("sim_time").cast("int64").to_numpy()
+        for c in reader.stream() if c.entity_path == "/plots/velocity/v_m_per_s" and not c.is_static
+    ])) * 1e-9
+    assert t.shape[0] > 250, t.shape
+    np.testing.assert_allclose(np.diff(t), DT, atol=1e-9)  # every device tick, none dropped
+
+
+# ----------------------------------------------------------------------------------- browser
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian chromium not installed (apt-get install chromium)")
+def test_browser_device_page_pulse_button_and_link_down():
+    sync_api = pytest.importorskip("playwright.sync_api")
+    from viewer.cli import BROWSER_ARGS, make_server
+
+    emu, url = _start_emulator()
+    session = srv = None
+    try:
+        session, srv = make_server(port=0, device=url)
+        srv.start()
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=BROWSER_ARGS)
+            page = browser.new_context(viewport={"width": 960, "height": 600}).new_page()
+            page.goto(f"http://127.0.0.1:{srv.port}/")
+            page.wait_for_function(
+                "() => window.__viserMutable && window.__viserMutable.nodeRefFromName['/master']", timeout=30_000)
+            page.get_by_text("You hold control").first.wait_for(timeout=20_000)
+            page.get_by_text("no gizmo").first.wait_for(timeout=5_000)
+            page.get_by_text("link up").first.wait_for(timeout=20_000)
+            assert page.evaluate("() => !window.__viserMutable.nodeRefFromName['/operator/hand_gizmo']")
+            _wait(lambda: session.status().get("ramp") == 1.0, 10.0, "ramp-in complete")
+            page.get_by_role("button", name="Pulses 0.1 N").click(timeout=10_000)
+            _wait(lambda: session.script == "pulses", 10.0, "the button to start the pulses")
+            _wait(lambda: (session.ring.latest(1)[1][-1, dcol("f_button_n")][0] != 0), 5.0, "pulses running")
+            time.sleep(1.2)
+            v, _ = _pulse_velocity(session.ring.latest(5000)[1])
+            print(f"browser button, free-running UDP device: v {v:.5f} m/s")
+            assert v == pytest.approx(V_STEADY, rel=0.05)
+            emu.kill()
+            emu.wait(timeout=10)
+            page.get_by_text("link DOWN").first.wait_for(timeout=20_000)
+            page.get_by_text("LINK_DOWN").first.wait_for(timeout=5_000)
+            _assert_dead_link_zero_force(session)
+            if os.environ.get("HAPTIC_SCREENSHOT_DEVICE"):
+                page.screenshot(path=os.environ["HAPTIC_SCREENSHOT_DEVICE"])
+            browser.close()
+    finally:
+        if srv is not None:
+            srv.close()
+        elif session is not None:
+            session.stop()
+        if emu.poll() is None:
+            emu.kill()
+            emu.wait()

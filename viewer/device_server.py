@@ -1,0 +1,354 @@
+"""viser page of ``haptic serve --device URL``: a device, shown from its own samples.
+
+The master model is posed from the device's joint positions, with the handle's trail (coloured by
+the measured force), the measured force in a 3-D force space, arrows for the measured force and the
+motor command, live uPlots (velocity vs reference, F_sys vs F_in, measured force per axis, sliding
+variable), and the device and link status (state, fault cause and message, link up / degraded /
+down, loss counters). Inputs: mode none / compensated, pulse buttons (0.1 / 0.01 / 0.005 /
+0.001 N square pulses on a chosen axis), *F_in from F/T sensor*, *Stop pulses*, *Re-enable*,
+*Recording*.
+
+There is no gizmo in device mode: a real hand moves a real device, so the page never drives the
+handle (it says so). Roles are those of the simulated page: one controller, other clients watch.
+When the controller leaves, running pulses stop (the device is left at zero button force).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from viewer.device_session import DEVICE_SIGNALS, PULSE_AMPLITUDES_N, dcol
+from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder
+from viewer.ring import minmax_decimate
+from viewer.scene import add_model
+from viewer.server import (
+    FORCE_SPACE_HALF_M,
+    FORCE_SPACE_POSITION_M,
+    PLOT_POINTS,
+    PLOT_WINDOW_S,
+    TRAIL_POINTS,
+    TRAIL_S,
+    ViewerServer,
+    _color_by_force,
+    arrow_length_m,
+)
+
+__all__ = ["DeviceViewerServer", "GIZMO_NOTE"]
+
+_MODE_LABELS = {"none": "none (F_sys = F_in)", "compensated": "compensated (sliding mode)"}
+_LABEL_TO_MODE = {v: k for k, v in _MODE_LABELS.items()}
+GIZMO_NOTE = ("Device mode: no gizmo. A real hand moves a real device; the page only shows it and "
+              "sends pulses through the compensator.")
+
+
+def _finite(a: np.ndarray) -> np.ndarray:
+    """uPlot gets numbers: NaN (no sample, no sensor) is plotted as 0 and said so in the page."""
+    return np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+class _DeviceClientUi:
+    """Per-client controls of the device page (enabled for the controller only)."""
+
+    def __init__(self, owner: "DeviceViewerServer", client) -> None:
+        import viser
+
+        self.owner = owner
+        self.client = client
+        self.gizmo = None  # never: the device is moved by a hand, not by the page
+        self.dragging = False
+        gui = client.gui
+        cfg = owner.session.config
+        self.role_md = gui.add_markdown("**role**: …", order=0)
+        self.take = gui.add_button("Take control", icon=viser.Icon.HAND_GRAB, order=1, visible=False)
+        self.take.on_click(lambda _: owner.give_control(self.client.client_id))
+        g = gui.add_folder("Device controls", order=3)
+        with g:
+            self.mode = gui.add_dropdown("Mode", tuple(_MODE_LABELS.values()), initial_value=_MODE_LABELS[cfg.mode])
+            self.axis = gui.add_dropdown("Pulse axis", ("x", "y", "z"), initial_value="xyz"[cfg.pulse_axis])
+            self.sensor = gui.add_checkbox("F_in from F/T sensor", cfg.use_sensor,
+                                           hint="add the measured operator force to F_in (when the device has a sensor)")
+            self.pulse_buttons = []
+            for a in PULSE_AMPLITUDES_N:
+                b = gui.add_button(f"Pulses {a:g} N", icon=viser.Icon.WAVE_SQUARE)
+                b.on_click(lambda _, a=a: self._guard(lambda: owner.start_pulses(a, self._axis())))
+                self.pulse_buttons.append(b)
+            self.stop = gui.add_button("Stop pulses", icon=viser.Icon.PLAYER_STOP)
+            self.reenable = gui.add_button("Re-enable (clear fault)", icon=viser.Icon.REFRESH,
+                                           hint="clear a latched fault once its cause is gone and enable again; "
+                                                "a simulated device goes home")
+            self.record = gui.add_button("Recording: off", icon=viser.Icon.PLAYER_RECORD)
+        self.controls = [self.mode, self.axis, self.sensor, *self.pulse_buttons, self.stop, self.reenable, self.record]
+        s = owner.session
+        self.mode.on_update(lambda _: self._guard(self._apply_config))
+        self.axis.on_update(lambda _: self._guard(self._apply_config))
+        self.sensor.on_update(lambda _: self._guard(self._apply_config))
+        self.stop.on_click(lambda _: self._guard(lambda: s.run_script(None)))
+        self.reenable.on_click(lambda _: self._guard(s.reenable))
+        self.record.on_click(lambda _: self._guard(owner.toggle_recording))
+
+    def _axis(self) -> int:
+        return ("x", "y", "z").index(self.axis.value)
+
+    def is_controller(self) -> bool:
+        return self.owner.controller_id == self.client.client_id
+
+    def _guard(self, fn) -> None:
+        if self.is_controller():
+            fn()
+
+    def _apply_config(self) -> None:
+        cfg = self.owner.session.update_config(mode=_LABEL_TO_MODE[self.mode.value], pulse_axis=self._axis(),
+                                               use_sensor=bool(self.sensor.value))
+        self.owner.on_config(cfg)
+
+    def set_role(self, controller: bool, controller_name: str | None) -> None:
+        for h in self.controls:
+            h.disabled = not controller
+        self.take.visible = (not controller) and controller_name is None
+        if controller:
+            self.role_md.content = f"**You hold control** of the device. {GIZMO_NOTE}"
+        else:
+            self.role_md.content = f"**Watching** (view only). Control: {controller_name or 'nobody'}. {GIZMO_NOTE}"
+
+
+class DeviceViewerServer(ViewerServer):
+    """The viser page around a running ``DeviceSession`` / ``DeviceSessionProcess``.
+
+    Same arguments as :class:`viewer.server.ViewerServer`.
+    """
+
+    device_mode = True
+
+    # ------------------------------------------------------------------ scene
+    def _build_scene(self) -> None:
+        sc = self.server.scene
+        sc.set_up_direction("+z")
+        sc.add_grid("/grid", width=2.0, height=2.0, position=(0.0, 0.0, -0.5), cell_size=0.1)
+        self.server.initial_camera.position = (1.4, -1.4, 0.8)
+        self.server.initial_camera.look_at = (0.2, 0.1, -0.2)
+        s = self.session
+        self.bilateral = False
+        self.environment = None
+        s.refresh_kinematics()
+        self.master_vis = add_model(sc, s.sim.model, s.sim.data, "/master")
+        self.device_label = sc.add_label("/master/label", f"device {s.url} (posed from its samples)",
+                                         position=(-0.45, -0.45, 0.1))
+        self.trail = sc.add_line_segments("/trail/handle", np.zeros((1, 2, 3)), colors=(200, 200, 200),
+                                          thickness=3.0, thickness_units="screen")
+        sc.add_frame("/force_space", show_axes=True, axes_length=FORCE_SPACE_HALF_M, axes_radius=0.004,
+                     position=FORCE_SPACE_POSITION_M)
+        sc.add_box("/force_space/box", color=(180, 180, 180), dimensions=(2 * FORCE_SPACE_HALF_M,) * 3,
+                   wireframe=True, opacity=0.3)
+        self.force_trail = sc.add_line_segments("/force_space/trail", np.zeros((1, 2, 3)), colors=(220, 60, 60),
+                                                thickness=3.0, thickness_units="screen")
+        self.force_label = sc.add_label("/force_space/label", "measured force (F/T sensor)",
+                                        position=(-FORCE_SPACE_HALF_M, -FORCE_SPACE_HALF_M, -FORCE_SPACE_HALF_M))
+        # Arrows at the grip: blue measured (operator) force, orange motor force written.
+        self.arrows = sc.add_arrows("/arrows", np.zeros((2, 2, 3)),
+                                    colors=np.array([[40, 110, 230], [240, 150, 30]], dtype=np.uint8),
+                                    shaft_radius=0.006, head_radius=0.014, head_length=0.03)
+
+    def _build_shared_gui(self) -> None:
+        import viser.uplot as vu
+
+        gui = self.server.gui
+        self.status_md = gui.add_markdown("device: starting…", order=2)
+        self.readout = gui.add_markdown("", order=4)
+        plots = gui.add_folder("Live plots", order=10)
+        plots.__enter__()
+        self.plot_axis = gui.add_dropdown("Plot axis", ("x", "y", "z"), initial_value="x", order=11)
+        x_scale = vu.Scale(time=False, auto=False, range=(-PLOT_WINDOW_S, 0.0))
+        legend = vu.Legend(show=True, live=False)
+        z = np.zeros(2)
+        t = np.array([-PLOT_WINDOW_S, 0.0])
+        self.plot_v = gui.add_uplot(
+            (t, z, z),
+            (vu.Series(label="t [s]"), vu.Series(label="v [m/s]", stroke="#1f77b4", width=1.5),
+             vu.Series(label="v_ref [m/s]", stroke="#ff7f0e", width=1.5)),
+            title="Velocity vs reference (device)", scales={"x": x_scale, "y": vu.Scale(auto=True)},
+            legend=legend, aspect=2.0, order=12,
+        )
+        self.plot_f = gui.add_uplot(
+            (t, z, z),
+            (vu.Series(label="t [s]"), vu.Series(label="F_in [N]", stroke="#1f77b4", width=1.5, scale="y"),
+             vu.Series(label="F_sys [N] (right)", stroke="#d62728", width=1.0, scale="y2")),
+            title="F_sys vs F_in",
+            scales={"x": x_scale, "y": vu.Scale(auto=True), "y2": vu.Scale(auto=True)},
+            axes=(vu.Axis(), vu.Axis(scale="y"), vu.Axis(scale="y2", side=1, grid={"show": False})),
+            legend=legend, aspect=2.0, order=13,
+        )
+        self.plot_felt = gui.add_uplot(
+            (t, z, z, z, z + PERCEPTION_THRESHOLD_N, z - PERCEPTION_THRESHOLD_N),
+            (vu.Series(label="t [s]"), vu.Series(label="F_x [N]", stroke="#d62728", width=1.2),
+             vu.Series(label="F_y [N]", stroke="#2ca02c", width=1.2),
+             vu.Series(label="F_z [N]", stroke="#1f77b4", width=1.2),
+             vu.Series(label="+0.01 N", stroke="#888", width=1, dash=[4, 4]),
+             vu.Series(label="-0.01 N", stroke="#888", width=1, dash=[4, 4])),
+            title="Measured force, F/T sensor (operator on the handle)",
+            scales={"x": x_scale, "y": vu.Scale(auto=True)}, legend=legend, aspect=2.0, order=14,
+        )
+        self.plot_s = gui.add_uplot(
+            (t, z),
+            (vu.Series(label="t [s]"), vu.Series(label="s = v - v_ref [m/s]", stroke="#2ca02c", width=1.0)),
+            title="Sliding variable", scales={"x": x_scale, "y": vu.Scale(auto=True)},
+            legend=legend, aspect=2.5, order=15,
+        )
+        plots.__exit__(None, None, None)
+
+    # ------------------------------------------------------------------ roles and actions
+    def _on_connect(self, client) -> None:
+        ui = _DeviceClientUi(self, client)
+        with self._lock:
+            self._uis[client.client_id] = ui
+            self._order.append(client.client_id)
+            if self.controller_id is None:
+                self.controller_id = client.client_id
+        self._refresh_roles()
+
+    def _on_disconnect(self, client) -> None:
+        was_controller = self.controller_id == client.client_id
+        if was_controller and self.session.script is not None:
+            self.session.run_script(None)  # nobody drives the pulses any more: stop them
+        super()._on_disconnect(client)
+
+    def start_pulses(self, amplitude_n: float, axis: int) -> None:
+        """Square pulses of ``amplitude_n`` [N] on ``axis`` (0..2) from their positive half."""
+        cfg = self.session.update_config(pulse_amplitude_n=float(amplitude_n), pulse_axis=int(axis))
+        self.session.run_script("pulses")
+        self.on_config(cfg)
+
+    def toggle_pause(self) -> None:  # a device cannot be paused
+        pass
+
+    def toggle_recording(self) -> None:
+        """Start or stop the rerun recording of every device tick."""
+        s = self.session
+        if self.recorder is None:
+            path = self.save_path or Path(time.strftime("haptic-serve-device-%Y%m%d-%H%M%S.rrd"))
+            params = {"device": s.url, **s.config.summary()}
+            self.recorder = Recorder(path, DEVICE_SIGNALS, ring=s.ring, params=params,
+                                     recording_id=f"serve-device-{int(time.time())}")
+            s.recorder = self.recorder
+        else:
+            rec, self.recorder = self.recorder, None
+            s.recorder = None
+            threading.Thread(target=rec.close, name="recorder-close", daemon=True).start()
+        label = "Recording: on" if self.recorder else "Recording: off"
+        for ui in list(self._uis.values()):
+            ui.record.label = label
+
+    # ------------------------------------------------------------------ render
+    def render_once(self) -> None:
+        """One frame: pose, trail, arrows, plots, status."""
+        s = self.session
+        info = s.status()
+        self.status_md.content = self.status_text(info)
+        n_plot = int(PLOT_WINDOW_S / s.dt_s)
+        t, rows = s.ring.latest(max(n_plot, int(TRAIL_S / s.dt_s)))
+        if t.shape[0] < 2:
+            return
+        last = rows[-1]
+        t_now = t[-1]
+        ax = ("x", "y", "z").index(self.plot_axis.value)
+        with self.server.atomic():
+            s.refresh_kinematics()
+            self.master_vis.update(s.sim.data)
+            grip = s.handle_pos_m()
+            nt = min(t.shape[0], int(TRAIL_S / s.dt_s))
+            step = max(1, nt // TRAIL_POINTS)
+            tr = rows[-nt::step]
+            ok = np.isfinite(tr[:, dcol("pos_m")]).all(axis=1)
+            tr = tr[ok]
+            if tr.shape[0] >= 2 and self.live_trails:
+                p = s.grip_home_m + tr[:, dcol("pos_m")]
+                fm = _finite(tr[:, dcol("f_felt_n")])
+                c = _color_by_force(np.linalg.norm(fm[1:], axis=1))
+                self.trail.points = np.stack([p[:-1], p[1:]], axis=1).astype(np.float32)
+                self.trail.colors = np.stack([c, c], axis=1)
+                peak = max(float(np.abs(fm).max()), 1e-3)
+                fs = fm * (FORCE_SPACE_HALF_M / peak)
+                self.force_trail.points = np.stack([fs[:-1], fs[1:]], axis=1).astype(np.float32)
+                self.force_label.text = f"measured force (F/T sensor): cube edge = +-{peak:.3g} N"
+            pts = np.zeros((2, 2, 3))
+            pts[:, 0] = grip
+            pts[0, 1] = grip + arrow_length_m(_finite(last[dcol("f_felt_n")]))
+            pts[1, 1] = grip + arrow_length_m(_finite(last[dcol("f_written_n")]))
+            self.arrows.points = pts.astype(np.float32)
+            self.readout.content = self._readout(rows, n_plot)
+            if not self.live_plots:
+                return
+            w = rows[-n_plot:]
+            tw = t[-n_plot:] - t_now
+            sel = np.stack([w[:, dcol("v_m_per_s")][:, ax], w[:, dcol("v_ref_m_per_s")][:, ax],
+                            w[:, dcol("f_in_n")][:, ax], w[:, dcol("f_sys_n")][:, ax],
+                            w[:, dcol("s_m_per_s")][:, ax]], axis=1)
+            felt = w[:, dcol("f_felt_n")]
+            td, yd = minmax_decimate(tw, _finite(np.concatenate([sel, felt], axis=1)), PLOT_POINTS)
+            self.plot_v.data = (td, yd[:, 0], yd[:, 1])
+            self.plot_f.data = (td, yd[:, 2], yd[:, 3])
+            thr = np.full(td.shape[0], PERCEPTION_THRESHOLD_N)
+            self.plot_felt.data = (td, yd[:, 5], yd[:, 6], yd[:, 7], thr, -thr)
+            self.plot_s.data = (td, yd[:, 4])
+
+    @staticmethod
+    def status_text(info: dict) -> str:
+        """The device / link status block of the page (markdown)."""
+        if not info:
+            return "**device**: starting…"
+        if "error" in info:
+            return f"**device error**: {info['error']}"
+        state, link = info.get("state", "?"), info.get("link", "?")
+        c = info.get("counters", {})
+        head = f"**device {state.upper()}**"
+        if state == "fault":
+            head += f" · cause **{info.get('cause')}**: {info.get('message', '')} · force: zero (not commanding)"
+        link_txt = {"up": "link up", "degraded": "**link DEGRADED**", "down": "**link DOWN**"}.get(link, link)
+        lines = [
+            f"{head}  ",
+            f"`{info.get('url')}` ({info.get('name')}, {info.get('driver')}, {info.get('pacing')}, "
+            f"{info.get('rate_hz', 0):g} Hz) · {link_txt}  ",
+        ]
+        if "rx_states" in c:
+            rtt = info.get("rtt_ms")
+            lines.append(
+                f"link: rx {c.get('rx_states', 0)} · lost {c.get('lost', 0)} · late {c.get('late', 0)} · "
+                f"dup {c.get('duplicated', 0)} · out of order {c.get('out_of_order', 0)} · corrupt {c.get('corrupt', 0)} · "
+                f"skipped {c.get('backlog_dropped', 0)} · link-down events {c.get('link_down_events', 0)}"
+                + (f" · RTT {rtt:.2f} ms" if rtt is not None else "") + "  "
+            )
+        lines.append(
+            f"safety: ticks {c.get('ticks', 0)} · invalid samples {c.get('invalid_samples', 0)} · stale "
+            f"{c.get('stale_ticks', 0)} · clamp {c.get('clamp_ticks', 0)} · slew {c.get('slew_ticks', 0)} · "
+            f"wall {c.get('wall_ticks', 0)} · faults {c.get('faults', 0)} · ramp {info.get('ramp', 0):.2f}  "
+        )
+        if info.get("sensor_seen"):
+            sensor = "F/T sensor: measured wrench live"
+        elif info.get("has_sensor"):
+            sensor = "F/T sensor: declared, but no finite reading yet (NaN; plotted as 0)"
+        else:
+            sensor = "**no F/T sensor** on this device: measured force is NaN (plotted as 0); F_in = buttons only"
+        lines.append(sensor)
+        return "\n".join(lines)
+
+    def _readout(self, rows: np.ndarray, n_plot: int) -> str:
+        s, st, cfg = self.session, self.session.stats, self.session.config
+        w = rows[-n_plot:]
+        fm = np.abs(w[:, dcol("f_felt_n")])
+        felt = np.nanmax(fm, axis=0) if np.isfinite(fm).any() else np.full(3, np.nan)
+        v = w[-1, dcol("v_m_per_s")]
+        rec = f"on -> `{self.recorder.path}`" if self.recorder else "off"
+        script = s.script
+        op = (f"pulses {cfg.pulse_amplitude_n:g} N on {'xyz'[cfg.pulse_axis]}" if script == "pulses" else "no pulses")
+        return (
+            f"**{_MODE_LABELS[cfg.mode]}** · {op} · loop: {s.priority}  \n"
+            f"ticks {st.steps} · real-time factor {st.rtf:.3f} · late ticks "
+            f"{st.missed + st.skipped} ({100 * st.miss_fraction:.3f} %) · max gap {1e3 * st.max_late_s:.1f} ms  \n"
+            f"v = ({v[0]:+.4f}, {v[1]:+.4f}, {v[2]:+.4f}) m/s · max measured force (5 s) "
+            f"x {felt[0]:.3f} · y {felt[1]:.3f} · z {felt[2]:.3f} N  \n"
+            f"viewer {self.fps:.0f} Hz, {1e3 * self.frame_cost_s:.1f} ms/frame · clients {len(self._order)} · "
+            f"recording {rec}"
+        )
