@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from haptic.drivers import DeviceEmulator, DeviceSpec, SafeDevice, SimBackend, UdpBackend
+from haptic.drivers import DeviceEmulator, SafeDevice, SafetyLimits, SimBackend
 from viewer.device_server import DeviceViewerServer
 from viewer.device_session import DeviceConfig, DeviceSession, dcol
 
@@ -153,6 +153,33 @@ def test_lockstep_udp_device_same_velocity_as_sim():
             s.stop()
     finally:
         em.stop()
+
+
+def test_replay_device_shows_the_recording_then_disconnect_fault(tmp_path):
+    from haptic.drivers import SessionRecorder
+
+    rec_dev = SafeDevice(SimBackend(), SafetyLimits(ramp_in_s=0.0)).open()
+    rec = SessionRecorder(rec_dev.spec)
+    rec_dev.enable()
+    e = np.zeros(6)
+    e[0] = 2.0
+    for _ in range(600):
+        rec_dev.command(e)
+        rec.append(rec_dev.tick(), rec_dev.last_written)
+    rec_dev.close()
+    path = rec.save(tmp_path / "s.npz")
+    recorded = np.load(path)["joint_pos"]
+    s = DeviceSession(f"replay://{path}", display=False)
+    try:
+        rows = _steps(s, 650)
+        # row k shows the sample the loop used on tick k: recorded sample k - 1
+        np.testing.assert_array_equal(rows[1:600, dcol("joint_pos")], recorded[:599])
+        assert recorded[599, 0] > 0.01, "the recording moved along x"
+        info = s.publish_status()
+        assert info["state"] == "fault" and info["cause"] == "DISCONNECT", info
+        assert not rows[-40:, dcol("f_written_n")].any()
+    finally:
+        s.stop()
 
 
 # ----------------------------------------------------------------------------------- end to end
