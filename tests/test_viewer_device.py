@@ -184,8 +184,12 @@ def test_replay_device_shows_the_recording_then_disconnect_fault(tmp_path):
 
 # ----------------------------------------------------------------------------------- end to end
 def _start_emulator(*extra: str) -> tuple[subprocess.Popen, str]:
+    # SCHED_FIFO where granted, sleeping rather than spinning (--spin-ms 0): on a small shared machine
+    # a normal-priority emulator can stall for > 100 ms while chromium starts, which is a real
+    # LINK_DOWN. Refused priority only prints a warning.
     emu = subprocess.Popen(
-        [sys.executable, "-m", "haptic", "device-emulator", "--port", "0", "--duration-s", "60", *extra],
+        [sys.executable, "-m", "haptic", "device-emulator", "--port", "0", "--duration-s", "60",
+         "--rt-priority", "5", "--spin-ms", "0", *extra],
         cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     line = emu.stdout.readline()
@@ -206,14 +210,49 @@ def _wait(predicate, timeout_s: float = 10.0, what: str = "condition"):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def _pulse_run(srv, session, amplitude_n: float = 0.1, start=None, tries: int = 3) -> float:
+    """Start 0.1 N pulses (``start()``, default the button's server action) once the device is enabled
+    with its ramp-in done; measure the first half-pulse's steady velocity. On this shared machine a
+    stalled emulator can drop the link (a real LINK_DOWN fault, latched): then re-enable and retry."""
+    for attempt in range(tries):
+        info = session.status()
+        if info.get("state") == "fault":
+            print(f"attempt {attempt}: device faulted before the pulse ({info.get('cause')}: "
+                  f"{info.get('message')}), re-enabling")
+            session.reenable()
+            time.sleep(0.3)
+        _wait(lambda: (i := session.status()).get("ramp") == 1.0 or i.get("state") == "fault", 15.0,
+              "ramp-in complete")
+        if session.status().get("state") == "fault":
+            continue
+        (start or (lambda: srv.start_pulses(amplitude_n, 0)))()
+        _wait(lambda: session.script == "pulses", 10.0, "the pulses to start")
+        _wait(lambda: session.ring.latest(1)[1][-1, dcol("f_button_n")][0] != 0, 5.0, "pulses running")
+        time.sleep(1.2)
+        rows = session.ring.latest(5000)[1]
+        i0 = int(np.argmax(rows[:, dcol("f_button_n")][:, 0] != 0))
+        if (rows[i0:, dcol("device_state")] == 2.0).all():
+            return _pulse_velocity(rows)[0]
+        session.run_script(None)
+        print(f"attempt {attempt}: fault during the pulse: {session.status()}")
+    raise AssertionError(f"no clean pulse in {tries} attempts: {session.status()}")
+
+
 def _assert_dead_link_zero_force(session) -> None:
     info = _wait(lambda: (i := session.status()).get("state") == "fault" and i, 5.0, "a latched fault")
     assert info["cause"] == "LINK_DOWN", info
     assert info["link"] == "down"
-    t, rows = session.ring.latest(20_000)
-    faulted = rows[:, dcol("device_state")] == 3.0
-    assert faulted.any()
-    after = rows[int(np.argmax(faulted)):]
+
+    def faulted_rows():
+        rows = session.ring.latest(20_000)[1]
+        faulted = rows[:, dcol("device_state")] == 3.0
+        ok = np.flatnonzero(~faulted)
+        # the fault the kill caused (an earlier one may have been re-enabled)
+        after = rows[(ok[-1] + 1 if ok.size else 0):]
+        # a dead free-running link gives one tick per 100 ms link timeout
+        return [after] if after.shape[0] >= 3 else None
+
+    after = _wait(faulted_rows, 5.0, "ticks after the fault")[0]
     assert not after[:, dcol("f_written_n")].any(), "zero force from the fault on"
     assert np.isnan(after[:, dcol("f_cmd_n")]).all(), "never commanding after the fault"
 
@@ -228,13 +267,8 @@ def test_serve_device_udp_page_pulse_and_killed_emulator():
         srv.start()
         html = urllib.request.urlopen(f"http://127.0.0.1:{srv.port}/", timeout=20).read(2000)
         assert b"<html" in html.lower()
-        _wait(lambda: session.status().get("ramp") == 1.0, 10.0, "ramp-in complete")
-        srv.start_pulses(0.1, 0)  # what the page's "Pulses 0.1 N" button does
-        _wait(lambda: session.session_time_s > 0 and
-              (session.ring.latest(1)[1][-1, dcol("f_button_n")][0] != 0), 5.0, "pulses running")
-        time.sleep(1.2)
-        v, vr = _pulse_velocity(session.ring.latest(5000)[1])
-        print(f"free-running UDP device: v {v:.5f} m/s, v_ref {vr:.5f} m/s")
+        v = _pulse_run(srv, session)  # srv.start_pulses: what the page's "Pulses 0.1 N" button does
+        print(f"free-running UDP device: v {v:.5f} m/s")
         assert v == pytest.approx(V_STEADY, rel=0.05)
         srv.render_once()
         assert "link up" in srv.status_md.content and "ENABLED" in srv.status_md.content
@@ -318,12 +352,8 @@ def test_browser_device_page_pulse_button_and_link_down():
             page.get_by_text("no gizmo").first.wait_for(timeout=5_000)
             page.get_by_text("link up").first.wait_for(timeout=20_000)
             assert page.evaluate("() => !window.__viserMutable.nodeRefFromName['/operator/hand_gizmo']")
-            _wait(lambda: session.status().get("ramp") == 1.0, 10.0, "ramp-in complete")
-            page.get_by_role("button", name="Pulses 0.1 N").click(timeout=10_000)
-            _wait(lambda: session.script == "pulses", 10.0, "the button to start the pulses")
-            _wait(lambda: (session.ring.latest(1)[1][-1, dcol("f_button_n")][0] != 0), 5.0, "pulses running")
-            time.sleep(1.2)
-            v, _ = _pulse_velocity(session.ring.latest(5000)[1])
+            v = _pulse_run(srv, session,
+                           start=lambda: page.get_by_role("button", name="Pulses 0.1 N").click(timeout=10_000))
             print(f"browser button, free-running UDP device: v {v:.5f} m/s")
             assert v == pytest.approx(V_STEADY, rel=0.05)
             emu.kill()

@@ -11,6 +11,10 @@ from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder, paper_blueprint, 
 from viewer.ring import SignalRing, minmax_decimate
 
 __all__ = [
+    "DeviceConfig",
+    "DeviceSession",
+    "DeviceSessionProcess",
+    "DeviceViewerServer",
     "PERCEPTION_THRESHOLD_N",
     "Recorder",
     "Session",
@@ -26,6 +30,10 @@ __all__ = [
 ]
 
 _LAZY = {
+    "DeviceConfig": "viewer.device_session",
+    "DeviceSession": "viewer.device_session",
+    "DeviceSessionProcess": "viewer.device_session",
+    "DeviceViewerServer": "viewer.device_server",
     "Session": "viewer.session",
     "SessionConfig": "viewer.session",
     "SessionProcess": "viewer.process",

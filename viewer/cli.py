@@ -213,6 +213,10 @@ def serve(args) -> int:
             "viewer_frames": srv.frames,
             "viewer_ms_per_frame_last": round(1e3 * srv.frame_cost_s, 2),
         }
+        if device is not None:
+            info = session.status()
+            report["device"] = {k: info.get(k) for k in ("url", "pacing", "state", "cause", "link", "rtt_ms")}
+            report["device"]["counters"] = info.get("counters", {})
         print(json.dumps(report, indent=2), flush=True)
         return 0
     except KeyboardInterrupt:
