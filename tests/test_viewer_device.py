@@ -288,6 +288,24 @@ def test_serve_device_udp_page_pulse_and_killed_emulator():
             emu.wait()
 
 
+def test_serve_sim_device_in_process_thread_renders_and_pulses():
+    """``--device sim:// --in-process``: the loop as a thread of the server process, no network."""
+    from viewer.cli import make_server
+
+    session, srv = make_server(port=0, device="sim://", in_process=True, mode="pd_sm")
+    try:
+        srv.start()
+        assert session.config.mode == "compensated"
+        v = _pulse_run(srv, session)
+        assert v == pytest.approx(V_STEADY, rel=0.05)
+        srv.render_once()
+        assert "ENABLED" in srv.status_md.content and "sim://" in srv.status_md.content
+        assert "pulses 0.1 N on x" in srv.readout.content
+    finally:
+        srv.close()
+    assert session.status()["state"] == "disconnected"
+
+
 def test_cli_serve_device_unreachable_is_one_line_error():
     r = subprocess.run([sys.executable, "-m", "haptic", "serve", "--device", "udp://127.0.0.1:9", "--port", "0"],
                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=60)
@@ -356,13 +374,14 @@ def test_browser_device_page_pulse_button_and_link_down():
                            start=lambda: page.get_by_role("button", name="Pulses 0.1 N").click(timeout=10_000))
             print(f"browser button, free-running UDP device: v {v:.5f} m/s")
             assert v == pytest.approx(V_STEADY, rel=0.05)
+            if os.environ.get("HAPTIC_SCREENSHOT_DEVICE"):  # docs/screenshot-serve-device.png
+                time.sleep(1.0)
+                page.screenshot(path=os.environ["HAPTIC_SCREENSHOT_DEVICE"])
             emu.kill()
             emu.wait(timeout=10)
             page.get_by_text("link DOWN").first.wait_for(timeout=20_000)
             page.get_by_text("LINK_DOWN").first.wait_for(timeout=5_000)
             _assert_dead_link_zero_force(session)
-            if os.environ.get("HAPTIC_SCREENSHOT_DEVICE"):
-                page.screenshot(path=os.environ["HAPTIC_SCREENSHOT_DEVICE"])
             browser.close()
     finally:
         if srv is not None:

@@ -27,7 +27,6 @@ from viewer.ring import minmax_decimate
 from viewer.scene import add_model
 from viewer.server import (
     FORCE_SPACE_HALF_M,
-    FORCE_SPACE_POSITION_M,
     PLOT_POINTS,
     PLOT_WINDOW_S,
     TRAIL_POINTS,
@@ -41,6 +40,8 @@ __all__ = ["DeviceViewerServer", "GIZMO_NOTE"]
 
 _MODE_LABELS = {"none": "none (F_sys = F_in)", "compensated": "compensated (sliding mode)"}
 _LABEL_TO_MODE = {v: k for k, v in _MODE_LABELS.items()}
+#: Where the 3-D measured-force plot stands in the device page (beside the master, no slave here) [m].
+FORCE_SPACE_POSITION_M = (0.2, 1.05, -0.1)
 GIZMO_NOTE = ("Device mode: no gizmo. A real hand moves a real device; the page only shows it and "
               "sends pulses through the compensator.")
 
@@ -127,9 +128,9 @@ class DeviceViewerServer(ViewerServer):
     def _build_scene(self) -> None:
         sc = self.server.scene
         sc.set_up_direction("+z")
-        sc.add_grid("/grid", width=2.0, height=2.0, position=(0.0, 0.0, -0.5), cell_size=0.1)
-        self.server.initial_camera.position = (1.4, -1.4, 0.8)
-        self.server.initial_camera.look_at = (0.2, 0.1, -0.2)
+        sc.add_grid("/grid", width=2.0, height=2.6, position=(0.1, 0.35, -0.5), cell_size=0.1)
+        self.server.initial_camera.position = (2.0, -1.3, 1.1)
+        self.server.initial_camera.look_at = (0.1, 0.45, -0.2)
         s = self.session
         self.bilateral = False
         self.environment = None
