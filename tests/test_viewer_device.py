@@ -78,6 +78,27 @@ def test_sim_device_compensated_pulse_follows_reference_and_none_sticks():
     assert s.status()["state"] == "disconnected"
 
 
+def test_hand_on_the_grip_feels_less_with_the_table1_compensator():
+    """sim:// with the rig's hand drawing the Table 1 spiral (F_in = the F/T sensor's force):
+    the per-axis Table 1 compensator cuts the force felt by > 10x; the pulse preset does not (its
+    0.5 N relay cannot keep the device on a reference driven by ~10-30 N: docs/viewer.md)."""
+    from haptic.operator import rig_operator
+
+    peak = {}
+    for mode, comp in (("none", "robust"), ("compensated", "table1"), ("compensated", "robust")):
+        dev = SafeDevice(SimBackend(operator=rig_operator("spiral", start_delay_s=1.0))).open()
+        s = DeviceSession("sim://", DeviceConfig(mode=mode, compensator=comp), device=dev, display=False)
+        try:
+            rows = _steps(s, int(4.0 / DT))
+        finally:
+            s.stop()
+        peak[(mode, comp)] = np.abs(rows[int(1.0 / DT):, dcol("f_felt_n")]).max(axis=0)
+    print({k: np.round(v, 3).tolist() for k, v in peak.items()})
+    assert np.all(peak[("none", "robust")] > 5.0)
+    assert np.all(peak[("compensated", "table1")] < 0.1 * peak[("none", "robust")])
+    assert np.all(peak[("compensated", "table1")] < 1.0)
+
+
 class _NoSensorBackend(SimBackend):
     """The simulated master without an F/T sensor: ``wrench_measured`` is NaN, as the contract says."""
 

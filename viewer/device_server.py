@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from viewer.device_session import DEVICE_SIGNALS, PULSE_AMPLITUDES_N, dcol
+from viewer.device_session import DEVICE_COMPENSATORS, DEVICE_SIGNALS, PULSE_AMPLITUDES_N, dcol
 from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder
 from viewer.ring import minmax_decimate
 from viewer.scene import add_model
@@ -69,6 +69,9 @@ class _DeviceClientUi:
         g = gui.add_folder("Device controls", order=3)
         with g:
             self.mode = gui.add_dropdown("Mode", tuple(_MODE_LABELS.values()), initial_value=_MODE_LABELS[cfg.mode])
+            self.comp = gui.add_dropdown("Compensator", DEVICE_COMPENSATORS, initial_value=cfg.compensator,
+                                         hint="robust: ROBUST_COMPENSATOR (pulses on a free handle); table1: the "
+                                              "per-axis Table 1 settings (a hand on the grip needs them)")
             self.axis = gui.add_dropdown("Pulse axis", ("x", "y", "z"), initial_value="xyz"[cfg.pulse_axis])
             self.sensor = gui.add_checkbox("F_in from F/T sensor", cfg.use_sensor,
                                            hint="add the measured operator force to F_in (when the device has a sensor)")
@@ -82,10 +85,11 @@ class _DeviceClientUi:
                                            hint="clear a latched fault once its cause is gone and enable again; "
                                                 "a simulated device goes home")
             self.record = gui.add_button("Recording: off", icon=viser.Icon.PLAYER_RECORD)
-        self.controls = [self.mode, self.axis, self.sensor, *self.pulse_buttons, self.stop, self.reenable, self.record]
+        self.controls = [self.mode, self.comp, self.axis, self.sensor, *self.pulse_buttons, self.stop, self.reenable, self.record]
         s = owner.session
         self.mode.on_update(lambda _: self._guard(self._apply_config))
         self.axis.on_update(lambda _: self._guard(self._apply_config))
+        self.comp.on_update(lambda _: self._guard(self._apply_config))
         self.sensor.on_update(lambda _: self._guard(self._apply_config))
         self.stop.on_click(lambda _: self._guard(lambda: s.run_script(None)))
         self.reenable.on_click(lambda _: self._guard(s.reenable))
@@ -103,7 +107,7 @@ class _DeviceClientUi:
 
     def _apply_config(self) -> None:
         cfg = self.owner.session.update_config(mode=_LABEL_TO_MODE[self.mode.value], pulse_axis=self._axis(),
-                                               use_sensor=bool(self.sensor.value))
+                                               use_sensor=bool(self.sensor.value), compensator=self.comp.value)
         self.owner.on_config(cfg)
 
     def set_role(self, controller: bool, controller_name: str | None) -> None:
@@ -345,7 +349,7 @@ class DeviceViewerServer(ViewerServer):
         script = s.script
         op = (f"pulses {cfg.pulse_amplitude_n:g} N on {'xyz'[cfg.pulse_axis]}" if script == "pulses" else "no pulses")
         return (
-            f"**{_MODE_LABELS[cfg.mode]}** · {op} · loop: {s.priority}  \n"
+            f"**{_MODE_LABELS[cfg.mode]}** ({cfg.compensator} compensator) · {op} · loop: {s.priority}  \n"
             f"ticks {st.steps} · real-time factor {st.rtf:.3f} · late ticks "
             f"{st.missed + st.skipped} ({100 * st.miss_fraction:.3f} %) · max gap {1e3 * st.max_late_s:.1f} ms  \n"
             f"v = ({v[0]:+.4f}, {v[1]:+.4f}, {v[2]:+.4f}) m/s · max measured force (5 s) "

@@ -12,8 +12,9 @@ One tick (:meth:`DeviceSession.step`, one device period Ts), translations x, y, 
    operator force of Figs. 10-23, applied by the motors since no hand applies it) plus, when the
    device has a sensor and *Use F/T sensor* is on, what the real hand pushes with;
 3. mode ``compensated``: ``F_sys = F_in + F_comp`` from ``controllers.ModelFollowingCompensator``
-   (``haptic.params.ROBUST_COMPENSATOR``, reference model ``REFERENCE_AXES``: 20/(s+8), so 0.1 N
-   gives 0.25 m/s); mode ``none``: ``F_sys = F_in`` (the friction is left in);
+   (``haptic.params.ROBUST_COMPENSATOR`` by default, or the per-axis Table 1 settings:
+   ``DeviceConfig.compensator``; reference model ``REFERENCE_AXES``: 20/(s+8), so 0.1 N gives
+   0.25 m/s); mode ``none``: ``F_sys = F_in`` (the friction is left in);
 4. the hand already applies ``F_meas`` itself, so the motors get ``F_mot = F_sys - F_meas``
    (= ``F_button + F_comp``), gimbal torques zero; ``SafeDevice.command(F_mot)`` then
    ``SafeDevice.tick()``.
@@ -47,6 +48,7 @@ from viewer.ring import SignalRing
 from viewer.session import SessionStats
 
 __all__ = [
+    "DEVICE_COMPENSATORS",
     "DEVICE_MODES",
     "DEVICE_SIGNALS",
     "DEVICE_ROW_WIDTH",
@@ -58,6 +60,11 @@ __all__ = [
 ]
 
 DEVICE_MODES = ("none", "compensated")
+#: Compensator settings of the device loop: ``robust`` = ``haptic.params.ROBUST_COMPENSATOR`` on every
+#: axis (the pulse experiment's, ``haptic run``'s default); ``table1`` = the per-axis Table 1 settings
+#: (``haptic.experiments.table1.default_params("pd_sm")``: boundary layer, Gamma up to ~9 N, T_f
+#: 20-30 ms), which a hand on the grip needs (measured in docs/viewer.md).
+DEVICE_COMPENSATORS = ("robust", "table1")
 #: The amplitudes of the page's pulse buttons [N] (Figs. 10-23).
 PULSE_AMPLITUDES_N = (0.1, 0.01, 0.005, 0.001)
 
@@ -113,6 +120,18 @@ class DeviceConfig:
     """Square-pulse period [s] (``haptic run`` / ``haptic pulses`` default)."""
     use_sensor: bool = True
     """Add the measured operator force to F_in when the device has an F/T sensor."""
+    compensator: str = "robust"
+    """Compensator settings, one of ``DEVICE_COMPENSATORS``."""
+
+    def compensator_params(self) -> list:
+        """One ``controllers.CompensatorParams`` per translation axis."""
+        if self.compensator == "robust":
+            from haptic.params import ROBUST_COMPENSATOR
+
+            return [ROBUST_COMPENSATOR] * 3
+        from haptic.experiments.table1 import default_params
+
+        return list(default_params("pd_sm").compensator[:3])
 
     def __post_init__(self) -> None:
         if self.mode not in DEVICE_MODES:
@@ -121,17 +140,18 @@ class DeviceConfig:
             raise ValueError(f"pulse_axis must be 0, 1 or 2 (x, y, z), got {self.pulse_axis!r}")
         if not (math.isfinite(self.pulse_amplitude_n) and 0.0 <= self.pulse_amplitude_n <= 1.0):
             raise ValueError(f"pulse_amplitude_n must be in [0, 1] N, got {self.pulse_amplitude_n!r}")
+        if self.compensator not in DEVICE_COMPENSATORS:
+            raise ValueError(f"unknown compensator {self.compensator!r}; choose one of {', '.join(DEVICE_COMPENSATORS)}")
         if not (math.isfinite(self.pulse_period_s) and self.pulse_period_s > 0):
             raise ValueError(f"pulse_period_s must be positive, got {self.pulse_period_s!r}")
 
     def summary(self) -> dict[str, object]:
         """Flat dict for the recording's parameter panel."""
-        from haptic.params import ROBUST_COMPENSATOR
-
-        c = ROBUST_COMPENSATOR
+        cs = self.compensator_params()
         return {
             "mode": self.mode,
-            "compensator": f"ROBUST_COMPENSATOR ({c.variant}, Gamma {c.switching_gain_n} N, T_f {c.relay_filter_tau_s} s)",
+            "compensator": f"{self.compensator}: {cs[0].variant}, Gamma "
+                           f"{tuple(round(c.switching_gain_n, 3) for c in cs)} N, T_f {tuple(c.relay_filter_tau_s for c in cs)} s",
             "reference": "REFERENCE_AXES[:3] (20/(s+8))",
             "pulse axis": "xyz"[self.pulse_axis],
             "pulse A [N]": self.pulse_amplitude_n,
@@ -214,7 +234,7 @@ class DeviceSession(_DisplayMixin):
                  batch_s: float = 1.0e-3, max_lag_s: float = 0.1, display: bool = True) -> None:
         from controllers import ModelFollowingCompensator
         from haptic.drivers import DeviceState, FaultCause, LinkState, open_device
-        from haptic.params import REFERENCE_AXES, ROBUST_COMPENSATOR
+        from haptic.params import REFERENCE_AXES
 
         self._DeviceState, self._FaultCause, self._LinkState = DeviceState, FaultCause, LinkState
         self.url = url
@@ -243,7 +263,8 @@ class DeviceSession(_DisplayMixin):
         self._pending_reenable = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._mfc = ModelFollowingCompensator(ROBUST_COMPENSATOR, list(REFERENCE_AXES[:3]), self.dt_s, 3)
+        self._reference = list(REFERENCE_AXES[:3])
+        self._mfc = ModelFollowingCompensator(self.config.compensator_params(), self._reference, self.dt_s, 3)
         self._row = np.zeros(DEVICE_ROW_WIDTH)
         self._effort = np.zeros(6)
         self._zero3 = np.zeros(3)
@@ -317,7 +338,11 @@ class DeviceSession(_DisplayMixin):
         pc = self._pending_config
         if pc is not None:
             self._pending_config = None
-            if pc.mode != self.config.mode:
+            if pc.compensator != self.config.compensator:
+                from controllers import ModelFollowingCompensator
+
+                self._mfc = ModelFollowingCompensator(pc.compensator_params(), self._reference, self.dt_s, 3)
+            elif pc.mode != self.config.mode:
                 self._mfc.reset()
             self.config = pc
         c = self.config
