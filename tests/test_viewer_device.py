@@ -327,6 +327,34 @@ def test_serve_sim_device_in_process_thread_renders_and_pulses():
     assert session.status()["state"] == "disconnected"
 
 
+def test_serve_device_lossy_link_is_reported_degraded_with_loss_counts():
+    """10 % of the emulator's STATEs dropped: the page says link DEGRADED and counts the losses; the
+    loop keeps running (no fault) and the force stays within the device's limits."""
+    from viewer.cli import make_server
+
+    emu, url = _start_emulator("--inject-loss", "10", "--seed", "3")
+    session = srv = None
+    try:
+        session, srv = make_server(port=0, device=url)
+        srv.start()
+        _wait(lambda: (i := session.status()).get("link") == "degraded" and i.get("counters", {}).get("lost", 0) > 50,
+              10.0, "a degraded link with losses counted")
+        srv.render_once()
+        text = srv.status_md.content
+        assert "link DEGRADED" in text, text
+        assert int(re.search(r"lost (\d+)", text).group(1)) > 50, text
+        assert session.status()["state"] == "enabled", session.status()
+        assert session.status()["max_force_applied_n"] <= 60.0
+    finally:
+        if srv is not None:
+            srv.close()
+        elif session is not None:
+            session.stop()
+        if emu.poll() is None:
+            emu.kill()
+            emu.wait()
+
+
 def test_cli_serve_device_unreachable_is_one_line_error():
     r = subprocess.run([sys.executable, "-m", "haptic", "serve", "--device", "udp://127.0.0.1:9", "--port", "0"],
                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=60)
