@@ -233,10 +233,10 @@ class DeviceSession(_DisplayMixin):
                  ring: SignalRing | None = None, ring_capacity: int = 20_000, deadline_s: float = 2.0e-3,
                  batch_s: float = 1.0e-3, max_lag_s: float = 0.1, display: bool = True) -> None:
         from controllers import ModelFollowingCompensator
-        from haptic.drivers import DeviceState, FaultCause, LinkState, open_device
+        from haptic.drivers import DeviceState, open_device
         from haptic.params import REFERENCE_AXES
 
-        self._DeviceState, self._FaultCause, self._LinkState = DeviceState, FaultCause, LinkState
+        self._DeviceState = DeviceState
         self.url = url
         self.config = config or DeviceConfig()
         self.device = device if device is not None else open_device(url)
