@@ -68,6 +68,8 @@ PLANT_DEFAULTS: dict[str, tuple[str, str]] = {
     # True stiction (MuJoCo frictionloss): the physical model of a geared drive. With T_f = 1 ms the
     # eqest integrator hunts in stick-slip on true stiction (docs/paper-errata.md), 5 ms does not.
     "mujoco": ("stiction", "robust"),
+    # A device behind --device URL (the emulator serves the MuJoCo master with true stiction).
+    "device": ("stiction", "robust"),
 }
 
 
@@ -430,7 +432,6 @@ def _cmd(args) -> int:
 
         device_plant = pulse_plant_from_url(args.device, axis=0)
         plants = ["device"]
-        PLANT_DEFAULTS.setdefault("device", ("stiction", "robust"))
     try:
         runs = run_pulse_suite(
             plants, list(args.amplitudes), friction=args.friction, compensator=comp,
