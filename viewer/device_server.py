@@ -15,26 +15,12 @@ When the controller leaves, running pulses stop (the device is left at zero butt
 
 from __future__ import annotations
 
-import threading
-import time
-from pathlib import Path
-
 import numpy as np
 
 from viewer.device_session import DEVICE_COMPENSATORS, DEVICE_SIGNALS, PULSE_AMPLITUDES_N, dcol
-from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder
-from viewer.ring import minmax_decimate
+from viewer.panels import PLOT_WINDOW_S, ClientUiBase
 from viewer.scene import add_model
-from viewer.server import (
-    FORCE_SPACE_HALF_M,
-    PLOT_POINTS,
-    PLOT_WINDOW_S,
-    TRAIL_POINTS,
-    TRAIL_S,
-    ViewerServer,
-    _color_by_force,
-    arrow_length_m,
-)
+from viewer.server import TRAIL_POINTS, TRAIL_S, ViewerServer, arrow_length_m
 
 __all__ = ["DeviceViewerServer", "GIZMO_NOTE"]
 
@@ -51,21 +37,18 @@ def _finite(a: np.ndarray) -> np.ndarray:
     return np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0)
 
 
-class _DeviceClientUi:
-    """Per-client controls of the device page (enabled for the controller only)."""
+class _DeviceClientUi(ClientUiBase):
+    """Per-client controls of the device page (enabled for the controller only).
+
+    Its ``gizmo`` stays None: the device is moved by a hand, not by the page.
+    """
 
     def __init__(self, owner: "DeviceViewerServer", client) -> None:
         import viser
 
-        self.owner = owner
-        self.client = client
-        self.gizmo = None  # never: the device is moved by a hand, not by the page
-        self.dragging = False
+        super().__init__(owner, client)
         gui = client.gui
         cfg = owner.session.config
-        self.role_md = gui.add_markdown("**role**: …", order=0)
-        self.take = gui.add_button("Take control", icon=viser.Icon.HAND_GRAB, order=1, visible=False)
-        self.take.on_click(lambda _: owner.give_control(self.client.client_id))
         g = gui.add_folder("Device controls", order=3)
         with g:
             self.mode = gui.add_dropdown("Mode", tuple(_MODE_LABELS.values()), initial_value=_MODE_LABELS[cfg.mode])
@@ -98,26 +81,15 @@ class _DeviceClientUi:
     def _axis(self) -> int:
         return ("x", "y", "z").index(self.axis.value)
 
-    def is_controller(self) -> bool:
-        return self.owner.controller_id == self.client.client_id
-
-    def _guard(self, fn) -> None:
-        if self.is_controller():
-            fn()
-
     def _apply_config(self) -> None:
         cfg = self.owner.session.update_config(mode=_LABEL_TO_MODE[self.mode.value], pulse_axis=self._axis(),
                                                use_sensor=bool(self.sensor.value), compensator=self.comp.value)
         self.owner.on_config(cfg)
 
-    def set_role(self, controller: bool, controller_name: str | None) -> None:
-        for h in self.controls:
-            h.disabled = not controller
-        self.take.visible = (not controller) and controller_name is None
+    def role_text(self, controller: bool, controller_name: str | None) -> str:
         if controller:
-            self.role_md.content = f"**You hold control** of the device. {GIZMO_NOTE}"
-        else:
-            self.role_md.content = f"**Watching** (view only). Control: {controller_name or 'nobody'}. {GIZMO_NOTE}"
+            return f"**You hold control** of the device. {GIZMO_NOTE}"
+        return f"**Watching** (view only). Control: {controller_name or 'nobody'}. {GIZMO_NOTE}"
 
 
 class DeviceViewerServer(ViewerServer):
@@ -142,77 +114,21 @@ class DeviceViewerServer(ViewerServer):
         self.master_vis = add_model(sc, s.sim.model, s.sim.data, "/master")
         self.device_label = sc.add_label("/master/label", f"device {s.url} (posed from its samples)",
                                          position=(-0.45, -0.45, 0.1))
-        self.trail = sc.add_line_segments("/trail/handle", np.zeros((1, 2, 3)), colors=(200, 200, 200),
-                                          thickness=3.0, thickness_units="screen")
-        sc.add_frame("/force_space", show_axes=True, axes_length=FORCE_SPACE_HALF_M, axes_radius=0.004,
-                     position=FORCE_SPACE_POSITION_M)
-        sc.add_box("/force_space/box", color=(180, 180, 180), dimensions=(2 * FORCE_SPACE_HALF_M,) * 3,
-                   wireframe=True, opacity=0.3)
-        self.force_trail = sc.add_line_segments("/force_space/trail", np.zeros((1, 2, 3)), colors=(220, 60, 60),
-                                                thickness=3.0, thickness_units="screen")
-        self.force_label = sc.add_label("/force_space/label", "measured force (F/T sensor)",
-                                        position=(-FORCE_SPACE_HALF_M, -FORCE_SPACE_HALF_M, -FORCE_SPACE_HALF_M))
+        self._add_trails(sc, FORCE_SPACE_POSITION_M, "measured force (F/T sensor)")
         # Arrows at the grip: blue measured (operator) force, orange motor force written.
         self.arrows = sc.add_arrows("/arrows", np.zeros((2, 2, 3)),
                                     colors=np.array([[40, 110, 230], [240, 150, 30]], dtype=np.uint8),
                                     shaft_radius=0.006, head_radius=0.014, head_length=0.03)
 
     def _build_shared_gui(self) -> None:
-        import viser.uplot as vu
-
         gui = self.server.gui
         self.status_md = gui.add_markdown("device: starting…", order=2)
         self.readout = gui.add_markdown("", order=4)
-        plots = gui.add_folder("Live plots", order=10)
-        plots.__enter__()
-        self.plot_axis = gui.add_dropdown("Plot axis", ("x", "y", "z"), initial_value="x", order=11)
-        x_scale = vu.Scale(time=False, auto=False, range=(-PLOT_WINDOW_S, 0.0))
-        legend = vu.Legend(show=True, live=False)
-        z = np.zeros(2)
-        t = np.array([-PLOT_WINDOW_S, 0.0])
-        self.plot_v = gui.add_uplot(
-            (t, z, z),
-            (vu.Series(label="t [s]"), vu.Series(label="v [m/s]", stroke="#1f77b4", width=1.5),
-             vu.Series(label="v_ref [m/s]", stroke="#ff7f0e", width=1.5)),
-            title="Velocity vs reference (device)", scales={"x": x_scale, "y": vu.Scale(auto=True)},
-            legend=legend, aspect=2.0, order=12,
-        )
-        self.plot_f = gui.add_uplot(
-            (t, z, z),
-            (vu.Series(label="t [s]"), vu.Series(label="F_in [N]", stroke="#1f77b4", width=1.5, scale="y"),
-             vu.Series(label="F_sys [N] (right)", stroke="#d62728", width=1.0, scale="y2")),
-            title="F_sys vs F_in",
-            scales={"x": x_scale, "y": vu.Scale(auto=True), "y2": vu.Scale(auto=True)},
-            axes=(vu.Axis(), vu.Axis(scale="y"), vu.Axis(scale="y2", side=1, grid={"show": False})),
-            legend=legend, aspect=2.0, order=13,
-        )
-        self.plot_felt = gui.add_uplot(
-            (t, z, z, z, z + PERCEPTION_THRESHOLD_N, z - PERCEPTION_THRESHOLD_N),
-            (vu.Series(label="t [s]"), vu.Series(label="F_x [N]", stroke="#d62728", width=1.2),
-             vu.Series(label="F_y [N]", stroke="#2ca02c", width=1.2),
-             vu.Series(label="F_z [N]", stroke="#1f77b4", width=1.2),
-             vu.Series(label="+0.01 N", stroke="#888", width=1, dash=[4, 4]),
-             vu.Series(label="-0.01 N", stroke="#888", width=1, dash=[4, 4])),
-            title="Measured force, F/T sensor (operator on the handle)",
-            scales={"x": x_scale, "y": vu.Scale(auto=True)}, legend=legend, aspect=2.0, order=14,
-        )
-        self.plot_s = gui.add_uplot(
-            (t, z),
-            (vu.Series(label="t [s]"), vu.Series(label="s = v - v_ref [m/s]", stroke="#2ca02c", width=1.0)),
-            title="Sliding variable", scales={"x": x_scale, "y": vu.Scale(auto=True)},
-            legend=legend, aspect=2.5, order=15,
-        )
-        plots.__exit__(None, None, None)
+        self._add_live_plots("Velocity vs reference (device)", "F_sys vs F_in",
+                             "Measured force, F/T sensor (operator on the handle)")
 
     # ------------------------------------------------------------------ roles and actions
-    def _on_connect(self, client) -> None:
-        ui = _DeviceClientUi(self, client)
-        with self._lock:
-            self._uis[client.client_id] = ui
-            self._order.append(client.client_id)
-            if self.controller_id is None:
-                self.controller_id = client.client_id
-        self._refresh_roles()
+    _client_ui = _DeviceClientUi
 
     def _on_disconnect(self, client) -> None:
         was_controller = self.controller_id == client.client_id
@@ -232,16 +148,7 @@ class DeviceViewerServer(ViewerServer):
     def toggle_recording(self) -> None:
         """Start or stop the rerun recording of every device tick."""
         s = self.session
-        if self.recorder is None:
-            path = self.save_path or Path(time.strftime("haptic-serve-device-%Y%m%d-%H%M%S.rrd"))
-            params = {"device": s.url, **s.config.summary()}
-            self.recorder = Recorder(path, DEVICE_SIGNALS, ring=s.ring, params=params,
-                                     recording_id=f"serve-device-{int(time.time())}")
-            s.recorder = self.recorder
-        else:
-            rec, self.recorder = self.recorder, None
-            s.recorder = None
-            threading.Thread(target=rec.close, name="recorder-close", daemon=True).start()
+        self._toggle_recorder("serve-device", DEVICE_SIGNALS, lambda: {"device": s.url, **s.config.summary()})
         label = "Recording: on" if self.recorder else "Recording: off"
         for ui in list(self._uis.values()):
             ui.record.label = label
@@ -257,8 +164,7 @@ class DeviceViewerServer(ViewerServer):
         if t.shape[0] < 2:
             return
         last = rows[-1]
-        t_now = t[-1]
-        ax = ("x", "y", "z").index(self.plot_axis.value)
+        ax = self.plots.axis_index()
         with self.server.atomic():
             s.refresh_kinematics()
             self.master_vis.update(s.sim.data)
@@ -269,35 +175,15 @@ class DeviceViewerServer(ViewerServer):
             ok = np.isfinite(tr[:, dcol("pos_m")]).all(axis=1)
             tr = tr[ok]
             if tr.shape[0] >= 2 and self.live_trails:
-                p = s.grip_home_m + tr[:, dcol("pos_m")]
-                fm = _finite(tr[:, dcol("f_felt_n")])
-                c = _color_by_force(np.linalg.norm(fm[1:], axis=1))
-                self.trail.points = np.stack([p[:-1], p[1:]], axis=1).astype(np.float32)
-                self.trail.colors = np.stack([c, c], axis=1)
-                peak = max(float(np.abs(fm).max()), 1e-3)
-                fs = fm * (FORCE_SPACE_HALF_M / peak)
-                self.force_trail.points = np.stack([fs[:-1], fs[1:]], axis=1).astype(np.float32)
-                self.force_label.text = f"measured force (F/T sensor): cube edge = +-{peak:.3g} N"
+                self._show_trails(s.grip_home_m + tr[:, dcol("pos_m")], _finite(tr[:, dcol("f_felt_n")]))
             pts = np.zeros((2, 2, 3))
             pts[:, 0] = grip
             pts[0, 1] = grip + arrow_length_m(_finite(last[dcol("f_felt_n")]))
             pts[1, 1] = grip + arrow_length_m(_finite(last[dcol("f_written_n")]))
             self.arrows.points = pts.astype(np.float32)
             self.readout.content = self._readout(rows, n_plot)
-            if not self.live_plots:
-                return
-            w = rows[-n_plot:]
-            tw = t[-n_plot:] - t_now
-            sel = np.stack([w[:, dcol("v_m_per_s")][:, ax], w[:, dcol("v_ref_m_per_s")][:, ax],
-                            w[:, dcol("f_in_n")][:, ax], w[:, dcol("f_sys_n")][:, ax],
-                            w[:, dcol("s_m_per_s")][:, ax]], axis=1)
-            felt = w[:, dcol("f_felt_n")]
-            td, yd = minmax_decimate(tw, _finite(np.concatenate([sel, felt], axis=1)), PLOT_POINTS)
-            self.plot_v.data = (td, yd[:, 0], yd[:, 1])
-            self.plot_f.data = (td, yd[:, 2], yd[:, 3])
-            thr = np.full(td.shape[0], PERCEPTION_THRESHOLD_N)
-            self.plot_felt.data = (td, yd[:, 5], yd[:, 6], yd[:, 7], thr, -thr)
-            self.plot_s.data = (td, yd[:, 4])
+            if self.live_plots:
+                self.plots.update(t, rows, n_plot, dcol, ax, clean=_finite)
 
     @staticmethod
     def status_text(info: dict) -> str:

@@ -36,16 +36,25 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
-import os
 import threading
 import time
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from viewer.process import (
+    _N_STATS,
+    _S_PRIO,
+    _S_READY,
+    _arm,
+    _export_stats,
+    _ParentWatch,
+    _raise_priority,
+    _SharedBlock,
+    _WorkerProcess,
+)
 from viewer.ring import SignalRing
-from viewer.session import SessionStats
+from viewer.session import _COMMON_SIGNALS, SessionStats, _column_slices, _LoopThread
 
 __all__ = [
     "DEVICE_COMPENSATORS",
@@ -71,14 +80,7 @@ PULSE_AMPLITUDES_N = (0.1, 0.01, 0.005, 0.001)
 #: Row layout of the device ring: name -> columns. Names follow viewer.recording (``f_felt_n`` is the
 #: force the F/T sensor measures: the operator's force on the handle, the force felt).
 DEVICE_SIGNALS: dict[str, int] = {
-    "pos_m": 3,
-    "v_m_per_s": 3,
-    "v_ref_m_per_s": 3,
-    "f_in_n": 3,
-    "f_sys_n": 3,
-    "f_comp_n": 3,
-    "f_felt_n": 3,
-    "s_m_per_s": 3,
+    **_COMMON_SIGNALS,
     "f_button_n": 3,
     "f_cmd_n": 3,
     "f_written_n": 3,
@@ -88,12 +90,7 @@ DEVICE_SIGNALS: dict[str, int] = {
     "link_state": 1,
     "fault_cause": 1,
 }
-_DCOL: dict[str, slice] = {}
-_c = 0
-for _k, _w in DEVICE_SIGNALS.items():
-    _DCOL[_k] = slice(_c, _c + _w)
-    _c += _w
-DEVICE_ROW_WIDTH = _c
+_DCOL, DEVICE_ROW_WIDTH = _column_slices(DEVICE_SIGNALS)
 
 #: ``device_state`` codes in the ring.
 STATE_CODES = {"disconnected": 0.0, "disabled": 1.0, "enabled": 2.0, "fault": 3.0}
@@ -212,7 +209,7 @@ class _DisplayMixin:
         pass
 
 
-class DeviceSession(_DisplayMixin):
+class DeviceSession(_DisplayMixin, _LoopThread):
     """The device loop (see the module docstring), in the calling process.
 
     Args:
@@ -228,6 +225,8 @@ class DeviceSession(_DisplayMixin):
     """
 
     backend = "device"
+    _thread_name = "device-loop"
+    _join_s = 3.0
 
     def __init__(self, url: str = "sim://", config: DeviceConfig | None = None, *, device=None,
                  ring: SignalRing | None = None, ring_capacity: int = 20_000, deadline_s: float = 2.0e-3,
@@ -557,24 +556,9 @@ class DeviceSession(_DisplayMixin):
         if hook is not None:
             hook()
 
-    def run_forever(self) -> None:
-        """Run the loop in the calling thread until :meth:`stop` (the worker process does this)."""
-        self._run()
-
-    def start(self) -> None:
-        """Start the loop thread."""
-        if self._thread is not None:
-            return
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="device-loop", daemon=True)
-        self._thread.start()
-
     def stop(self) -> None:
         """Stop the loop (the device is closed: zero effort, disabled)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=3.0)
-            self._thread = None
+        self._join()
         self.close_device()
 
     def close_device(self) -> None:
@@ -591,12 +575,8 @@ class DeviceSession(_DisplayMixin):
 
 
 # ============================================================================== worker process
-_N_STATS = 24
-_S_STEPS, _S_MISSED, _S_SKIPPED, _S_MAXLATE, _S_BUSY, _S_WALL, _S_RTF = range(7)
-_S_HIST = 7
-_S_TIME, _S_PRIO, _S_READY = 15, 16, 17
+# The statistics block is viewer.process's layout; the device status (JSON) follows it.
 _STATUS_BYTES = 8192  # [seq (int64), length (int64), JSON bytes]
-_PRIORITY_NAMES = {0.0: "normal", 1.0: "nice -10", 2.0: "SCHED_FIFO"}
 
 
 def _write_status(buf: memoryview, seq_arr: np.ndarray, info: dict) -> None:
@@ -609,8 +589,6 @@ def _write_status(buf: memoryview, seq_arr: np.ndarray, info: dict) -> None:
 
 def _device_worker(ring_path: str, state_path: str, capacity: int, conn, url: str, config: DeviceConfig,
                    deadline_s: float, realtime: bool) -> None:
-    from viewer.process import _raise_priority, _SharedBlock
-
     ring_shm = _SharedBlock(SignalRing.nbytes(DEVICE_ROW_WIDTH, capacity), ring_path)
     state_shm = _SharedBlock(8 * _N_STATS + _STATUS_BYTES, state_path)
     stats = np.frombuffer(state_shm.buf, dtype=np.float64, count=_N_STATS)
@@ -625,8 +603,7 @@ def _device_worker(ring_path: str, state_path: str, capacity: int, conn, url: st
             stats[_S_READY] = -1.0
             return
         stats[_S_PRIO] = _raise_priority() if realtime else 0.0
-        parent = os.getppid()
-        last_check = [time.monotonic()]
+        watch = _ParentWatch()
         last_status = [-1.0]
 
         def on_batch() -> None:
@@ -640,33 +617,13 @@ def _device_worker(ring_path: str, state_path: str, capacity: int, conn, url: st
                     session.reenable()
                 elif cmd == "stop":
                     session._stop.set()
-            st = session.stats
-            stats[_S_STEPS] = st.steps
-            stats[_S_MISSED] = st.missed
-            stats[_S_SKIPPED] = st.skipped
-            stats[_S_MAXLATE] = st.max_late_s
-            stats[_S_BUSY] = st.busy_s
-            stats[_S_WALL] = st.wall_s
-            stats[_S_RTF] = st.rtf
-            stats[_S_HIST : _S_HIST + 8] = st.late_hist
-            stats[_S_TIME] = session.session_time_s
+            _export_stats(stats, session)
             if session.status_info.get("time_s") != last_status[0]:
                 last_status[0] = session.status_info.get("time_s")
                 _write_status(status_view, status_seq, session.status_info)
-            now = time.monotonic()
-            if now - last_check[0] > 1.0:
-                last_check[0] = now
-                if os.getppid() != parent:
-                    session._stop.set()
+            watch.check(session)
 
-        session.on_batch = on_batch
-        on_batch()
-        import gc
-
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        stats[_S_READY] = 1.0
+        _arm(session, on_batch, stats)
         try:
             session.run_forever()
         finally:
@@ -675,7 +632,7 @@ def _device_worker(ring_path: str, state_path: str, capacity: int, conn, url: st
         pass
 
 
-class DeviceSessionProcess(_DisplayMixin):
+class DeviceSessionProcess(_DisplayMixin, _WorkerProcess):
     """A :class:`DeviceSession` in a worker process (the device is opened and ticked there).
 
     Same interface as :class:`DeviceSession` for the viewer; :meth:`start` raises
@@ -683,55 +640,29 @@ class DeviceSessionProcess(_DisplayMixin):
     """
 
     backend = "device"
+    _what = "device"
+    _join_s = 5.0
 
     def __init__(self, url: str, config: DeviceConfig | None = None, *, deadline_s: float = 2.0e-3,
                  ring_capacity: int = 20_000, realtime: bool = True) -> None:
-        from viewer.process import _SharedBlock
-
         self.url = url
         self._config = config or DeviceConfig()
         self._init_display()
         self.dt_s = self.sim.control_period_s  # replaced by the device's period once it runs
-        self._ring_shm = _SharedBlock(SignalRing.nbytes(DEVICE_ROW_WIDTH, ring_capacity))
-        self._state_shm = _SharedBlock(8 * _N_STATS + _STATUS_BYTES)
-        self.ring = SignalRing(DEVICE_ROW_WIDTH, ring_capacity, buffer=self._ring_shm.buf)
-        self.ring.clear()
-        self._state = np.frombuffer(self._state_shm.buf, dtype=np.float64, count=_N_STATS)
-        self._state[:] = 0.0
+        self._init_worker(DEVICE_ROW_WIDTH, ring_capacity, 8 * _N_STATS + _STATUS_BYTES, _N_STATS, _device_worker,
+                          (url, self._config, deadline_s, realtime), "haptic-device-loop")
         self._status_seq = np.frombuffer(self._state_shm.buf, dtype=np.int64, count=2, offset=8 * _N_STATS)
         self._status_seq[:] = 0
         self._status_cache: dict = {}
-        ctx = mp.get_context("spawn")
-        self._conn_r, self._conn_w = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(
-            target=_device_worker,
-            args=(self._ring_shm.path, self._state_shm.path, ring_capacity, self._conn_r, url, self._config,
-                  deadline_s, realtime),
-            name="haptic-device-loop",
-            daemon=True,
-        )
-        self._script: str | None = None
         self.paused = False
         self.recorder = None
-        self._closed = False
-        import atexit
-
-        atexit.register(self.stop)
 
     def start(self, timeout_s: float = 30.0) -> None:
         """Start the worker; wait until the device is open and the loop runs."""
         from haptic.drivers import DeviceConnectionError, DeviceError
 
-        if self._proc.is_alive() or self._closed:
+        if not self._start_worker(timeout_s):
             return
-        self._proc.start()
-        t_end = time.monotonic() + timeout_s
-        while self._state[_S_READY] == 0.0:
-            if not self._proc.is_alive() and self._state[_S_READY] == 0.0:
-                raise RuntimeError(f"device process exited with code {self._proc.exitcode}")
-            if time.monotonic() > t_end:
-                raise RuntimeError("device process did not start in time")
-            time.sleep(0.02)
         if self._state[_S_READY] < 0:
             info = self.status()
             msg = info.get("error", "device could not be opened")
@@ -745,49 +676,11 @@ class DeviceSessionProcess(_DisplayMixin):
 
     def stop(self) -> None:
         """Stop the worker (it closes the device: zero effort) and free the shared memory."""
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            if self._proc.is_alive():
-                self._send("stop", None)
-                self._proc.join(timeout=5.0)
-                if self._proc.is_alive():
-                    self._proc.terminate()
-                    self._proc.join(timeout=2.0)
-        except (ValueError, AssertionError):
-            pass
-        for shm in (self._ring_shm, self._state_shm):
-            shm.unlink()
+        super().stop()
 
-    def _send(self, cmd: str, arg) -> None:
-        try:
-            self._conn_w.send((cmd, arg))
-        except (BrokenPipeError, OSError):
-            pass
-
-    @property
-    def config(self) -> DeviceConfig:
-        return self._config
-
-    def set_config(self, config: DeviceConfig) -> None:
-        self._config = config
-        self._send("config", config)
-
-    def update_config(self, **changes) -> DeviceConfig:
-        new = replace(self._config, **changes)
-        self.set_config(new)
-        return new
-
-    @property
-    def script(self) -> str | None:
-        return self._script
-
-    def run_script(self, name: str | None) -> None:
+    def _check_script(self, name: str | None) -> None:
         if name not in (None, "pulses"):
             raise ValueError(f"device mode has only the 'pulses' script, got {name!r}")
-        self._script = name
-        self._send("script", name)
 
     def reenable(self) -> None:
         self._send("reenable", None)
@@ -818,20 +711,3 @@ class DeviceSessionProcess(_DisplayMixin):
     @property
     def worker_alive(self) -> bool:
         return self._proc.is_alive()
-
-    @property
-    def stats(self) -> SessionStats:
-        s = self._state
-        return SessionStats(
-            steps=int(s[_S_STEPS]), missed=int(s[_S_MISSED]), skipped=int(s[_S_SKIPPED]),
-            max_late_s=float(s[_S_MAXLATE]), busy_s=float(s[_S_BUSY]), wall_s=float(s[_S_WALL]),
-            rtf=float(s[_S_RTF]), late_hist=[int(x) for x in s[_S_HIST : _S_HIST + 8]],
-        )
-
-    @property
-    def priority(self) -> str:
-        return _PRIORITY_NAMES.get(float(self._state[_S_PRIO]), "normal")
-
-    @property
-    def session_time_s(self) -> float:
-        return float(self._state[_S_TIME])

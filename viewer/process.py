@@ -78,7 +78,53 @@ def _raise_priority() -> float:
         return 0.0
 
 
-def _worker(ring_name: str, state_name: str, capacity: int, nq: int, conn, config: SessionConfig,
+def _export_stats(stats: np.ndarray, session) -> None:
+    """Worker side, once per batch: the loop statistics and the session time into the shared block."""
+    st = session.stats
+    stats[_S_STEPS] = st.steps
+    stats[_S_MISSED] = st.missed
+    stats[_S_SKIPPED] = st.skipped
+    stats[_S_MAXLATE] = st.max_late_s
+    stats[_S_BUSY] = st.busy_s
+    stats[_S_WALL] = st.wall_s
+    stats[_S_RTF] = st.rtf
+    stats[_S_HIST : _S_HIST + 8] = st.late_hist
+    stats[_S_TIME] = session.session_time_s
+
+
+class _ParentWatch:
+    """Worker side: stops the session's loop once the parent process is gone (checked once a second)."""
+
+    __slots__ = ("parent", "last_check")
+
+    def __init__(self) -> None:
+        self.parent = os.getppid()
+        self.last_check = time.monotonic()
+
+    def check(self, session) -> None:
+        now = time.monotonic()
+        if now - self.last_check > 1.0:
+            self.last_check = now
+            if os.getppid() != self.parent:
+                session._stop.set()
+
+
+def _arm(session, on_batch, stats: np.ndarray) -> None:
+    """Worker side, before ``session.run_forever()``: install and run the batch hook once, freeze the
+    garbage collector, mark the worker ready."""
+    session.on_batch = on_batch
+    on_batch()
+    # The hot path allocates only short-lived temporaries (freed by refcount); a cyclic GC pass
+    # over the imported modules would stall the loop for milliseconds.
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    stats[_S_READY] = 1.0
+
+
+def _worker(ring_name: str, state_name: str, capacity: int, conn, nq: int, config: SessionConfig,
             friction: str, backend: str, deadline_s: float, realtime: bool) -> None:
     from viewer.session import Session
 
@@ -90,9 +136,8 @@ def _worker(ring_name: str, state_name: str, capacity: int, nq: int, conn, confi
         stats, qpos_out = state[:_N_STATS], state[_N_STATS:]
         session = Session(config, friction=friction, backend=backend, ring=ring, deadline_s=deadline_s)
         stats[_S_PRIO] = _raise_priority() if realtime else 0.0
-        parent = os.getppid()
+        watch = _ParentWatch()
         qpos = session.sim.data.qpos
-        last_check = [time.monotonic()]
 
         def on_batch() -> None:
             while conn.poll():
@@ -109,33 +154,11 @@ def _worker(ring_name: str, state_name: str, capacity: int, nq: int, conn, confi
                     session.reset()
                 elif cmd == "stop":
                     session._stop.set()
-            st = session.stats
-            stats[_S_STEPS] = st.steps
-            stats[_S_MISSED] = st.missed
-            stats[_S_SKIPPED] = st.skipped
-            stats[_S_MAXLATE] = st.max_late_s
-            stats[_S_BUSY] = st.busy_s
-            stats[_S_WALL] = st.wall_s
-            stats[_S_RTF] = st.rtf
-            stats[_S_HIST : _S_HIST + 8] = st.late_hist
-            stats[_S_TIME] = session.session_time_s
+            _export_stats(stats, session)
             qpos_out[:] = qpos
-            now = time.monotonic()
-            if now - last_check[0] > 1.0:
-                last_check[0] = now
-                if os.getppid() != parent:
-                    session._stop.set()
+            watch.check(session)
 
-        session.on_batch = on_batch
-        on_batch()
-        # The hot path allocates only short-lived temporaries (freed by refcount); a cyclic GC pass
-        # over the imported modules would stall the loop for milliseconds.
-        import gc
-
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        stats[_S_READY] = 1.0
+        _arm(session, on_batch, stats)
         session.run_forever()
     except (KeyboardInterrupt, EOFError, BrokenPipeError):
         pass
@@ -144,7 +167,127 @@ def _worker(ring_name: str, state_name: str, capacity: int, nq: int, conn, confi
         pass
 
 
-class SessionProcess:
+class _WorkerProcess:
+    """Parent side of a loop run in a worker process: the shared ring and state blocks, the command
+    pipe, start / stop, and the attributes read from the shared statistics.
+
+    Subclasses call :meth:`_init_worker` and set ``_what`` (error messages), ``_join_s`` (how long
+    :meth:`stop` waits for the worker) and ``_check_script``.
+    """
+
+    _what = "physics"
+    _join_s = 3.0
+
+    def _init_worker(self, row_width: int, ring_capacity: int, state_bytes: int, n_state: int, target,
+                     args: tuple, name: str) -> None:
+        """Create the shared blocks, the ring (cleared), the state view (zeroed), the pipe and the
+        (not yet started) worker ``target(ring_path, state_path, ring_capacity, conn, *args)``."""
+        self._ring_shm = _SharedBlock(SignalRing.nbytes(row_width, ring_capacity))
+        self._state_shm = _SharedBlock(state_bytes)
+        self.ring = SignalRing(row_width, ring_capacity, buffer=self._ring_shm.buf)
+        self.ring.clear()
+        self._state = np.frombuffer(self._state_shm.buf, dtype=np.float64, count=n_state)
+        self._state[:] = 0.0
+        ctx = mp.get_context("spawn")  # never fork a process that runs viser's threads
+        self._conn_r, self._conn_w = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(
+            target=target,
+            args=(self._ring_shm.path, self._state_shm.path, ring_capacity, self._conn_r, *args),
+            name=name,
+            daemon=True,
+        )
+        self._script: str | None = None
+        self._closed = False
+        atexit.register(self.stop)
+
+    # -- lifecycle
+    def _start_worker(self, timeout_s: float) -> bool:
+        """Start the worker and wait until it reports (ready or failed); False if already started or closed."""
+        if self._proc.is_alive() or self._closed:
+            return False
+        self._proc.start()
+        t_end = time.monotonic() + timeout_s
+        while self._state[_S_READY] == 0.0:
+            if not self._proc.is_alive() and self._state[_S_READY] == 0.0:
+                raise RuntimeError(f"{self._what} process exited with code {self._proc.exitcode}")
+            if time.monotonic() > t_end:
+                raise RuntimeError(f"{self._what} process did not start in time")
+            time.sleep(0.02)
+        return True
+
+    def stop(self) -> None:
+        """Stop the worker and free the shared memory (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._proc.is_alive():
+                self._send("stop", None)
+                self._proc.join(timeout=self._join_s)
+                if self._proc.is_alive():
+                    self._proc.terminate()
+                    self._proc.join(timeout=2.0)
+        except (ValueError, AssertionError):  # never started
+            pass
+        for shm in (self._ring_shm, self._state_shm):
+            shm.unlink()  # the mappings stay valid for views that still exist (ring, recorder)
+
+    def _send(self, cmd: str, arg) -> None:
+        try:
+            self._conn_w.send((cmd, arg))
+        except (BrokenPipeError, OSError):
+            pass
+
+    # -- the session interface the viewer uses
+    @property
+    def config(self):
+        return self._config
+
+    def set_config(self, config) -> None:
+        self._config = config
+        self._send("config", config)
+
+    def update_config(self, **changes):
+        from dataclasses import replace
+
+        new = replace(self._config, **changes)
+        self.set_config(new)
+        return new
+
+    @property
+    def script(self) -> str | None:
+        return self._script
+
+    def _check_script(self, name: str | None) -> None:
+        raise NotImplementedError
+
+    def run_script(self, name: str | None) -> None:
+        self._check_script(name)
+        self._script = name
+        self._send("script", name)
+
+    @property
+    def stats(self) -> SessionStats:
+        s = self._state
+        if s is None:
+            return SessionStats()
+        return SessionStats(
+            steps=int(s[_S_STEPS]), missed=int(s[_S_MISSED]), skipped=int(s[_S_SKIPPED]),
+            max_late_s=float(s[_S_MAXLATE]), busy_s=float(s[_S_BUSY]), wall_s=float(s[_S_WALL]),
+            rtf=float(s[_S_RTF]), late_hist=[int(x) for x in s[_S_HIST : _S_HIST + 8]],
+        )
+
+    @property
+    def priority(self) -> str:
+        """Scheduling the worker obtained: ``SCHED_FIFO``, ``nice -10`` or ``normal``."""
+        return _PRIORITY_NAMES.get(float(self._state[_S_PRIO]), "normal") if self._state is not None else "stopped"
+
+    @property
+    def session_time_s(self) -> float:
+        return float(self._state[_S_TIME]) if self._state is not None else 0.0
+
+
+class SessionProcess(_WorkerProcess):
     """A session whose physics runs in a worker process (same attributes the viewer uses).
 
     Args:
@@ -171,82 +314,23 @@ class SessionProcess:
         self._config = config or SessionConfig()
         self.grip_home_m = self.sim.data.xpos[self.sim._grip_id].copy()
         nq = self.sim.model.nq
-        self._ring_shm = _SharedBlock(SignalRing.nbytes(ROW_WIDTH, ring_capacity))
-        self._state_shm = _SharedBlock(8 * (_N_STATS + nq))
-        self.ring = SignalRing(ROW_WIDTH, ring_capacity, buffer=self._ring_shm.buf)
-        self.ring.clear()
-        self._state = np.frombuffer(self._state_shm.buf, dtype=np.float64, count=_N_STATS + nq)
-        self._state[:] = 0.0
-        ctx = mp.get_context("spawn")  # never fork a process that runs viser's threads
-        self._conn_r, self._conn_w = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(
-            target=_worker,
-            args=(self._ring_shm.path, self._state_shm.path, ring_capacity, nq, self._conn_r, self._config,
-                  friction, backend, deadline_s, realtime),
-            name="haptic-physics",
-            daemon=True,
-        )
         self._hand: np.ndarray | None = None
-        self._script: str | None = None
         self._paused = False
         self._recorder = None
-        self._closed = False
-        atexit.register(self.stop)
+        self._init_worker(ROW_WIDTH, ring_capacity, 8 * (_N_STATS + nq), _N_STATS + nq, _worker,
+                          (nq, self._config, friction, backend, deadline_s, realtime), "haptic-physics")
 
     # -- lifecycle
     def start(self, timeout_s: float = 30.0) -> None:
         """Start the worker and wait until its loop runs."""
-        if self._proc.is_alive() or self._closed:
-            return
-        self._proc.start()
-        t_end = time.monotonic() + timeout_s
-        while self._state[_S_READY] == 0.0:
-            if not self._proc.is_alive():
-                raise RuntimeError(f"physics process exited with code {self._proc.exitcode}")
-            if time.monotonic() > t_end:
-                raise RuntimeError("physics process did not start in time")
-            time.sleep(0.02)
+        self._start_worker(timeout_s)
 
     def stop(self) -> None:
         """Stop the worker and free the shared memory (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            if self._proc.is_alive():
-                self._send("stop", None)
-                self._proc.join(timeout=3.0)
-                if self._proc.is_alive():
-                    self._proc.terminate()
-                    self._proc.join(timeout=2.0)
-        except (ValueError, AssertionError):  # never started
-            pass
+        super().stop()
         self._state = None
-        for shm in (self._ring_shm, self._state_shm):
-            shm.unlink()  # the mappings stay valid for views that still exist (ring, recorder)
 
-    def _send(self, cmd: str, arg) -> None:
-        try:
-            self._conn_w.send((cmd, arg))
-        except (BrokenPipeError, OSError):
-            pass
-
-    # -- the Session interface the viewer uses
-    @property
-    def config(self) -> SessionConfig:
-        return self._config
-
-    def set_config(self, config: SessionConfig) -> None:
-        self._config = config
-        self._send("config", config)
-
-    def update_config(self, **changes) -> SessionConfig:
-        from dataclasses import replace
-
-        new = replace(self._config, **changes)
-        self.set_config(new)
-        return new
-
+    # -- the Session interface the viewer uses (config, scripts, stats: see _WorkerProcess)
     @property
     def hand_target_m(self) -> np.ndarray | None:
         return self._hand
@@ -256,15 +340,9 @@ class SessionProcess:
         self._hand = None if value is None else np.asarray(value, dtype=float).copy()
         self._send("hand", self._hand)
 
-    @property
-    def script(self) -> str | None:
-        return self._script
-
-    def run_script(self, name: str | None) -> None:
+    def _check_script(self, name: str | None) -> None:
         if name not in (None, "spiral", "pulses"):
             raise ValueError(f"unknown script {name!r}")
-        self._script = name
-        self._send("script", name)
 
     @property
     def paused(self) -> bool:
@@ -289,26 +367,6 @@ class SessionProcess:
         # The worker writes the shared ring; a recorder built on it (``ring=session.ring``)
         # drains it by itself, so nothing has to cross the process boundary.
         self._recorder = rec
-
-    @property
-    def stats(self) -> SessionStats:
-        s = self._state
-        if s is None:
-            return SessionStats()
-        return SessionStats(
-            steps=int(s[_S_STEPS]), missed=int(s[_S_MISSED]), skipped=int(s[_S_SKIPPED]),
-            max_late_s=float(s[_S_MAXLATE]), busy_s=float(s[_S_BUSY]), wall_s=float(s[_S_WALL]),
-            rtf=float(s[_S_RTF]), late_hist=[int(x) for x in s[_S_HIST : _S_HIST + 8]],
-        )
-
-    @property
-    def priority(self) -> str:
-        """Scheduling the worker obtained: ``SCHED_FIFO``, ``nice -10`` or ``normal``."""
-        return _PRIORITY_NAMES.get(float(self._state[_S_PRIO]), "normal") if self._state is not None else "stopped"
-
-    @property
-    def session_time_s(self) -> float:
-        return float(self._state[_S_TIME]) if self._state is not None else 0.0
 
     def refresh_kinematics(self) -> None:
         """Copy the worker's qpos into the local MjData and recompute the body poses."""

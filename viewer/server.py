@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from viewer.panels import PLOT_POINTS, PLOT_WINDOW_S, ClientUiBase, LivePlots  # noqa: F401 - PLOT_* re-exported
 from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder
-from viewer.ring import minmax_decimate
 from viewer.scene import add_model
 from viewer.session import SIGNALS, Session, SessionConfig, col
 
@@ -44,8 +44,6 @@ SLAVE_POSITION_M = (0.95, 0.85, -0.3)
 FORCE_SPACE_POSITION_M = (1.05, -0.55, -0.1)
 #: Half size of the force-space cube [m].
 FORCE_SPACE_HALF_M = 0.3
-PLOT_WINDOW_S = 5.0
-PLOT_POINTS = 500
 TRAIL_S = 8.0
 TRAIL_POINTS = 600
 
@@ -81,21 +79,15 @@ def _color_by_force(f_n: np.ndarray) -> np.ndarray:
     return (np.stack([r, g, np.full_like(u, 0.2)], axis=1) * 230).astype(np.uint8)
 
 
-class _ClientUi:
+class _ClientUi(ClientUiBase):
     """The per-client controls (enabled for the controller only) and its gizmo."""
 
     def __init__(self, owner: "ViewerServer", client) -> None:
         import viser
 
-        self.owner = owner
-        self.client = client
-        self.gizmo = None
-        self.dragging = False
+        super().__init__(owner, client)
         gui = client.gui
         cfg = owner.session.config
-        self.role_md = gui.add_markdown("**role**: …", order=0)
-        self.take = gui.add_button("Take control", icon=viser.Icon.HAND_GRAB, order=1, visible=False)
-        self.take.on_click(lambda _: owner.give_control(self.client.client_id))
         f = gui.add_folder("Controller and scaling", order=30, expand_by_default=False)
         with f:
             self.mode = gui.add_dropdown("Mode", tuple(_MODE_LABELS.values()), initial_value=_MODE_LABELS[cfg.mode])
@@ -134,9 +126,6 @@ class _ClientUi:
         self.record.on_click(lambda _: self._guard(owner.toggle_recording))
 
     # -- helpers
-    def is_controller(self) -> bool:
-        return self.owner.controller_id == self.client.client_id
-
     def _guard(self, fn) -> None:
         if self.is_controller():
             fn()
@@ -170,15 +159,13 @@ class _ClientUi:
             return
         self.owner.on_config(cfg)
 
-    def set_role(self, controller: bool, controller_name: str | None) -> None:
-        for h in self.controls:
-            h.disabled = not controller
-        self.take.visible = (not controller) and controller_name is None
+    def role_text(self, controller: bool, controller_name: str | None) -> str:
         if controller:
-            self.role_md.content = "**You hold control**: drag the gizmo at the handle (your hand)."
-        else:
-            who = controller_name or "nobody"
-            self.role_md.content = f"**Watching** (view only). Control: {who}."
+            return "**You hold control**: drag the gizmo at the handle (your hand)."
+        return f"**Watching** (view only). Control: {controller_name or 'nobody'}."
+
+    def set_role(self, controller: bool, controller_name: str | None) -> None:
+        super().set_role(controller, controller_name)
         if controller and self.gizmo is None:
             self._add_gizmo()
         elif not controller and self.gizmo is not None:
@@ -230,6 +217,9 @@ class ViewerServer:
         save_path: where "Recording" writes (.rrd); recording starts at once when ``record_now``.
         allow_remote: permit a non-loopback ``host`` (``haptic serve --host``).
     """
+
+    _client_ui = _ClientUi
+    """The per-client controls class (the device page has its own)."""
 
     def __init__(self, session: "Session | SessionProcess", *, host: str = "127.0.0.1", port: int = 8080, fps: float = 30.0,
                  save_path: str | Path | None = None, record_now: bool = False, allow_remote: bool = False) -> None:
@@ -320,69 +310,51 @@ class ViewerServer:
                                       position=(0.0, 0.0, 0.0), visible=False)
         # Operator hand marker (everyone sees it), trails and arrows.
         self.hand_marker = sc.add_icosphere("/operator/hand", radius=0.018, color=(40, 110, 230), opacity=0.7)
-        self.trail = sc.add_line_segments("/trail/handle", np.zeros((1, 2, 3)), colors=(200, 200, 200),
-                                          thickness=3.0, thickness_units="screen")
-        sc.add_frame("/force_space", show_axes=True, axes_length=FORCE_SPACE_HALF_M, axes_radius=0.004,
-                     position=FORCE_SPACE_POSITION_M)
-        sc.add_box("/force_space/box", color=(180, 180, 180), dimensions=(2 * FORCE_SPACE_HALF_M,) * 3,
-                   wireframe=True, opacity=0.3)
-        self.force_trail = sc.add_line_segments("/force_space/trail", np.zeros((1, 2, 3)), colors=(220, 60, 60),
-                                                thickness=3.0, thickness_units="screen")
-        self.force_label = sc.add_label("/force_space/label", "force felt (Fig. 25)",
-                                        position=(-FORCE_SPACE_HALF_M, -FORCE_SPACE_HALF_M, -FORCE_SPACE_HALF_M))
+        self._add_trails(sc, FORCE_SPACE_POSITION_M, "force felt (Fig. 25)")
         self.arrows = sc.add_arrows("/arrows", np.zeros((3, 2, 3)),
                                     colors=np.array([[40, 110, 230], [40, 170, 80], [240, 150, 30]], dtype=np.uint8),
                                     shaft_radius=0.006, head_radius=0.014, head_length=0.03)
 
-    def _build_shared_gui(self) -> None:
-        import viser.uplot as vu
+    def _add_trails(self, sc, force_space_position_m, force_label: str) -> None:
+        """The handle's trail and the 3-D force space (axes, cube, trail, ``force_label``)."""
+        self.trail = sc.add_line_segments("/trail/handle", np.zeros((1, 2, 3)), colors=(200, 200, 200),
+                                          thickness=3.0, thickness_units="screen")
+        sc.add_frame("/force_space", show_axes=True, axes_length=FORCE_SPACE_HALF_M, axes_radius=0.004,
+                     position=force_space_position_m)
+        sc.add_box("/force_space/box", color=(180, 180, 180), dimensions=(2 * FORCE_SPACE_HALF_M,) * 3,
+                   wireframe=True, opacity=0.3)
+        self.force_trail = sc.add_line_segments("/force_space/trail", np.zeros((1, 2, 3)), colors=(220, 60, 60),
+                                                thickness=3.0, thickness_units="screen")
+        self._force_label_text = force_label
+        self.force_label = sc.add_label("/force_space/label", force_label,
+                                        position=(-FORCE_SPACE_HALF_M, -FORCE_SPACE_HALF_M, -FORCE_SPACE_HALF_M))
 
+    def _show_trails(self, p: np.ndarray, f: np.ndarray) -> None:
+        """Trail through the handle positions ``p`` (N, 3) [m], coloured by |f|, and the forces ``f``
+        (N, 3) [N] in the force space, auto-scaled so the window's peak fills the cube."""
+        c = _color_by_force(np.linalg.norm(f[1:], axis=1))
+        self.trail.points = np.stack([p[:-1], p[1:]], axis=1).astype(np.float32)
+        self.trail.colors = np.stack([c, c], axis=1)
+        peak = max(float(np.abs(f).max()), 1e-3)
+        fs = f * (FORCE_SPACE_HALF_M / peak)
+        self.force_trail.points = np.stack([fs[:-1], fs[1:]], axis=1).astype(np.float32)
+        self.force_label.text = f"{self._force_label_text}: cube edge = +-{peak:.3g} N"
+
+    def _build_shared_gui(self) -> None:
         gui = self.server.gui
         self.readout = gui.add_markdown("starting…", order=2)
-        plots = gui.add_folder("Live plots", order=10)
-        plots.__enter__()
-        self.plot_axis = gui.add_dropdown("Plot axis", ("x", "y", "z"), initial_value="x", order=11)
-        x_scale = vu.Scale(time=False, auto=False, range=(-PLOT_WINDOW_S, 0.0))
-        legend = vu.Legend(show=True, live=False)
-        z = np.zeros(2)
-        t = np.array([-PLOT_WINDOW_S, 0.0])
-        self.plot_v = gui.add_uplot(
-            (t, z, z),
-            (vu.Series(label="t [s]"), vu.Series(label="v [m/s]", stroke="#1f77b4", width=1.5),
-             vu.Series(label="v_ref [m/s]", stroke="#ff7f0e", width=1.5)),
-            title="Velocity vs reference (Figs. 10-19)", scales={"x": x_scale, "y": vu.Scale(auto=True)},
-            legend=legend, aspect=2.0, order=12,
-        )
-        self.plot_f = gui.add_uplot(
-            (t, z, z),
-            (vu.Series(label="t [s]"), vu.Series(label="F_in [N]", stroke="#1f77b4", width=1.5, scale="y"),
-             vu.Series(label="F_sys [N] (right)", stroke="#d62728", width=1.0, scale="y2")),
-            title="F_sys vs F_in (Figs. 20-23)",
-            scales={"x": x_scale, "y": vu.Scale(auto=True), "y2": vu.Scale(auto=True)},
-            axes=(vu.Axis(), vu.Axis(scale="y"), vu.Axis(scale="y2", side=1, grid={"show": False})),
-            legend=legend, aspect=2.0, order=13,
-        )
-        self.plot_felt = gui.add_uplot(
-            (t, z, z, z, z + PERCEPTION_THRESHOLD_N, z - PERCEPTION_THRESHOLD_N),
-            (vu.Series(label="t [s]"), vu.Series(label="F_x [N]", stroke="#d62728", width=1.2),
-             vu.Series(label="F_y [N]", stroke="#2ca02c", width=1.2),
-             vu.Series(label="F_z [N]", stroke="#1f77b4", width=1.2),
-             vu.Series(label="+0.01 N", stroke="#888", width=1, dash=[4, 4]),
-             vu.Series(label="-0.01 N", stroke="#888", width=1, dash=[4, 4])),
-            title="Force felt per axis (0.01 N perception threshold)",
-            scales={"x": x_scale, "y": vu.Scale(auto=True)}, legend=legend, aspect=2.0, order=14,
-        )
-        self.plot_s = gui.add_uplot(
-            (t, z),
-            (vu.Series(label="t [s]"), vu.Series(label="s = v - v_ref [m/s]", stroke="#2ca02c", width=1.0)),
-            title="Sliding variable", scales={"x": x_scale, "y": vu.Scale(auto=True)},
-            legend=legend, aspect=2.5, order=15,
-        )
-        plots.__exit__(None, None, None)
+        self._add_live_plots("Velocity vs reference (Figs. 10-19)", "F_sys vs F_in (Figs. 20-23)",
+                             "Force felt per axis (0.01 N perception threshold)")
+
+    def _add_live_plots(self, velocity_title: str, force_title: str, felt_title: str) -> None:
+        self.plots = LivePlots(self.server.gui, velocity_title=velocity_title, force_title=force_title,
+                               felt_title=felt_title)
+        self.plot_axis = self.plots.axis
+        self.plot_v, self.plot_f, self.plot_felt, self.plot_s = self.plots.v, self.plots.f, self.plots.felt, self.plots.s
 
     # ------------------------------------------------------------------ roles
     def _on_connect(self, client) -> None:
-        ui = _ClientUi(self, client)
+        ui = self._client_ui(self, client)
         with self._lock:
             self._uis[client.client_id] = ui
             self._order.append(client.client_id)
@@ -436,11 +408,15 @@ class ViewerServer:
 
     def toggle_recording(self) -> None:
         """Start or stop the rerun recording of every physics step."""
+        self._toggle_recorder("serve", SIGNALS, self.session.config.summary)
+
+    def _toggle_recorder(self, tag: str, signals: dict, params) -> None:
+        """Start (``haptic-<tag>-<time>.rrd`` unless ``save_path``) or stop the recording of the ring."""
         s = self.session
         if self.recorder is None:
-            path = self.save_path or Path(time.strftime("haptic-serve-%Y%m%d-%H%M%S.rrd"))
-            self.recorder = Recorder(path, SIGNALS, ring=s.ring, params=s.config.summary(),
-                                     recording_id=f"serve-{int(time.time())}")
+            path = self.save_path or Path(time.strftime(f"haptic-{tag}-%Y%m%d-%H%M%S.rrd"))
+            self.recorder = Recorder(path, signals, ring=s.ring, params=params(),
+                                     recording_id=f"{tag}-{int(time.time())}")
             s.recorder = self.recorder
         else:
             rec, self.recorder = self.recorder, None
@@ -493,10 +469,9 @@ class ViewerServer:
         if t.shape[0] < 2:
             return
         last = rows[-1]
-        t_now = t[-1]
         q = last[col("pos_m")]
         grip = s.grip_home_m + q
-        ax = ("x", "y", "z").index(self.plot_axis.value)
+        ax = self.plots.axis_index()
         with self.server.atomic():
             s.refresh_kinematics()
             self.master_vis.update(s.sim.data)
@@ -531,18 +506,8 @@ class ViewerServer:
             tr = rows[-nt::step]
             p = s.grip_home_m + tr[:, col("pos_m")]
             if p.shape[0] >= 2 and self.live_trails:
-                seg = np.stack([p[:-1], p[1:]], axis=1)
-                fmag = np.linalg.norm(tr[1:, col("f_felt_n")], axis=1)
-                c = _color_by_force(fmag)
-                self.trail.points = seg.astype(np.float32)
-                self.trail.colors = np.stack([c, c], axis=1)
                 # Force space (Fig. 25): auto scale so the window's peak fills the cube.
-                f = tr[:, col("f_felt_n")]
-                peak = max(float(np.abs(f).max()), 1e-3)
-                k = FORCE_SPACE_HALF_M / peak
-                fs = f * k
-                self.force_trail.points = np.stack([fs[:-1], fs[1:]], axis=1).astype(np.float32)
-                self.force_label.text = f"force felt (Fig. 25): cube edge = +-{peak:.3g} N"
+                self._show_trails(p, tr[:, col("f_felt_n")])
             # Arrows at the grip: operator force, scaled environment force (on the hand), compensation.
             pts = np.zeros((3, 2, 3))
             pts[:, 0] = grip
@@ -556,20 +521,8 @@ class ViewerServer:
                     ui.gizmo.position = tuple(grip)
             # Plots: the last PLOT_WINDOW_S, min/max-decimated so chattering stays visible.
             self.readout.content = self._readout(rows, n_plot)
-            if not self.live_plots:
-                return
-            w = rows[-n_plot:]
-            tw = t[-n_plot:] - t_now
-            sel = np.stack([w[:, col("v_m_per_s")][:, ax], w[:, col("v_ref_m_per_s")][:, ax],
-                            w[:, col("f_in_n")][:, ax], w[:, col("f_sys_n")][:, ax],
-                            w[:, col("s_m_per_s")][:, ax]], axis=1)
-            felt = w[:, col("f_felt_n")]
-            td, yd = minmax_decimate(tw, np.concatenate([sel, felt], axis=1), PLOT_POINTS)
-            self.plot_v.data = (td, yd[:, 0], yd[:, 1])
-            self.plot_f.data = (td, yd[:, 2], yd[:, 3])
-            thr = np.full(td.shape[0], PERCEPTION_THRESHOLD_N)
-            self.plot_felt.data = (td, yd[:, 5], yd[:, 6], yd[:, 7], thr, -thr)
-            self.plot_s.data = (td, yd[:, 4])
+            if self.live_plots:
+                self.plots.update(t, rows, n_plot, col, ax)
 
     def _readout(self, rows: np.ndarray, n_plot: int) -> str:
         s, st, cfg = self.session, self.session.stats, self.session.config

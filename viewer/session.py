@@ -58,8 +58,9 @@ MODES = ("none", "pd", "pd_sm")
 #: ``master``: MasterSim alone with this module's controllers and a kinematic slave.
 BACKENDS = ("bilateral", "master")
 
-#: Row layout of the session ring: name -> columns (x, y, z). Names follow viewer.recording.
-SIGNALS: dict[str, int] = {
+#: The signals both rings (this one and ``viewer.device_session``'s) begin with, in this order:
+#: what the live plots (``viewer.panels``) read. Names follow viewer.recording.
+_COMMON_SIGNALS: dict[str, int] = {
     "pos_m": 3,
     "v_m_per_s": 3,
     "v_ref_m_per_s": 3,
@@ -68,16 +69,27 @@ SIGNALS: dict[str, int] = {
     "f_comp_n": 3,
     "f_felt_n": 3,
     "s_m_per_s": 3,
+}
+
+
+def _column_slices(signals: dict[str, int]) -> tuple[dict[str, slice], int]:
+    """Row layout of a ring: signal name -> its column slice, and the row width."""
+    cols: dict[str, slice] = {}
+    c = 0
+    for k, w in signals.items():
+        cols[k] = slice(c, c + w)
+        c += w
+    return cols, c
+
+
+#: Row layout of the session ring: name -> columns (x, y, z). Names follow viewer.recording.
+SIGNALS: dict[str, int] = {
+    **_COMMON_SIGNALS,
     "f_env_scaled_n": 3,
     "f_mot_n": 3,
     "hand_m": 3,
 }
-_COL: dict[str, slice] = {}
-_c = 0
-for _k, _w in SIGNALS.items():
-    _COL[_k] = slice(_c, _c + _w)
-    _c += _w
-ROW_WIDTH = _c
+_COL, ROW_WIDTH = _column_slices(SIGNALS)
 
 
 def col(name: str) -> slice:
@@ -296,7 +308,39 @@ class _LiveOperator:
         return self.force
 
 
-class Session:
+class _LoopThread:
+    """start / stop / run_forever of a loop (``self._run``) in a daemon thread or the caller's.
+
+    Subclasses set ``_thread_name`` and ``_join_s`` and create ``_stop`` (an Event) and ``_thread``.
+    """
+
+    _thread_name = "physics-2.5kHz"
+    _join_s = 2.0
+
+    def start(self) -> None:
+        """Start the loop thread."""
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=self._thread_name, daemon=True)
+        self._thread.start()
+
+    def _join(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=self._join_s)
+            self._thread = None
+
+    def stop(self) -> None:
+        """Stop the loop thread (joins it)."""
+        self._join()
+
+    def run_forever(self) -> None:
+        """Run the loop in the calling thread until :meth:`stop` (used by the worker process)."""
+        self._run()
+
+
+class Session(_LoopThread):
     """A master (``haptic.master.MasterSim``) with operator, controllers and a paced physics thread.
 
     Args:
@@ -424,13 +468,16 @@ class Session:
     def refresh_kinematics(self) -> None:
         """Make ``sim.data``'s body poses current for the viewer (in-process: they already are)."""
 
-    def step(self) -> None:
-        """One control period (the hot path)."""
-        sim = self.sim
+    def _apply_pending(self) -> None:
+        """Between steps: a pending reset (home, controllers from rest, hand released), then a
+        pending config (controllers rebuilt)."""
         if self._pending_reset:
             self._pending_reset = False
-            sim.reset()
-            self._pd.reset()
+            if self.loop is not None:
+                self.loop.reset()
+            else:
+                self.sim.reset()
+                self._pd.reset()
             self._mfc.reset()
             self._hand_active = False
         pc = self._pending_config
@@ -438,6 +485,12 @@ class Session:
             self._pending_config = None
             self.config = pc
             self._build_controllers()
+
+    def step(self) -> None:
+        """One control period (the hot path)."""
+        sim = self.sim
+        if self._pending_reset or self._pending_config is not None:
+            self._apply_pending()
         c = self.config
         q = sim.pos[:3]
         v = sim.vel[:3]
@@ -576,19 +629,10 @@ class Session:
 
     def _step_bilateral(self) -> None:
         """One control period through ``BilateralLoop.step`` with the live operator."""
+        if self._pending_reset or self._pending_config is not None:
+            self._apply_pending()
         loop = self.loop
         sim = self.sim
-        if self._pending_reset:
-            self._pending_reset = False
-            loop.reset()
-            self._mfc.reset()
-            self._hand_active = False
-        pc = self._pending_config
-        if pc is not None:
-            self._pending_config = None
-            self.config = pc
-            self._build_controllers()
-            loop = self.loop
         row = self._row
         q = sim.pos[:3]
         row[_COL["pos_m"]] = q
@@ -681,26 +725,7 @@ class Session:
         f *= self._k_g
         f += self._b_g * ((self._hand_f - self._hand_prev) / self.dt_s - vel6[:3])
 
-    # ------------------------------------------------------------------ thread
-    def start(self) -> None:
-        """Start the physics thread."""
-        if self._thread is not None:
-            return
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="physics-2.5kHz", daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        """Stop the physics thread (joins it)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-
-    def run_forever(self) -> None:
-        """Run the pacing loop in the calling thread until :meth:`stop` (used by the worker process)."""
-        self._run()
-
+    # ------------------------------------------------------------------ thread (start / stop: _LoopThread)
     def _run(self) -> None:
         dt = self.dt_s
         perf = time.perf_counter
