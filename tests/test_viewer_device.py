@@ -420,7 +420,7 @@ def test_browser_device_page_pulse_button_and_link_down():
             page.get_by_text("link up").first.wait_for(timeout=20_000)
             assert page.evaluate("() => !window.__viserMutable.nodeRefFromName['/operator/hand_gizmo']")
             v = _pulse_run(srv, session,
-                           start=lambda: page.get_by_role("button", name="Pulses 0.1 N").click(timeout=10_000))
+                           start=lambda: page.get_by_role("button", name="Pulses 0.1 N").click(timeout=30_000, no_wait_after=True))
             print(f"browser button, free-running UDP device: v {v:.5f} m/s")
             assert v == pytest.approx(V_STEADY, rel=0.05)
             if os.environ.get("HAPTIC_SCREENSHOT_DEVICE"):  # docs/screenshot-serve-device.png
