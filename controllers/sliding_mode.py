@@ -44,6 +44,7 @@ import numpy as np
 from controllers._checks import check_positive
 from controllers.filters import zoh_first_order
 from controllers.reference_model import ReferenceModelParams, reference_model_coefficients
+from controllers.velocity import VELOCITY_FILTER_FORMS, velocity_filter_coefficients
 
 __all__ = [
     "COMPENSATOR_VARIANTS",
@@ -90,6 +91,11 @@ class CompensatorParams:
     reproduces the paper, see docs/paper-errata.md)."""
     super_twisting_gain: float = 0.0
     """Integral gain of the super-twisting law [N/s per sqrt(m/s)]; 0 picks a default from Gamma."""
+    velocity_filter_form: str = "strictly_proper"
+    """Discretisation of each velocity filter stage (``controllers.velocity``): ``strictly_proper``
+    (one sample of delay per stage, the historical default), ``feedthrough`` (same pole, no
+    delay) or ``tustin``. ``feedthrough`` with three stages reproduces the paper's pulses
+    (docs/paper-errata.md, erratum 13)."""
 
     def __post_init__(self) -> None:
         if self.variant not in COMPENSATOR_VARIANTS:
@@ -101,6 +107,9 @@ class CompensatorParams:
         check_positive("velocity_filter_tau_s", self.velocity_filter_tau_s)
         check_positive("boundary_layer_m_per_s", self.boundary_layer_m_per_s)
         check_positive("super_twisting_gain", self.super_twisting_gain, allow_zero=True)
+        if self.velocity_filter_form not in VELOCITY_FILTER_FORMS:
+            raise ValueError(f"unknown velocity_filter_form {self.velocity_filter_form!r}; "
+                             f"choose one of {', '.join(VELOCITY_FILTER_FORMS)}")
         if not isinstance(self.velocity_filter_stages, int) or not 1 <= self.velocity_filter_stages <= 5:
             raise ValueError(f"velocity_filter_stages must be an int in 1..5, got {self.velocity_filter_stages!r}")
 
@@ -235,11 +244,12 @@ class ModelFollowingCompensator:
         from controllers.velocity import EncoderVelocity
 
         clist = list(compensator) if isinstance(compensator, (list, tuple)) else [compensator] * n_axes
-        if len({(c.velocity_filter_tau_s, c.velocity_filter_stages) for c in clist}) != 1:
-            raise ValueError("all axes must share one velocity filter (tau and stages)")
+        if len({(c.velocity_filter_tau_s, c.velocity_filter_stages, c.velocity_filter_form) for c in clist}) != 1:
+            raise ValueError("all axes must share one velocity filter (tau, stages and form)")
         self.n_axes = n_axes
         self.velocity = EncoderVelocity(
-            dt_s, clist[0].velocity_filter_tau_s, clist[0].velocity_filter_stages, n_axes
+            dt_s, clist[0].velocity_filter_tau_s, clist[0].velocity_filter_stages, n_axes,
+            clist[0].velocity_filter_form,
         )
         self.reference = ReferenceModel(reference, dt_s, n_axes)
         self.switching = SlidingModeCompensator(clist, dt_s, n_axes)
@@ -286,7 +296,7 @@ class AxisModelFollowing:
     """
 
     __slots__ = (
-        "code", "dt_s", "gamma", "b", "a", "phi", "lam", "alpha", "rb", "ra", "vb", "va", "stages",
+        "code", "dt_s", "gamma", "b", "a", "phi", "lam", "alpha", "rb", "ra", "vb", "va", "vb_now", "stages",
         "_x_prev", "_started", "_vy", "_vu", "_fin_prev", "_y", "_w", "_last_sign", "_since",
         "v_meas", "v_ref", "s", "f_comp", "f_sys", "sliding",
     )
@@ -299,7 +309,8 @@ class AxisModelFollowing:
         self.phi = compensator.boundary_layer_m_per_s
         self.b, self.a, self.lam, self.alpha = _gains(compensator, dt_s)
         self.rb, self.ra = reference_model_coefficients(reference, dt_s)
-        self.vb, self.va = zoh_first_order(compensator.velocity_filter_tau_s, dt_s)
+        self.va, self.vb_now, self.vb = velocity_filter_coefficients(
+            compensator.velocity_filter_tau_s, dt_s, compensator.velocity_filter_form)
         self.stages = compensator.velocity_filter_stages
         self.reset()
 
@@ -329,8 +340,11 @@ class AxisModelFollowing:
         u = (pos - self._x_prev) / self.dt_s
         self._x_prev = pos
         va, vb, vy, vu = self.va, self.vb, self._vy, self._vu
+        vb_now = self.vb_now
         for i in range(self.stages):
             y = va * vy[i] + vb * vu[i]
+            if vb_now != 0.0:
+                y += vb_now * u
             vy[i] = y
             vu[i] = u
             u = y

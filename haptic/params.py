@@ -38,6 +38,7 @@ __all__ = [
     "REFERENCE_AXES",
     "PAPER_COMPENSATOR",
     "ROBUST_COMPENSATOR",
+    "PAPER_SIMULINK_COMPENSATOR",
     "COMPENSATOR_PRESETS",
     "CONTROL_PERIOD_S",
     "check_positive",
@@ -183,7 +184,14 @@ PAPER_COMPENSATOR = CompensatorParams()
 #: Slower relay filter that tolerates true stiction without stick-slip hunting (notes section 4).
 ROBUST_COMPENSATOR = CompensatorParams(relay_filter_tau_s=5.0e-3)
 
+#: The paper's settings with its three velocity filters in series (Sect. 4.2, "three
+#: series-connected low-pass filters") discretised with direct feedthrough, ``y[k] = a y[k-1] +
+#: (1 - a) u[k]`` (no sample delay per stage): on the 1-DOF model this tracks the 0.1 / 0.01 N
+#: pulses to 0.7 / 0.8 % RMS, where the strictly proper stages give 41 / 92 % (erratum 13).
+PAPER_SIMULINK_COMPENSATOR = CompensatorParams(velocity_filter_stages=3, velocity_filter_form="feedthrough")
+
 COMPENSATOR_PRESETS: dict[str, CompensatorParams] = {
     "paper": PAPER_COMPENSATOR,
+    "paper_feedthrough": PAPER_SIMULINK_COMPENSATOR,
     "robust": ROBUST_COMPENSATOR,
 }

@@ -188,3 +188,58 @@ def test_bad_time_constant_names_value():
         zoh_first_order(-1.0, TS)
     with pytest.raises(ValueError, match="dt_s"):
         zoh_first_order(1e-3, math.nan)
+
+
+@pytest.mark.parametrize("form", ["strictly_proper", "feedthrough", "tustin"])
+def test_velocity_filter_forms_match_dlsim(form):
+    from controllers.velocity import velocity_filter_coefficients
+
+    tau = 1e-4
+    b, a = zoh_first_order(tau, TS)
+    # Oracles: ZOH b/(z - a); the same pole with feedthrough b z/(z - a); scipy's bilinear transform.
+    if form == "strictly_proper":
+        num, den = [b], [1.0, -a]
+    elif form == "feedthrough":
+        num, den = [b, 0.0], [1.0, -a]
+    else:
+        nd, dd, _ = signal.cont2discrete(([1.0], [tau, 1.0]), TS, method="bilinear")
+        num, den = np.ravel(nd), np.ravel(dd)
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=200)
+    ca, cn, cp = velocity_filter_coefficients(tau, TS, form)
+    y, yp, up = [], 0.0, 0.0
+    for ui in u:
+        yp = ca * yp + cn * ui + cp * up
+        up = ui
+        y.append(yp)
+    _, yd = signal.dlsim((num, den, TS), u)
+    np.testing.assert_allclose(y, np.ravel(yd), atol=1e-12)
+
+
+def test_feedthrough_velocity_stages_add_no_sample_delay():
+    # A position ramp of slope 0.3 m/s: the differenced velocity is exact from sample 1 on; strictly
+    # proper stages need one sample each to pass it, feedthrough stages pass most of it at once.
+    sp = EncoderVelocity(TS, 1e-4, 3)
+    ft = EncoderVelocity(TS, 1e-4, 3, form="feedthrough")
+    out_sp = [sp.step(np.array([0.3 * k * TS]))[0] for k in range(6)]
+    out_ft = [ft.step(np.array([0.3 * k * TS]))[0] for k in range(6)]
+    assert out_sp[1] == 0.0 and out_sp[3] == 0.0 and out_sp[4] > 0.25
+    assert out_ft[1] > 0.3 * 0.94 and out_ft[5] == pytest.approx(0.3, rel=1e-6)
+
+
+@pytest.mark.parametrize("form", ["feedthrough", "tustin"])
+def test_scalar_and_vector_velocity_forms_agree(form):
+    cp = CompensatorParams(velocity_filter_stages=3, velocity_filter_form=form)
+    vec = ModelFollowingCompensator(cp, ReferenceModelParams(), TS, n_axes=1)
+    sca = AxisModelFollowing(cp, ReferenceModelParams(), TS)
+    rng = np.random.default_rng(2)
+    x = 0.0
+    for k in range(300):
+        x += rng.normal(scale=1e-5) + 2e-5
+        assert vec.step(np.array([0.05]), np.array([x]))[0] == pytest.approx(sca.step(0.05, x), abs=1e-12)
+        assert vec.v_meas[0] == pytest.approx(sca.v_meas, abs=1e-12)
+
+
+def test_bad_velocity_filter_form_is_named():
+    with pytest.raises(ValueError, match="bogus"):
+        CompensatorParams(velocity_filter_form="bogus")
