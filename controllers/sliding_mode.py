@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers._checks import check_positive
+from controllers._checks import check_finite, check_positive
 from controllers.filters import zoh_first_order
 from controllers.reference_model import ReferenceModelParams, reference_model_coefficients
 from controllers.velocity import VELOCITY_FILTER_FORMS, velocity_filter_coefficients
@@ -59,7 +59,7 @@ __all__ = [
 #: being held at the surface by switching) -- for ``boundary`` also when |s| <= phi.
 SLIDING_WINDOW_STEPS: int = 8
 
-COMPENSATOR_VARIANTS = ("relay", "plain", "eqest", "boundary", "super_twisting")
+COMPENSATOR_VARIANTS = ("relay", "plain", "eqest", "boundary", "super_twisting", "adaptive", "dob")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -91,6 +91,34 @@ class CompensatorParams:
     reproduces the paper, see docs/paper-errata.md)."""
     super_twisting_gain: float = 0.0
     """Integral gain of the super-twisting law [N/s per sqrt(m/s)]; 0 picks a default from Gamma."""
+    model_mass_kg: float = 0.0
+    """Plant mass m [kg or kg m^2] of the model feed-forward (0: no feed-forward, the paper's
+    model-free law). With it, F_comp gets ``(m - m_hat) dv_hat/dt + (nu - nu_hat) v_hat +
+    F_f(v_hat) - F_off`` (the equivalent control of Eq. 18 predicted from the reference model), and
+    the sliding-mode part only handles the residual. Required (> 0) by ``dob``."""
+    model_damping_n_s_per_m: float = 0.0
+    """Plant viscous damping nu [N s/m] of the feed-forward (used when ``model_mass_kg`` > 0)."""
+    model_coulomb_n: float = 0.0
+    """Coulomb level F_C [N] of the feed-forward friction model (Eq. 42)."""
+    model_stribeck_n: float = 0.0
+    """Stribeck excess F_S [N] of the feed-forward friction model (Eq. 42, Lorentzian)."""
+    model_stribeck_velocity_m_per_s: float = 2.6e-3
+    """Stribeck velocity v_s [m/s] of the feed-forward friction model."""
+    model_friction_smoothing_m_per_s: float = 2.6e-3
+    """Width of the smooth sign ``tanh(v/width)`` of the feed-forward friction [m/s]: the friction
+    feed-forward of a reference velocity that reverses fades in over this band instead of
+    jumping by 2 F_C (a step the lagging real axis could not follow)."""
+    model_offset_n: float = 0.0
+    """Electronics offset F_off [N] the feed-forward cancels (Appendix A, Fig. 9)."""
+    adaptation_rate_n_per_m: float = 0.0
+    """``adaptive``: gain adaptation rate kappa, ``dGamma/dt = kappa |s| sign(|s| - phi)`` [N/s per
+    m/s]; 0 freezes Gamma at ``switching_gain_n``."""
+    adaptive_gain_min_n: float = 0.0
+    """``adaptive``: lower bound of the adapted Gamma [N]."""
+    adaptive_gain_max_n: float = 0.0
+    """``adaptive``: upper bound of the adapted Gamma [N] (0: 4 x ``switching_gain_n``)."""
+    dob_tau_s: float = 2.0e-3
+    """``dob``: time constant of the disturbance observer's Q filter [s]."""
     velocity_filter_form: str = "strictly_proper"
     """Discretisation of each velocity filter stage (``controllers.velocity``): ``strictly_proper``
     (one sample of delay per stage, the historical default), ``feedthrough`` (same pole, no
@@ -107,11 +135,25 @@ class CompensatorParams:
         check_positive("velocity_filter_tau_s", self.velocity_filter_tau_s)
         check_positive("boundary_layer_m_per_s", self.boundary_layer_m_per_s)
         check_positive("super_twisting_gain", self.super_twisting_gain, allow_zero=True)
+        for name in ("model_mass_kg", "model_damping_n_s_per_m", "model_coulomb_n", "model_stribeck_n",
+                     "adaptation_rate_n_per_m", "adaptive_gain_min_n", "adaptive_gain_max_n"):
+            check_positive(name, getattr(self, name), allow_zero=True)
+        check_positive("model_stribeck_velocity_m_per_s", self.model_stribeck_velocity_m_per_s)
+        check_positive("model_friction_smoothing_m_per_s", self.model_friction_smoothing_m_per_s)
+        check_finite("model_offset_n", self.model_offset_n)
+        check_positive("dob_tau_s", self.dob_tau_s)
+        if self.variant == "dob" and self.model_mass_kg <= 0.0:
+            raise ValueError(f"variant 'dob' needs model_mass_kg > 0, got {self.model_mass_kg!r}")
         if self.velocity_filter_form not in VELOCITY_FILTER_FORMS:
             raise ValueError(f"unknown velocity_filter_form {self.velocity_filter_form!r}; "
                              f"choose one of {', '.join(VELOCITY_FILTER_FORMS)}")
         if not isinstance(self.velocity_filter_stages, int) or not 1 <= self.velocity_filter_stages <= 5:
             raise ValueError(f"velocity_filter_stages must be an int in 1..5, got {self.velocity_filter_stages!r}")
+
+    @property
+    def has_feedforward(self) -> bool:
+        """True when the model feed-forward is on (``model_mass_kg`` > 0)."""
+        return self.model_mass_kg > 0.0
 
     def replace(self, **changes) -> "CompensatorParams":
         """Return a copy with ``changes`` applied (validated)."""
@@ -129,6 +171,30 @@ def _common_variant(plist: list[CompensatorParams]) -> str:
     if len(variants) != 1:
         raise ValueError(f"all axes must use one compensator variant, got {sorted(variants)}")
     return variants.pop()
+
+
+def _adaptive_max(p: CompensatorParams) -> float:
+    return p.adaptive_gain_max_n if p.adaptive_gain_max_n > 0.0 else 4.0 * p.switching_gain_n
+
+
+def _feedforward_terms(p: CompensatorParams, r: ReferenceModelParams) -> tuple[float, ...]:
+    """(dm, dnu, F_C, F_S, 1/v_s^2, 1/width, F_off) of the model feed-forward; zeros when it is off.
+
+    ``dm = m - m_hat`` and ``dnu = nu - nu_hat``: the reference model already asks for ``F_in =
+    m_hat dv_hat/dt + nu_hat v_hat``, the feed-forward adds what the heavier, stickier plant needs
+    on top.
+    """
+    if not p.has_feedforward:
+        return (0.0,) * 7
+    return (
+        p.model_mass_kg - r.mass_kg,
+        p.model_damping_n_s_per_m - r.damping_n_s_per_m,
+        p.model_coulomb_n,
+        p.model_stribeck_n,
+        1.0 / p.model_stribeck_velocity_m_per_s**2,
+        1.0 / p.model_friction_smoothing_m_per_s,
+        p.model_offset_n,
+    )
 
 
 def _gains(p: CompensatorParams, dt_s: float) -> tuple[float, float, float, float]:
@@ -150,7 +216,7 @@ class SlidingModeCompensator:
 
     __slots__ = (
         "variant", "code", "dt_s", "n_axes", "gamma", "b", "a", "phi", "lam", "alpha",
-        "_y", "_f", "_w", "_last_sign", "_since", "sliding",
+        "_y", "_f", "_w", "_last_sign", "_since", "sliding", "kappa", "gmin", "gmax", "_gam",
     )
 
     def __init__(self, params, dt_s: float, n_axes: int = 1) -> None:
@@ -169,6 +235,10 @@ class SlidingModeCompensator:
         self.a = np.array([x[1] for x in g])
         self.lam = np.array([x[2] for x in g])
         self.alpha = np.array([x[3] for x in g])
+        self.kappa = np.array([p.adaptation_rate_n_per_m for p in plist])
+        self.gmin = np.array([p.adaptive_gain_min_n for p in plist])
+        self.gmax = np.array([_adaptive_max(p) for p in plist])
+        self._gam = self.gamma.copy()
         self._y = np.zeros(n_axes)
         self._f = np.zeros(n_axes)
         self._w = np.zeros(n_axes)
@@ -182,9 +252,15 @@ class SlidingModeCompensator:
         self._y[:] = 0.0
         self._f[:] = 0.0
         self._w[:] = 0.0
+        self._gam[:] = self.gamma
         self._last_sign[:] = 0.0
         self._since[:] = SLIDING_WINDOW_STEPS
         self.sliding[:] = False
+
+    @property
+    def adapted_gain(self) -> np.ndarray:
+        """Current Gamma per axis (the ``adaptive`` variant changes it) [N or N m]."""
+        return self._gam
 
     @property
     def force(self) -> np.ndarray:
@@ -210,14 +286,23 @@ class SlidingModeCompensator:
             self._y *= self.a
             self._y += self.b * f
             f[:] = self._y - self.gamma * np.clip(s / self.phi, -1.0, 1.0)
-        else:  # super-twisting
+        elif code == 4:  # super-twisting
             self._w -= self.alpha * self.dt_s * sg
             f[:] = self._w - self.lam * np.sqrt(np.abs(s)) * sg
+        elif code == 5:  # adaptive-gain eqest
+            mag = np.abs(s)
+            self._gam += self.dt_s * self.kappa * mag * np.sign(mag - self.phi)
+            np.clip(self._gam, self.gmin, self.gmax, out=self._gam)
+            self._y *= self.a
+            self._y += self.b * f
+            f[:] = self._y - self._gam * sg
+        else:  # dob: the proportional (boundary-layer) part; the observer is added by the caller
+            f[:] = -self.gamma * np.clip(s / self.phi, -1.0, 1.0)
         switched = (sg != self._last_sign) & (sg != 0.0)
         self._since += 1
         self._since[switched] = 0
         np.less(self._since, SLIDING_WINDOW_STEPS, out=self.sliding)
-        if code == 3:
+        if code == 3 or code == 6:
             self.sliding |= np.abs(s) <= self.phi
         self._last_sign[:] = sg
         return f
@@ -237,13 +322,18 @@ class ModelFollowingCompensator:
         n_axes: number of axes.
     """
 
-    __slots__ = ("n_axes", "velocity", "reference", "switching", "v_meas", "v_ref", "s", "f_sys")
+    __slots__ = ("n_axes", "dt_s", "velocity", "reference", "switching", "v_meas", "v_ref", "s", "f_sys",
+                 "_ff", "_dob", "_ffk", "_m", "_nu", "_qa", "_d", "_v_prev", "_ftot")
 
     def __init__(self, compensator, reference, dt_s: float, n_axes: int = 1) -> None:
         from controllers.reference_model import ReferenceModel
         from controllers.velocity import EncoderVelocity
 
         clist = list(compensator) if isinstance(compensator, (list, tuple)) else [compensator] * n_axes
+        rlist = list(reference) if isinstance(reference, (list, tuple)) else [reference] * n_axes
+        if len(clist) != n_axes or len(rlist) != n_axes:
+            raise ValueError(f"expected {n_axes} compensator and reference parameter sets, "
+                             f"got {len(clist)} and {len(rlist)}")
         if len({(c.velocity_filter_tau_s, c.velocity_filter_stages, c.velocity_filter_form) for c in clist}) != 1:
             raise ValueError("all axes must share one velocity filter (tau, stages and form)")
         self.n_axes = n_axes
@@ -253,6 +343,17 @@ class ModelFollowingCompensator:
         )
         self.reference = ReferenceModel(reference, dt_s, n_axes)
         self.switching = SlidingModeCompensator(clist, dt_s, n_axes)
+        self.dt_s = dt_s
+        self._dob = self.switching.code == _CODES["dob"]
+        self._ff = self._dob or any(c.has_feedforward for c in clist)
+        # Feed-forward terms per axis, rows (dm, dnu, F_C, F_S, 1/v_s^2, 1/width, F_off).
+        self._ffk = np.array([_feedforward_terms(c, r) for c, r in zip(clist, rlist)]).T.copy()
+        self._m = np.array([c.model_mass_kg for c in clist])
+        self._nu = np.array([c.model_damping_n_s_per_m for c in clist])
+        self._qa = np.array([math.exp(-dt_s / c.dob_tau_s) for c in clist])
+        self._d = np.zeros(n_axes)
+        self._v_prev = np.zeros(n_axes)
+        self._ftot = np.zeros(n_axes)
         self.v_meas = np.zeros(n_axes)
         self.v_ref = np.zeros(n_axes)
         self.s = np.zeros(n_axes)
@@ -263,13 +364,14 @@ class ModelFollowingCompensator:
         self.velocity.reset()
         self.reference.reset()
         self.switching.reset()
-        for arr in (self.v_meas, self.v_ref, self.s, self.f_sys):
+        for arr in (self.v_meas, self.v_ref, self.s, self.f_sys, self._d, self._v_prev, self._ftot):
             arr[:] = 0.0
 
     @property
     def f_comp(self) -> np.ndarray:
-        """The last compensation force F_comp (n_axes,) [N or N m]."""
-        return self.switching.force
+        """The last compensation force F_comp (n_axes,) [N or N m]: sliding-mode part plus, when
+        configured, the model feed-forward and the disturbance estimate."""
+        return self._ftot if self._ff else self.switching.force
 
     @property
     def sliding(self) -> np.ndarray:
@@ -278,10 +380,28 @@ class ModelFollowingCompensator:
 
     def step(self, force_in_n, pos) -> np.ndarray:
         """One sample: operator-side force F_in[k] (n_axes,) and measured position x[k] -> F_sys[k]."""
+        f_prev = self.f_sys.copy() if self._dob else None
         self.v_meas[:] = self.velocity.step(pos)
         self.v_ref[:] = self.reference.step(force_in_n)
         np.subtract(self.v_meas, self.v_ref, out=self.s)
         f_comp = self.switching.step(self.s)
+        if self._ff:
+            dm, dnu, fc, fs, ivs2, iw, off = self._ffk
+            vr = self.v_ref
+            vn = self.reference.a * vr + self.reference.b * np.asarray(force_in_n, dtype=np.float64)
+            vm = 0.5 * (vr + vn)
+            tot = f_comp + dm * (vn - vr) / self.dt_s + dnu * vm - off
+            tot += (fc + fs / (1.0 + vm * vm * ivs2)) * np.tanh(vm * iw)
+            if self._dob:
+                v = self.v_meas
+                model = self._m * (v - self._v_prev) / self.dt_s + self._nu * v - off
+                model += (fc + fs / (1.0 + v * v * ivs2)) * np.tanh(v * iw)
+                self._d *= self._qa
+                self._d += (1.0 - self._qa) * (f_prev - model)
+                self._v_prev[:] = v
+                tot += self._d
+            self._ftot[:] = tot
+            f_comp = self._ftot
         np.add(force_in_n, f_comp, out=self.f_sys)
         return self.f_sys
 
@@ -299,6 +419,7 @@ class AxisModelFollowing:
         "code", "dt_s", "gamma", "b", "a", "phi", "lam", "alpha", "rb", "ra", "vb", "va", "vb_now", "stages",
         "_x_prev", "_started", "_vy", "_vu", "_fin_prev", "_y", "_w", "_last_sign", "_since",
         "v_meas", "v_ref", "s", "f_comp", "f_sys", "sliding",
+        "kappa", "gmin", "gmax", "gam", "ff", "dob", "ffk", "m", "nu", "qa", "_d", "_v_prev", "_fsm",
     )
 
     def __init__(self, compensator: CompensatorParams, reference: ReferenceModelParams, dt_s: float) -> None:
@@ -312,6 +433,15 @@ class AxisModelFollowing:
         self.va, self.vb_now, self.vb = velocity_filter_coefficients(
             compensator.velocity_filter_tau_s, dt_s, compensator.velocity_filter_form)
         self.stages = compensator.velocity_filter_stages
+        self.kappa = compensator.adaptation_rate_n_per_m
+        self.gmin = compensator.adaptive_gain_min_n
+        self.gmax = _adaptive_max(compensator)
+        self.dob = compensator.variant == "dob"
+        self.ff = self.dob or compensator.has_feedforward
+        self.ffk = _feedforward_terms(compensator, reference)
+        self.m = compensator.model_mass_kg
+        self.nu = compensator.model_damping_n_s_per_m
+        self.qa = math.exp(-dt_s / compensator.dob_tau_s)
         self.reset()
 
     def reset(self) -> None:
@@ -323,6 +453,10 @@ class AxisModelFollowing:
         self._fin_prev = 0.0
         self._y = 0.0
         self._w = 0.0
+        self.gam = self.gamma
+        self._d = 0.0
+        self._v_prev = 0.0
+        self._fsm = 0.0
         self._last_sign = 0.0
         self._since = SLIDING_WINDOW_STEPS
         self.v_meas = 0.0
@@ -360,20 +494,43 @@ class AxisModelFollowing:
             self._y = self.a * self._y - self.b * self.gamma * self._last_sign
             f = self._y
         elif code == 2:
-            self._y = self.a * self._y + self.b * self.f_comp
+            self._y = self.a * self._y + self.b * self._fsm
             f = self._y - self.gamma * sg
         elif code == 3:
-            self._y = self.a * self._y + self.b * self.f_comp
+            self._y = self.a * self._y + self.b * self._fsm
             r = s / self.phi
             f = self._y - self.gamma * (1.0 if r > 1.0 else (-1.0 if r < -1.0 else r))
-        else:
+        elif code == 4:
             self._w -= self.alpha * self.dt_s * sg
             f = self._w - self.lam * math.sqrt(abs(s)) * sg
+        elif code == 5:
+            mag = abs(s)
+            g = self.gam + self.dt_s * self.kappa * mag * (1.0 if mag > self.phi else (-1.0 if mag < self.phi else 0.0))
+            self.gam = g = self.gmin if g < self.gmin else (self.gmax if g > self.gmax else g)
+            self._y = self.a * self._y + self.b * self._fsm
+            f = self._y - g * sg
+        else:
+            r = s / self.phi
+            f = -self.gamma * (1.0 if r > 1.0 else (-1.0 if r < -1.0 else r))
+        # The eqest-type integrators above low-pass the sliding-mode part only (not the feed-forward).
+        self._fsm = f
+        if self.ff:
+            dm, dnu, fc, fs, ivs2, iw, off = self.ffk
+            vn = self.ra * vr + self.rb * force_in_n
+            vm = 0.5 * (vr + vn)
+            f += dm * (vn - vr) / self.dt_s + dnu * vm - off
+            f += (fc + fs / (1.0 + vm * vm * ivs2)) * math.tanh(vm * iw)
+            if self.dob:
+                model = self.m * (v - self._v_prev) / self.dt_s + self.nu * v - off
+                model += (fc + fs / (1.0 + v * v * ivs2)) * math.tanh(v * iw)
+                self._d = self.qa * self._d + (1.0 - self.qa) * (self.f_sys - model)
+                self._v_prev = v
+                f += self._d
         if sg != 0.0 and sg != self._last_sign:
             self._since = 0
         else:
             self._since += 1
-        self.sliding = self._since < SLIDING_WINDOW_STEPS or (code == 3 and abs(s) <= self.phi)
+        self.sliding = self._since < SLIDING_WINDOW_STEPS or ((code == 3 or code == 6) and abs(s) <= self.phi)
         self._last_sign = sg
         self.v_meas = v
         self.v_ref = vr

@@ -100,9 +100,15 @@ def test_pd_controller_proportional_and_derivative():
     assert out[0] == pytest.approx(0.1, rel=1e-6)
 
 
-@pytest.mark.parametrize("variant", COMPENSATOR_VARIANTS)
-def test_scalar_and_vector_compensators_agree(variant):
-    cp = CompensatorParams(variant=variant, switching_gain_n=0.7, relay_filter_tau_s=2e-3)
+_FF = dict(model_mass_kg=0.88, model_damping_n_s_per_m=2.5, model_coulomb_n=0.36, model_stribeck_n=1.3,
+           model_offset_n=0.07)
+
+
+@pytest.mark.parametrize("variant, extra", [(v, {}) for v in COMPENSATOR_VARIANTS if v != "dob"]
+                         + [(v, _FF) for v in COMPENSATOR_VARIANTS]
+                         + [("adaptive", dict(adaptation_rate_n_per_m=2e3, adaptive_gain_min_n=0.1))])
+def test_scalar_and_vector_compensators_agree(variant, extra):
+    cp = CompensatorParams(variant=variant, switching_gain_n=0.7, relay_filter_tau_s=2e-3, **extra)
     ref = ReferenceModelParams()
     vec = ModelFollowingCompensator(cp, ref, TS, n_axes=1)
     sca = AxisModelFollowing(cp, ref, TS)
@@ -114,6 +120,7 @@ def test_scalar_and_vector_compensators_agree(variant):
         a = vec.step(np.array([f_in]), np.array([x]))[0]
         b = sca.step(f_in, x)
         assert a == pytest.approx(b, abs=1e-12), (variant, k)
+        assert vec.f_comp[0] == pytest.approx(sca.f_comp, abs=1e-12)
         assert bool(vec.sliding[0]) == sca.sliding
 
 
