@@ -2,8 +2,12 @@
 
 Two entry points share one entity layout and one blueprint:
 
-* :func:`save_run` writes a finished log (``haptic pulses --save``, ``haptic table1 --save``) in
-  one go.
+* :func:`save_run` writes a finished log in one go.
+* :class:`RunFileWriter` writes a file run by run (``haptic pulses --save``, ``haptic table1
+  --save``): every :meth:`RunFileWriter.add_run` is complete on disk when it returns, and the file
+  is finalised (rerun's footer) when the writer closes, so a command that stops on SIGINT or
+  SIGTERM keeps every run that completed. :class:`InterruptGuard` turns both signals into one
+  ``KeyboardInterrupt`` that never lands inside a write.
 * :class:`Recorder` records a live session (``haptic serve --save``): the simulation thread
   appends rows to a ring buffer (:meth:`Recorder.append`, ~1 us, no rerun call), and a flusher
   thread sends what arrived with ``send_columns`` at ~30 Hz. :meth:`Recorder.close` (also on
@@ -44,10 +48,11 @@ parameters). Timeline: ``sim_time`` (a duration, seconds from the start of the r
 from __future__ import annotations
 
 import atexit
+import signal
 import threading
 import time
 import weakref
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,11 +64,15 @@ __all__ = [
     "PERCEPTION_THRESHOLD_N",
     "SIGNAL_VIEWS",
     "TIMELINE",
+    "VIEWS",
+    "InterruptGuard",
     "Recorder",
+    "RunFileWriter",
     "entity_path",
     "paper_blueprint",
     "runlog_signals",
     "save_run",
+    "views_for_names",
 ]
 
 #: Timeline name used in every recording.
@@ -194,18 +203,12 @@ def _params_markdown(params: Mapping[str, object]) -> str:
     return "\n".join(lines)
 
 
-def _log_static(rec, channels: Sequence[_Channel], params: Mapping[str, object] | None, views: Sequence[str]) -> None:
+def _log_common_static(rec, params_md: str, views: Sequence[str]) -> None:
+    """The static entities every file has: the 3-D frames, the threshold style, ``/params``."""
     import rerun as rr
 
     rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log("/force_space", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    for ch in channels:
-        _, name = _split(ch.key)
-        rec.log(
-            ch.path,
-            rr.SeriesLines(names=list(ch.names), colors=_colors(name, ch.width), aggregation_policy="MinMax"),
-            static=True,
-        )
     if "felt" in views:
         rec.log(
             "/plots/felt/perception_threshold",
@@ -216,7 +219,25 @@ def _log_static(rec, channels: Sequence[_Channel], params: Mapping[str, object] 
             ),
             static=True,
         )
-    rec.log("/params", rr.TextDocument(_params_markdown(params or {}), media_type="text/markdown"), static=True)
+    rec.log("/params", rr.TextDocument(params_md, media_type="text/markdown"), static=True)
+
+
+def _log_series_styles(rec, channels: Sequence[_Channel]) -> None:
+    """Static line names, colours and MinMax aggregation of each channel."""
+    import rerun as rr
+
+    for ch in channels:
+        _, name = _split(ch.key)
+        rec.log(
+            ch.path,
+            rr.SeriesLines(names=list(ch.names), colors=_colors(name, ch.width), aggregation_policy="MinMax"),
+            static=True,
+        )
+
+
+def _log_static(rec, channels: Sequence[_Channel], params: Mapping[str, object] | None, views: Sequence[str]) -> None:
+    _log_common_static(rec, _params_markdown(params or {}), views)
+    _log_series_styles(rec, channels)
 
 
 def _send(rec, channels: Sequence[_Channel], t_s: np.ndarray, rows: np.ndarray) -> None:
@@ -260,10 +281,19 @@ def _send_threshold(rec, t0_s: float, t1_s: float) -> None:
     )
 
 
+#: Every view key, in the blueprint's top-to-bottom order.
+VIEWS: tuple[str, ...] = ("velocity", "force", "felt", "sliding", "position", "other")
+
+
 def _views_for(channels: Sequence[_Channel]) -> list[str]:
-    order = ["velocity", "force", "felt", "sliding", "position", "other"]
     present = {ch.path.split("/")[2] for ch in channels}
-    return [v for v in order if v in present]
+    return [v for v in VIEWS if v in present]
+
+
+def views_for_names(names: Iterable[str]) -> list[str]:
+    """The views (blueprint order) that signals with these names (``"f_felt_n"``, ...) appear in."""
+    present = {SIGNAL_VIEWS.get(_split(n)[1], "other") for n in names}
+    return [v for v in VIEWS if v in present]
 
 
 def _open_stream(path: str | Path, application_id: str, recording_id: str | None):
@@ -272,6 +302,293 @@ def _open_stream(path: str | Path, application_id: str, recording_id: str | None
     rec = rr.RecordingStream(application_id, recording_id=recording_id)
     rec.set_sinks(rr.FileSink(str(path)))
     return rec
+
+
+class InterruptGuard:
+    """SIGINT and SIGTERM as one ``KeyboardInterrupt`` in the main thread, never inside a write.
+
+    While installed (``with guard:``, main thread only; elsewhere it installs nothing), the first
+    SIGINT or SIGTERM raises ``KeyboardInterrupt`` in the main thread, like Ctrl-C always does,
+    except that:
+
+    * inside :meth:`deferred` (a run being sent and flushed) it is held back and raised when the
+      outermost deferred block ends without an error, so a run is either wholly in the file or
+      not at all;
+    * after :meth:`hold` (the clean-up: closing the file) it is never raised;
+    * only the first signal raises: later ones are counted, so the ``KeyboardInterrupt`` that
+      starts the shutdown cannot be interrupted by a second one before the file is closed. (A
+      process that hangs there still dies on SIGKILL; its file then lacks rerun's footer.)
+
+    Python runs signal handlers between bytecodes of the main thread, so a signal that arrives
+    while rerun's native code runs (``send_columns``, ``flush``) is handled when the call returns;
+    the deferral covers the Python code between those calls.
+
+    Args:
+        signals: the signals to handle (default SIGINT and SIGTERM); ``()`` makes a guard that
+            installs nothing (``deferred`` and ``hold`` then change nothing).
+        reraise: on exit, raise ``KeyboardInterrupt`` if a signal arrived but was never raised
+            (held back to the end), so a library caller still sees the Ctrl-C. Commands that
+            return an exit status pass False and read :attr:`exit_code`.
+
+    Attributes:
+        signum: the first signal received, or None.
+        count: how many signals were received.
+        raised: whether a ``KeyboardInterrupt`` was raised for them.
+    """
+
+    def __init__(self, signals: Sequence[int] | None = None, *, reraise: bool = True) -> None:
+        self.signals = tuple((signal.SIGINT, signal.SIGTERM) if signals is None else signals)
+        self.reraise = reraise
+        self.signum: int | None = None
+        self.count = 0
+        self.raised = False
+        self._depth = 0
+        self._held = False
+        self._pending = False
+        self._previous: dict[int, object] = {}
+
+    @property
+    def exit_code(self) -> int | None:
+        """``128 + signum`` (130 for SIGINT, 143 for SIGTERM), or None without a signal."""
+        return None if self.signum is None else 128 + int(self.signum)
+
+    def _handle(self, signum, frame) -> None:  # noqa: ARG002 - signal handler signature
+        if self.signum is None:
+            self.signum = signum
+        self.count += 1
+        if self.raised or self._held:
+            return
+        if self._depth:
+            self._pending = True
+            return
+        self.raised = True
+        raise KeyboardInterrupt
+
+    def __enter__(self) -> "InterruptGuard":
+        if threading.current_thread() is threading.main_thread():
+            for s in self.signals:
+                self._previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._held = True
+        for s, handler in self._previous.items():
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+        self._previous.clear()
+        if self.reraise and exc_type is None and self.signum is not None and not self.raised:
+            self.raised = True
+            raise KeyboardInterrupt
+
+    def hold(self) -> None:
+        """From now on never raise: the caller is cleaning up (closing files) and then exits."""
+        self._held = True
+
+    def deferred(self) -> "_Deferred":
+        """Context manager: a signal inside is raised when the outermost block ends cleanly."""
+        return _Deferred(self)
+
+
+class _Deferred:
+    __slots__ = ("_guard",)
+
+    def __init__(self, guard: InterruptGuard) -> None:
+        self._guard = guard
+
+    def __enter__(self) -> None:
+        self._guard._depth += 1
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        g = self._guard
+        g._depth -= 1
+        if g._depth == 0 and g._pending:
+            g._pending = False
+            if exc_type is None and not g._held and not g.raised:
+                g.raised = True
+                raise KeyboardInterrupt
+
+
+def _as_columns(signals: Mapping[str, np.ndarray], t: np.ndarray) -> dict[str, np.ndarray]:
+    if not signals:
+        raise ValueError("a run needs at least one signal, got an empty signals dict")
+    arrays: dict[str, np.ndarray] = {}
+    for key, value in signals.items():
+        a = np.asarray(value, dtype=np.float64)
+        a = a.reshape(-1, 1) if a.ndim == 1 else a
+        if a.ndim != 2 or a.shape[0] != t.shape[0]:
+            raise ValueError(f"signal {key!r} has shape {np.shape(value)}, expected ({t.shape[0]},) or ({t.shape[0]}, k)")
+        arrays[key] = a
+    return arrays
+
+
+class RunFileWriter:
+    """One .rrd file written run by run; each run is complete on disk when :meth:`add_run` returns.
+
+    Opening writes the blueprint (the paper-like layout with ``views``) and the static entities;
+    :meth:`add_run` sends one run's columns under its prefix and flushes the stream to the file;
+    :meth:`close` writes rerun's footer (``rerun rrd verify`` checks it). A signal that arrives
+    while a run is being written is held back until that run is flushed (:class:`InterruptGuard`).
+
+    A process killed by SIGKILL (no handler can run) leaves the runs flushed so far but no footer:
+    ``rerun rrd verify --check-footers false`` accepts such a file and the viewer loads it.
+
+    Args:
+        path: output file; parent folders are created.
+        params: file-wide parameters for the ``/params`` panel; each run adds a row there.
+        views: view keys of the blueprint, top to bottom (``VIEWS``; :func:`views_for_names`).
+        axis_names: column names for (N, k) arrays (default ``x, y, z, roll, pitch, yaw``).
+        application_id: rerun application id.
+        recording_id: rerun recording id (default: random).
+        guard: the :class:`InterruptGuard` of the command (it may span several files); default: the
+            writer installs its own (``reraise=True``) from opening to closing.
+
+    Use as a context manager or call :meth:`close`, from the thread that opened it.
+
+    Raises:
+        ValueError: an unknown view key.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        params: Mapping[str, object] | None = None,
+        views: Sequence[str] = VIEWS,
+        axis_names: Sequence[str] | None = None,
+        application_id: str = "haptic",
+        recording_id: str | None = None,
+        guard: InterruptGuard | None = None,
+    ) -> None:
+        for v in views:
+            if v not in _VIEW_TITLES:
+                raise ValueError(f"unknown view {v!r}; choose from {', '.join(VIEWS)}")
+        self.path = Path(path)
+        self.params = dict(params or {})
+        self.views = list(views)
+        self.axis_names = axis_names
+        self.runs: dict[str, int] = {}
+        """Prefix -> samples of every run written, in order."""
+        self._run_rows: list[str] = []
+        self._threshold_s: tuple[float, float] | None = None
+        self._closed = True
+        self._own_guard = guard is None
+        self.guard = InterruptGuard(reraise=True) if guard is None else guard
+        self._guard_installed = self._own_guard
+        if self._own_guard:
+            self.guard.__enter__()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            # Not self.guard.deferred(): a signal here must not raise before the caller holds the
+            # writer (it could not close the file); the next add_run or close raises it.
+            self.guard._depth += 1
+            try:
+                self._rec = _open_stream(self.path, application_id, recording_id)
+                self._closed = False
+                self._rec.send_blueprint(paper_blueprint(self.views))
+                _log_common_static(self._rec, self._params_md(), self.views)
+                self._rec.flush()
+            finally:
+                self.guard._depth -= 1
+        except BaseException:
+            if not self._closed:
+                self._finalise()
+            if self._own_guard:
+                self._guard_installed = False
+                self.guard.__exit__(BaseException, None, None)
+            raise
+
+    def _params_md(self) -> str:
+        md = _params_markdown(self.params)
+        if self._run_rows:
+            md += "\n\n| run | samples | duration [s] | parameters |\n|---|---|---|---|\n" + "\n".join(self._run_rows)
+        return md
+
+    def add_run(
+        self,
+        prefix: str,
+        signals: Mapping[str, np.ndarray],
+        times_s: np.ndarray,
+        *,
+        params: Mapping[str, object] | None = None,
+    ) -> int:
+        """Send one run and flush it to the file; returns its number of samples.
+
+        Args:
+            prefix: the run's entity prefix (``"pd_sm"`` -> ``/plots/felt/pd_sm/f_felt_n``); unique
+                in the file; ``""`` puts the signals at the top level.
+            signals: name (or ``"sub/name"``) -> (N,) or (N, k) array sampled at ``times_s``.
+            times_s: (N,) [s] sample times, from the start of the run.
+            params: the run's parameters, one row of the ``/params`` panel.
+
+        Raises:
+            ValueError: an array's length differs from ``times_s``, the dict is empty, or the
+                prefix is already in the file.
+            RuntimeError: the writer is closed.
+        """
+        if self._closed:
+            raise RuntimeError(f"{self.path} is closed; cannot add run {prefix!r}")
+        prefix = prefix.strip("/")
+        if prefix in self.runs:
+            raise ValueError(f"run {prefix!r} is already in {self.path}")
+        t = np.asarray(times_s, dtype=np.float64).reshape(-1)
+        pre = f"{prefix}/" if prefix else ""
+        arrays = {f"{pre}{k}": a for k, a in _as_columns(signals, t).items()}
+        channels = _channels({k: a.shape[1] for k, a in arrays.items()}, self.axis_names)
+        rows = np.concatenate([arrays[ch.key] for ch in channels], axis=1)
+        n = int(t.shape[0])
+        with self.guard.deferred():
+            _log_series_styles(self._rec, channels)
+            _send(self._rec, channels, t, rows)
+            if n and "felt" in self.views and any(ch.path.startswith("/plots/felt/") for ch in channels):
+                lo, hi = float(t[0]), float(t[-1])
+                if self._threshold_s is None or lo < self._threshold_s[0] or hi > self._threshold_s[1]:
+                    if self._threshold_s is not None:
+                        lo, hi = min(lo, self._threshold_s[0]), max(hi, self._threshold_s[1])
+                    _send_threshold(self._rec, lo, hi)
+                    self._threshold_s = (lo, hi)
+            run_params = "; ".join(f"{k}: {v}" for k, v in (params or {}).items())
+            duration = float(t[-1] - t[0]) if n else 0.0
+            self._run_rows.append(f"| {prefix or '(top level)'} | {n} | {duration:g} | {run_params} |")
+            self._log_params()
+            self._rec.flush()
+            self.runs[prefix] = n
+        return n
+
+    def _log_params(self) -> None:
+        import rerun as rr
+
+        self._rec.log("/params", rr.TextDocument(self._params_md(), media_type="text/markdown"), static=True)
+
+    def _finalise(self) -> None:
+        self._closed = True
+        try:
+            self._rec.flush()
+        finally:
+            self._rec.disconnect()  # writes the footer
+
+    def close(self) -> Path:
+        """Flush and finalise the file (idempotent); returns its path.
+
+        With its own guard, a signal that arrived while the writer was open is raised here as
+        ``KeyboardInterrupt`` once the file is complete.
+        """
+        self._close(None)
+        return self.path
+
+    def _close(self, exc_type) -> None:
+        if not self._closed:
+            if self._own_guard:
+                self.guard.hold()
+            with self.guard.deferred():
+                self._finalise()
+        if self._own_guard and self._guard_installed:
+            self._guard_installed = False
+            self.guard.__exit__(exc_type, None, None)
+
+    def __enter__(self) -> "RunFileWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._close(exc_type)
 
 
 def save_run(
@@ -302,31 +619,12 @@ def save_run(
         ValueError: an array's length differs from ``times_s`` or the dict is empty.
     """
     t = np.asarray(times_s, dtype=np.float64).reshape(-1)
-    if not signals:
-        raise ValueError("save_run needs at least one signal")
-    arrays: dict[str, np.ndarray] = {}
-    for key, value in signals.items():
-        a = np.asarray(value, dtype=np.float64)
-        a = a.reshape(-1, 1) if a.ndim == 1 else a
-        if a.ndim != 2 or a.shape[0] != t.shape[0]:
-            raise ValueError(f"signal {key!r} has shape {np.shape(value)}, expected ({t.shape[0]},) or ({t.shape[0]}, k)")
-        arrays[key] = a
-    channels = _channels({k: a.shape[1] for k, a in arrays.items()}, axis_names)
-    rows = np.concatenate([arrays[ch.key] for ch in channels], axis=1)
-    views = _views_for(channels)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    rec = _open_stream(path, application_id, recording_id)
-    try:
-        rec.send_blueprint(paper_blueprint(views))
-        _log_static(rec, channels, params, views)
-        _send(rec, channels, t, rows)
-        if "felt" in views and t.shape[0]:
-            _send_threshold(rec, float(t[0]), float(t[-1]))
-    finally:
-        rec.flush()
-        rec.disconnect()
-    return path
+    arrays = _as_columns(signals, t)
+    views = _views_for(_channels({k: a.shape[1] for k, a in arrays.items()}, axis_names))
+    with RunFileWriter(path, params=params, views=views, axis_names=axis_names,
+                       application_id=application_id, recording_id=recording_id) as writer:
+        writer.add_run("", arrays, t)
+    return Path(path)
 
 
 #: ``haptic.bilateral.RunLog`` field -> signals-dict name (see the module docstring's table).
