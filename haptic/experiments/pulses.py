@@ -290,10 +290,20 @@ def run_pulse_suite(
     device_plant=None,
     offset_n: float | None = None,
     physics_dt_s: float | None = None,
+    on_run=None,
 ) -> list[PulseRun]:
     """All runs of ``haptic pulses``: per plant and amplitude, without and with compensation,
-    plus the compensated run at ``compare_dt_s`` for amplitudes below ``compare_below_n``."""
+    plus the compensated run at ``compare_dt_s`` for amplitudes below ``compare_below_n``.
+
+    ``on_run(run)`` (optional) is called with each run as soon as it has completed (not for an
+    interrupted one), e.g. to flush it to a recording."""
     runs: list[PulseRun] = []
+
+    def done(r: PulseRun) -> None:
+        runs.append(r)
+        if on_run is not None and not r.interrupted:
+            on_run(r)
+
     for kind in plants:
         law = friction or PLANT_DEFAULTS[kind][0]
         comp = compensator or COMPENSATOR_PRESETS[PLANT_DEFAULTS[kind][1]]
@@ -301,8 +311,8 @@ def run_pulse_suite(
             kind, friction=law, dt_s=dt_s, offset_n=offset_n, physics_dt_s=physics_dt_s)
         for a in amplitudes:
             for c in (None, comp):
-                runs.append(run_pulse(plant, a, compensator=c, period_s=period_s, n_periods=n_periods,
-                                      friction=law, keep_signals=keep_signals))
+                done(run_pulse(plant, a, compensator=c, period_s=period_s, n_periods=n_periods,
+                               friction=law, keep_signals=keep_signals))
                 if runs[-1].interrupted:
                     _annotate(runs)
                     return runs
@@ -313,7 +323,7 @@ def run_pulse_suite(
                 if a < compare_below_n:
                     r = run_pulse(fast, a, compensator=comp, period_s=period_s, n_periods=n_periods,
                                   friction=law, keep_signals=keep_signals)
-                    runs.append(r)
+                    done(r)
                     if r.interrupted:
                         _annotate(runs)
                         return runs
@@ -424,41 +434,93 @@ def _cmd(args) -> int:
     for a in args.amplitudes:
         if not (math.isfinite(a) and a > 0):
             raise ValueError(f"--amplitudes must be positive and finite, got {a!r}")
+    check_positive("--period-s", args.period_s)
+    if args.periods < 2:
+        raise ValueError(f"--periods must be >= 2 (the first period is skipped), got {args.periods!r}")
+    import contextlib
+    import signal
+
     comp = _compensator_from_args(args)
     plants = ["1dof", "mujoco"] if args.plant == "both" else [args.plant]
-    device_plant = None
-    if args.device:
-        from haptic.drivers import pulse_plant_from_url
-
-        device_plant = pulse_plant_from_url(args.device, axis=0)
-        plants = ["device"]
-    try:
-        runs = run_pulse_suite(
-            plants, list(args.amplitudes), friction=args.friction, compensator=comp,
-            period_s=args.period_s, n_periods=args.periods, dt_s=args.ts_s, compare_dt_s=args.compare_ts_s,
-            keep_signals=bool(args.plot_dir or args.save), device_plant=device_plant,
-            offset_n=args.offset_n, physics_dt_s=args.physics_dt_s,
-        )
-    finally:
-        if device_plant is not None:
-            stats = getattr(device_plant, "stats", None)
-            if callable(stats):
-                print("link statistics:", json.dumps(stats(), default=float))
-            device_plant.close()
-    print(format_table(runs))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"runs": [r.summary() for r in runs]}, indent=2))
-        print(f"wrote {args.json}")
-    if args.plot_dir:
-        for p in plot_runs(runs, Path(args.plot_dir)):
-            print(f"wrote {p}")
+    guard = None
     if args.save:
-        for p in save_rrd(args.save, runs):
+        from viewer.recording import InterruptGuard  # composition root: see docs/architecture.md
+
+        # SIGINT and SIGTERM -> one KeyboardInterrupt, never inside the write of a run.
+        guard = InterruptGuard(reraise=False)
+    device_plant = None
+    recording: PulseRecording | None = None
+    completed: list[PulseRun] = []
+    runs: list[PulseRun] = []
+    interrupted = False
+
+    def on_run(r: PulseRun) -> None:
+        with guard.deferred() if guard is not None else contextlib.nullcontext():
+            completed.append(r)
+            if recording is not None:
+                recording.add(r)
+
+    with guard if guard is not None else contextlib.nullcontext():
+        try:
+            if args.device:
+                from haptic.drivers import pulse_plant_from_url
+
+                device_plant = pulse_plant_from_url(args.device, axis=0)
+                plants = ["device"]
+            if args.save:
+                recording = PulseRecording(args.save, guard=guard, announce=True)
+                print(f"haptic: recording to {recording.path}; each run is written as it completes",
+                      file=sys.stderr, flush=True)
+            runs = run_pulse_suite(
+                plants, list(args.amplitudes), friction=args.friction, compensator=comp,
+                period_s=args.period_s, n_periods=args.periods, dt_s=args.ts_s, compare_dt_s=args.compare_ts_s,
+                keep_signals=bool(args.plot_dir or args.save), device_plant=device_plant,
+                offset_n=args.offset_n, physics_dt_s=args.physics_dt_s, on_run=on_run,
+            )
+            interrupted = any(r.interrupted for r in runs)
+            if recording is not None and runs and runs[-1].interrupted:
+                recording.add(runs[-1])  # the part of the interrupted run that ran
+            if guard is not None:
+                guard.hold()  # from here on a signal only sets the exit status: the files get closed
+        except KeyboardInterrupt:  # outside a run's control loop (between runs, while writing one)
+            if guard is not None:
+                guard.hold()
+            interrupted = True
+            runs = list(completed)
+        finally:
+            if guard is not None:
+                guard.hold()
+            if args.save and recording is None and interrupted:
+                recording = PulseRecording(args.save, guard=guard, announce=True)  # stopped before it opened: an empty file
+            files = recording.close() if recording is not None else []
+            if device_plant is not None:
+                stats = getattr(device_plant, "stats", None)
+                if callable(stats):
+                    print("link statistics:", json.dumps(stats(), default=float))
+                device_plant.close()
+        # The guard stays installed (held) to the end: a signal from here on only sets the exit status.
+        for p in files:
             print(f"wrote {p}")
-    if any(r.interrupted for r in runs):
-        print("haptic: interrupted; the runs completed so far were written", file=sys.stderr)
-        return 130
+        print(format_table(runs))
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps({"runs": [r.summary() for r in runs]}, indent=2))
+            print(f"wrote {args.json}")
+        if args.plot_dir:
+            for p in plot_runs(runs, Path(args.plot_dir)):
+                print(f"wrote {p}")
+    signum = guard.signum if guard is not None else None
+    if interrupted or signum is not None:
+        n_done = sum(not r.interrupted for r in runs)
+        how = f"interrupted ({signal.Signals(signum).name})" if signum is not None else "interrupted"
+        if recording is not None:
+            n_rec = sum(not r.interrupted for r, *_ in recording.written)
+            part = " and the part of the interrupted run that ran" if recording.partial else ""
+            saved = f"the {n_rec} completed run(s){part} were written to {', '.join(map(str, files))}"
+        else:
+            saved = "nothing was recorded (no --save)"
+        print(f"haptic: {how} after {n_done} completed run(s); {saved}", file=sys.stderr)
+        return guard.exit_code if signum is not None else 130
     return 0
 
 
@@ -468,30 +530,120 @@ RRD_NAMES = {"velocity_m_per_s": "v_m_per_s", "reference_velocity_m_per_s": "v_r
              "position_m": "pos_m", "sliding": "sliding_flag"}
 
 
+def _rrd_prefix(r: PulseRun) -> str:
+    return f"{r.plant}_{r.amplitude_n:g}N_{r.compensator}".replace(".", "p")
+
+
+class PulseRecording:
+    """``haptic pulses --save``: each run goes to its file as soon as it completes.
+
+    One file per control period (one file has one time base per entity set): the runs at the first
+    run's control period go to ``path``, opened at once so that an interrupted command always leaves
+    a file; runs at another period (the Ts-comparison reruns) go to ``<stem>_Ts<ms>ms.rrd`` beside it,
+    opened when its first run arrives.
+
+    Args:
+        path: the main .rrd file.
+        guard: the command's ``viewer.recording.InterruptGuard``; default: one of its own from
+            opening to :meth:`close` (which then re-raises a held-back Ctrl-C).
+        announce: print a line on stderr per run written (the command's progress report).
+
+    Attributes:
+        written: ``(run, file, prefix, samples)`` of every run written, in order.
+        partial: an interrupted run's completed part was written.
+    """
+
+    def __init__(self, path: str | Path, *, guard=None, announce: bool = False) -> None:
+        from viewer.recording import InterruptGuard, RunFileWriter, views_for_names  # composition root
+
+        self.path = Path(path)
+        self.announce = announce
+        self._writer_cls = RunFileWriter
+        self._views = views_for_names(RRD_NAMES.values())
+        self._own_guard = guard is None
+        self._guard = InterruptGuard(reraise=True) if guard is None else guard
+        self._main_dt: float | None = None
+        self._files: dict[float, object] = {}
+        self.written: list[tuple[PulseRun, Path, str, int]] = []
+        self.partial = False
+        self._guard_open = self._own_guard
+        if self._own_guard:
+            self._guard.__enter__()
+        try:
+            self._main = self._open(self.path)
+        except BaseException:
+            if self._own_guard:
+                self._guard_open = False
+                self._guard.__exit__(BaseException, None, None)
+            raise
+
+    def _open(self, path: Path):
+        params = {"experiment": "square pulses (Sect. 5-6, Figs. 10-23)",
+                  "files": f"one per control period; others beside it as {self.path.stem}_Ts<ms>ms{self.path.suffix}"}
+        return self._writer_cls(path, params=params, views=self._views, guard=self._guard)
+
+    def _writer(self, dt: float):
+        if self._main_dt is None:
+            self._main_dt = dt
+            self._files[dt] = self._main
+        if dt not in self._files:
+            self._files[dt] = self._open(self.path.with_name(f"{self.path.stem}_Ts{dt * 1e3:g}ms{self.path.suffix}"))
+        return self._files[dt]
+
+    def add(self, r: PulseRun) -> None:
+        """Write one run (complete or the completed part of an interrupted one) and say so on stderr."""
+        if not r.signals:
+            raise ValueError(f"run {_rrd_prefix(r)!r} kept no signals (keep_signals=False); nothing to record")
+        with self._guard.deferred():
+            w = self._writer(r.control_period_s)
+            prefix = base = _rrd_prefix(r)
+            k = 1
+            while prefix in w.runs:  # the same amplitude twice on the command line
+                k += 1
+                prefix = f"{base}_{k}"
+            params = {"plant": r.plant, "friction": r.friction, "compensator": r.compensator,
+                      "F_in [N]": f"{r.amplitude_n:g}", "Ts [ms]": f"{r.control_period_s * 1e3:g}"}
+            if r.interrupted:
+                params["interrupted"] = f"after {len(r.signals['time_s'])} steps"
+            n = w.add_run(prefix, {name: r.signals[key] for key, name in RRD_NAMES.items()},
+                          r.signals["time_s"], params=params)
+            self.written.append((r, w.path, prefix, n))
+            self.partial = self.partial or r.interrupted
+            if self.announce:
+                state = "interrupted run, the part that ran" if r.interrupted else "complete run"
+                print(f"haptic: recorded {prefix} ({state}, {n} samples) to {w.path}", file=sys.stderr, flush=True)
+
+    def close(self) -> list[Path]:
+        """Finalise every file (main first; idempotent); returns their paths."""
+        out = []
+        try:
+            if self._own_guard:
+                self._guard.hold()
+            for w in [self._main] + [w for w in self._files.values() if w is not self._main]:
+                out.append(w.close())
+        finally:
+            if self._guard_open:
+                self._guard_open = False
+                self._guard.__exit__(None, None, None)
+        return out
+
+
 def save_rrd(path: str | Path, runs: list[PulseRun]) -> list[Path]:
     """Record every signal of ``runs`` at full rate to rerun files (one per control period).
 
     The runs at the first run's control period go to ``path``; runs at another period (the
     Ts-comparison reruns) to ``<stem>_Ts<ms>ms.rrd`` beside it, since one file has one time base
-    per entity set.
+    per entity set. Every run keeps all its samples (an interrupted one the part that ran).
+    ``haptic pulses --save`` writes the same files run by run (:class:`PulseRecording`).
     """
-    from viewer.recording import save_run  # composition root: see docs/architecture.md
-
-    path = Path(path)
-    written = []
-    for dt in sorted({r.control_period_s for r in runs if r.signals}, reverse=True):
-        group = [r for r in runs if r.signals and r.control_period_s == dt]
-        n = min(len(r.signals["time_s"]) for r in group)
-        signals = {}
-        for r in group:
-            prefix = f"{r.plant}_{r.amplitude_n:g}N_{r.compensator}".replace(".", "p")
-            for key, name in RRD_NAMES.items():
-                signals[f"{prefix}/{name}"] = r.signals[key][:n]
-        target = path if not written else path.with_name(f"{path.stem}_Ts{dt * 1e3:g}ms{path.suffix}")
-        params = {"experiment": "square pulses", "control_period_s": dt,
-                  "runs": ", ".join(f"{r.plant}/{r.friction}/{r.compensator}/{r.amplitude_n:g} N" for r in group)}
-        written.append(save_run(target, signals, group[0].signals["time_s"][:n], params=params))
-    return written
+    rec = PulseRecording(path)
+    try:
+        for r in runs:
+            if r.signals:
+                rec.add(r)
+    finally:
+        files = rec.close()
+    return files
 
 
 def register(sub) -> None:
