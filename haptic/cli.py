@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "haptic.experiments.calibrate",  # haptic calibrate
     "haptic.experiments.contact",  # haptic contact
     "haptic.experiments.bilateral_device",  # haptic bilateral --device URL
+    "haptic.sweep",  # haptic sweep
     "haptic.drivers.cli",  # haptic device-emulator, haptic run
     "viewer.cli",  # haptic serve
 )

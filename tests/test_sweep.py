@@ -1,0 +1,162 @@
+"""haptic sweep: spec parsing and validation, point ids, engines (process pool, local Ray), resume."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from haptic import sweep
+from haptic.cli import main
+
+#: A short study: a 1 s spiral (1.2 turns at 1.2 Hz), PD+SM only, two hands x two friction levels.
+SHORT = {
+    "name": "short",
+    "seed": 5,
+    "runs": 2,
+    "base": {"turns": 1.2, "radius_end_m": 0.08, "compare_pd": False},
+    "grid": {"friction_scale": [0.8, 1.2]},
+    "monte_carlo": {"hand_mass_scale": {"uniform": [0.8, 1.2]}},
+    "maps": [{"kind": "line", "x": "friction_scale", "metric": "failure_rate"}],
+}
+
+
+def _spec(**changes):
+    return sweep.parse_spec({**SHORT, **changes}, "test")
+
+
+def test_points_are_reproducible_and_ids_stable():
+    a, b = sweep.expand_points(_spec()), sweep.expand_points(_spec())
+    assert len(a) == 4 and a == b
+    assert [sweep.point_id(p) for p in a] == [sweep.point_id(p) for p in b]
+    assert len({sweep.point_id(p) for p in a}) == 4
+    # Common random numbers: each grid cell gets the same Monte Carlo samples.
+    assert [p["hand_mass_scale"] for p in a[:2]] == [p["hand_mass_scale"] for p in a[2:]]
+    other = sweep.expand_points(_spec(seed=6))
+    assert other[0]["hand_mass_scale"] != a[0]["hand_mass_scale"]
+    # Defaults are explicit in every point, the design's included.
+    assert a[0]["design"] == "default" and a[0]["relay_filter_tau_s"] == 0.02 and a[0]["kp"] == pytest.approx(11.5)
+    paper = sweep.expand_points(_spec(base={**SHORT["base"], "design": "paper"}))[0]
+    assert paper["variant"] == "eqest" and paper["relay_filter_tau_s"] == 0.001
+
+
+def test_presets_parse_and_runs_override():
+    names = sweep.preset_names()
+    assert {"default-envelope", "gamma-tf-map", "friction-drift", "paper-vs-default"} <= set(names)
+    for n in names:
+        assert sweep.expand_points(sweep.preset_spec(n))
+    assert len(sweep.expand_points(sweep.preset_spec("default-envelope").with_runs(16))) == 16
+    with pytest.raises(ValueError, match="no \\[monte_carlo\\]"):
+        sweep.preset_spec("gamma-tf-map").with_runs(3)
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"gird": {}}, "unknown key 'gird'"),
+        ({"grid": {"gama_scale": [1.0]}}, "unknown parameter 'gama_scale'"),
+        ({"grid": {"gamma_scale": [1.0, -2.0]}}, "'gamma_scale' = -2.0 must be >= 0"),
+        ({"grid": {"design": ["default", "best"]}}, "'design' = 'best' is not one of"),
+        ({"base": {"freehand": "yes"}}, "'freehand' = 'yes' must be true or false"),
+        ({"monte_carlo": {"mass_scale": {"uniform": [1.2, 0.8]}}}, "low < high"),
+        ({"monte_carlo": {"mass_scale": {"gauss": [1, 0.1]}}}, "unknown distribution 'gauss'"),
+        ({"monte_carlo": {"path_seed": {"uniform": [0, 9]}}}, "'path_seed'"),
+        ({"runs": 0}, "'runs' >= 1"),
+        ({"grid": {"hand_mass_scale": [1.0]}}, "both"),
+        ({"maps": [{"kind": "pie", "x": "mass_scale"}]}, "kind must be"),
+        ({"maps": [{"kind": "line", "x": "mass_scale", "metric": "felt"}]}, "metric 'felt'"),
+        ({"criterion": {"felt_max_n": -1}}, "felt_max_n must be a number > 0"),
+        ({"base": {"turns": 0.2, "compare_pd": False}}, "ramp_s"),
+    ],
+)
+def test_spec_validation_names_the_bad_key_or_value(changes, match):
+    with pytest.raises(ValueError, match=match):
+        _spec(**changes)
+
+
+def test_spec_files(tmp_path):
+    (tmp_path / "s.json").write_text(json.dumps(SHORT))
+    assert sweep.load_spec(tmp_path / "s.json") == _spec()
+    (tmp_path / "s.toml").write_text('name = "t"\n[grid]\nmass_scale = [0.9, 1.1]\n')
+    assert len(sweep.expand_points(sweep.load_spec(tmp_path / "s.toml"))) == 2
+    (tmp_path / "bad.toml").write_text("name = \n")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        sweep.load_spec(tmp_path / "bad.toml")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        sweep.load_spec(tmp_path / "missing.toml")
+
+
+def test_process_pool_study_then_resume_computes_nothing_twice(tmp_path):
+    spec = _spec()
+    out = tmp_path / "study"
+    # "Killed" after 2 runs (max_runs stops exactly as a kill would: the journal holds 2 records).
+    r1 = sweep.run_study(spec, out, workers=2, engine="process", quiet=True, max_runs=2, maps=False)
+    assert r1["n_computed"] == 2 and not r1["complete"]
+    first = [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines()]
+    assert len(first) == 2
+    # A torn last line (a kill in the middle of a write) is cut, not kept.
+    with (out / "runs.jsonl").open("a") as fh:
+        fh.write('{"id": "torn')
+    r2 = sweep.run_study(spec, out, workers=2, engine="process", quiet=True)
+    assert r2["complete"] and r2["n_skipped"] == 2 and r2["n_computed"] == 2
+    lines = [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines()]
+    ids = [r["id"] for r in lines]
+    assert len(ids) == 4 == len(set(ids))  # nothing recomputed, nothing lost
+    assert lines[:2] == first
+    r3 = sweep.run_study(spec, out, workers=2, engine="process", quiet=True)
+    assert r3["n_computed"] == 0 and r3["n_skipped"] == 4 and r3["runs_per_s"] is None
+    # Outputs
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["versions"]["mujoco"] and summary["versions"]["numpy"]
+    assert summary["statistics"]["all"]["n"] == 4 and "felt max" in summary["criterion"]
+    assert (out / "runs.csv").read_text().count("\n") == 5
+    assert (out / "maps").is_dir()
+    rec = r2["runs"][0]
+    assert set(rec) >= {"id", "params", "metrics", "error", "wall_s"}
+    m = rec["metrics"]
+    assert set(sweep.METRIC_NAMES) <= set(m)
+    assert 0 < m["felt_max_n"] < 1.0 and m["ratio_max"] is None and isinstance(m["limit_cycle"], bool)
+
+
+def test_paper_settings_limit_cycle_and_default_does_not():
+    short = {"turns": 2.4, "compare_pd": False}
+    base = sweep.expand_points(sweep.parse_spec({"name": "lc", "base": short}, "t"))[0]
+    paper = sweep.expand_points(sweep.parse_spec({"name": "lc", "base": {**short, "design": "paper"}}, "t"))[0]
+    rd, rp = sweep.run_point(base), sweep.run_point(paper)
+    assert not rd["metrics"]["limit_cycle"], rd["metrics"]
+    assert rp["metrics"]["limit_cycle"] and 2.0 < rp["metrics"]["limit_cycle_freq_hz"] < 50.0, rp["metrics"]
+    assert sweep.Criterion().failed(rp) and not sweep.Criterion().failed(rd)
+
+
+def test_local_ray_study(tmp_path):
+    pytest.importorskip("ray")
+    spec = _spec(runs=1)
+    res = sweep.run_study(spec, tmp_path / "ray", workers=2, engine="ray", quiet=True, maps=False)
+    assert res["engine"] == "ray" and res["complete"] and res["n_computed"] == 2
+    assert len({r["pid"] for r in res["runs"]}) >= 1
+
+
+def test_cli_json_and_errors(tmp_path, capsys):
+    spec = tmp_path / "s.json"
+    spec.write_text(json.dumps({**SHORT, "runs": 1, "grid": {"friction_scale": [1.0]}}))
+    f = tmp_path / "r.json"
+    assert main(["sweep", "--spec", str(spec), "--workers", "1", "--engine", "serial", "--out",
+                 str(tmp_path / "o"), "--json", str(f), "--quiet", "--no-maps"]) == 0
+    doc = json.loads(f.read_text())
+    assert len(doc["runs"]) == 1 and doc["wall_s"] > 0 and doc["runs_per_s"] > 0
+    assert main(["sweep", "--preset", "nope", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown study preset 'nope'" in capsys.readouterr().err
+    assert main(["sweep", "--list-presets"]) == 0
+    assert "paper-vs-default" in capsys.readouterr().out
+
+
+def test_nominal_point_is_the_table1_run():
+    """The sweep's own loop builder (perturbed MasterSim axes) at nominal values = table1.run_config."""
+    from haptic.experiments.table1 import default_params, run_config
+
+    point = sweep.expand_points(_spec(grid={}, monte_carlo={}, runs=0))[0]
+    rec = sweep.run_point(point)
+    met, _ = run_config("pd_sm", sweep.build_trajectory(point), default_params("pd_sm"))
+    for i, a in enumerate("xyz"):
+        assert rec["metrics"][f"felt_max_{a}_n"] == pytest.approx(met["max"][i], rel=1e-9, abs=1e-12)
+        assert rec["metrics"][f"motor_peak_{a}_n"] == pytest.approx(met["motor_peak"][i], rel=1e-9, abs=1e-12)
