@@ -59,6 +59,7 @@ import concurrent.futures as cf
 import csv
 import dataclasses
 import hashlib
+import importlib.util
 import itertools
 import json
 import math
@@ -71,7 +72,7 @@ import time
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -774,6 +775,8 @@ def run_batch(points: list[dict]) -> list[dict]:
 # Journal, engines, study
 
 JOURNAL = "runs.jsonl"
+#: ``--scaling-check``: the two worker counts alternate in this many blocks of points.
+SCALING_BLOCKS: int = 5
 
 
 def read_journal(out_dir: str | Path) -> dict[str, dict]:
@@ -820,19 +823,13 @@ def _engine(engine: str, address: str | None) -> str:
         raise ValueError(f"unknown engine {engine!r}; choose auto, ray, process or serial")
     if address and engine not in ("auto", "ray"):
         raise ValueError(f"--address {address!r} needs the ray engine, got --engine {engine}")
-    if engine == "auto":
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            if address:
-                raise ValueError(f"--address {address!r}: ray is not installed (pip install '.[sweep]')") from None
+    if engine in ("auto", "ray"):
+        if importlib.util.find_spec("ray") is None:
+            if engine == "ray" or address:
+                raise ValueError(f"{'--address ' + repr(address) if address else '--engine ray'}: ray is not "
+                                 "installed (pip install '.[sweep]')") from None
             return "process"
         return "ray"
-    if engine == "ray":
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            raise ValueError("--engine ray: ray is not installed (pip install '.[sweep]')") from None
     return engine
 
 
@@ -1231,25 +1228,50 @@ def _spec_from_args(args) -> StudySpec:
 
 
 def _scaling_check(args, spec: StudySpec) -> int:
-    """Run ``spec`` fresh with 1 worker, then with ``--workers``; print wall, runs/s, efficiency."""
+    """Run ``spec`` fresh with 1 worker and with ``--workers``; print wall, runs/s, efficiency.
+
+    The machine may be shared, so the two configurations alternate in ``SCALING_BLOCKS`` blocks
+    (1 worker: first block of points, N workers: the same block, 1 worker: the next, ...), each
+    block a resumed call of ``run_study`` on its own journal: both see the same load over time.
+    Each configuration's wall time is the sum of its blocks (engine start-up included each time).
+    """
     out = Path(args.out)
-    res = {}
-    for w in (1, args.workers):
-        d = out / f"workers{w}"
-        if (d / JOURNAL).exists():
-            (d / JOURNAL).unlink()  # a scaling check times fresh runs
-        r = run_study(spec, d, workers=w, engine=args.engine, address=args.address, quiet=args.quiet, maps=False)
-        res[w] = r
-        print(f"{w} worker(s): {r['n_computed']} runs, wall {r['wall_s']:.1f} s, {r['runs_per_s']:.3f} runs/s",
-              flush=True)
-    r1, rn = res[1]["runs_per_s"], res[args.workers]["runs_per_s"]
-    eff = rn / r1 / args.workers
-    print(f"scaling efficiency 1 -> {args.workers} workers: {eff:.2f} "
-          f"(runs/s {r1:.3f} -> {rn:.3f}; engine {res[1]['engine']}; load average {os.getloadavg()[0]:.2f} now)")
+    n = len(expand_points(spec))
+    block = math.ceil(n / SCALING_BLOCKS)
+    counts = sorted({1, args.workers})
+    wall = {w: 0.0 for w in counts}
+    done = {w: 0 for w in counts}
+    cpu_s = {w: 0.0 for w in counts}
+    engine = None
+    load = [os.getloadavg()[0]]
+    for w in counts:
+        if (out / f"workers{w}" / JOURNAL).exists():
+            (out / f"workers{w}" / JOURNAL).unlink()  # a scaling check times fresh runs
+    while any(done[w] < n for w in counts):
+        for w in counts:
+            r = run_study(spec, out / f"workers{w}", workers=w, engine=args.engine, address=args.address,
+                          quiet=True, max_runs=block, maps=False)
+            wall[w] += r["wall_s"]
+            done[w] += r["n_computed"]
+            engine = r["engine"]
+            cpu_s[w] = sum(x["wall_s"] for x in r["runs"])
+            load.append(os.getloadavg()[0])
+            if not args.quiet:
+                print(f"  {w} worker(s): {done[w]}/{n} runs, {wall[w]:.1f} s so far (load {load[-1]:.2f})",
+                      file=sys.stderr, flush=True)
+    rate = {w: done[w] / wall[w] for w in counts}
+    for w in counts:
+        print(f"{w} worker(s): {done[w]} runs, wall {wall[w]:.1f} s, {rate[w]:.3f} runs/s, "
+              f"mean run {cpu_s[w] / done[w]:.2f} s")
+    wn = counts[-1]
+    eff = rate[wn] / rate[1] / wn if wn > 1 else 1.0
+    print(f"scaling efficiency 1 -> {wn} workers: {eff:.2f} (runs/s {rate[1]:.3f} -> {rate[wn]:.3f}; engine {engine}; "
+          f"{os.cpu_count()} CPUs; 1-min load average {min(load):.2f}-{max(load):.2f} during the check)")
     if args.json:
-        doc = {"runs": args.runs, "study": spec.name, "efficiency": eff, "engine": res[1]["engine"],
-               "by_workers": {str(w): {k: r[k] for k in ("wall_s", "runs_per_s", "n_computed")} for w, r in res.items()},
-               "loadavg_end": os.getloadavg()}
+        doc = {"study": spec.name, "n_runs": n, "engine": engine, "blocks": SCALING_BLOCKS, "efficiency": eff,
+               "by_workers": {str(w): {"wall_s": wall[w], "runs_per_s": rate[w], "n_runs": done[w],
+                                       "mean_run_wall_s": cpu_s[w] / done[w]} for w in counts},
+               "loadavg_1min": load, "cpu_count": os.cpu_count()}
         _dump(doc, args.json)
     return 0
 
@@ -1306,3 +1328,22 @@ def register(subparsers) -> None:
     p.add_argument("--scaling-check", action="store_true",
                    help="run the study fresh with 1 and with --workers workers; print runs/s and the efficiency")
     p.set_defaults(func=_cmd)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m haptic.sweep ...``: the same command without the other sub-commands' imports."""
+    parser = argparse.ArgumentParser(prog="haptic")
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["sweep", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"haptic: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("haptic: interrupted (finished runs are in the journal; run again to resume)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
