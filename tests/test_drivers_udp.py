@@ -30,9 +30,12 @@ ROOT = Path(__file__).resolve().parent.parent
 ADDR = ("127.0.0.1", 5555)
 
 
-def _state(seq, epoch=0, t_echo_us=0):
+SESSION = 0x5EED
+
+
+def _state(seq, epoch=0, t_echo_us=0, session=SESSION):
     return proto.encode_state(seq, 0, t_device_us=seq * 400, t_echo_us=t_echo_us, echo_hold_us=0, status=0,
-                              epoch=epoch, cmd_seq=0, values=(0.0,) * 24)
+                              epoch=epoch, cmd_seq=0, values=(0.0,) * 24, session=session)
 
 
 def test_parse_udp_url():
@@ -46,16 +49,29 @@ def test_parse_udp_url():
 def test_sequence_accounting_lost_duplicated_out_of_order_foreign():
     be = UdpBackend("127.0.0.1", 5555)
     be._addr = ADDR
+    be._session = SESSION
     for seq in (1, 2, 2, 5, 4, 6):
         be._handle(_state(seq), ADDR)
     be._handle(_state(7), ("127.0.0.1", 6666))
+    be._handle(_state(8, session=SESSION + 1), ADDR)  # another session's STATE (a replay)
     be._handle(b"garbage", ADDR)
     c = be.counters
-    assert (c["rx_states"], c["duplicated"], c["out_of_order"], c["lost"], c["foreign"], c["corrupt"]) == (4, 1, 1, 1, 1, 1)
+    assert (c["rx_states"], c["duplicated"], c["out_of_order"], c["lost"], c["foreign"], c["corrupt"]) == (4, 1, 1, 1, 2, 1)
     assert be._state.seq == 6
-    # a new epoch (device reset) restarts the order check
-    be._handle(_state(0, epoch=1), ADDR)
+    # RESET does not restart the STATE window: an older seq in a new epoch is still old
+    be._reset_pending = True
+    be._handle(_state(3, epoch=1), ADDR)
+    assert be._state.seq == 6 and c["out_of_order"] == 2
+    be._handle(_state(7, epoch=1), ADDR)
     assert be._state.epoch == 1
+    be._reset_pending = False
+    # an epoch change nobody asked for is a protocol fault, and that STATE is not used
+    be._sock = object()  # fault() only needs to know the backend is open
+    be._handle(_state(8, epoch=2), ADDR)
+    assert be._state.seq == 7 and c["epoch_faults"] == 1
+    cause, msg = be._latched
+    assert cause is FaultCause.PROTOCOL and "epoch changed 1 -> 2 without a RESET" in msg
+    be._sock = None
 
 
 def test_open_without_device_is_a_loud_typed_error():
@@ -107,13 +123,17 @@ def test_device_watchdog_zeroes_a_command_that_is_not_renewed():
             time.sleep(0.005)
         assert em.counters["watchdog_trips"] == 1
         assert np.all(em._current_effort(time.monotonic()) == 0.0)
-        time.sleep(0.01)
-        be.read()
+        t0 = time.monotonic()
+        while not be.fault()[0] and time.monotonic() - t0 < 2.0:
+            time.sleep(0.005)
         cause, msg = be.fault()
         assert cause & FaultCause.DEVICE_WATCHDOG and "device reports" in msg
-        be.disable()  # an unpowered command clears the device-side latch
+        be.disable()  # an unpowered command no longer clears the latch (a replayed one could)
         time.sleep(0.02)
         be.read()
+        assert be.fault()[0] & FaultCause.DEVICE_WATCHDOG
+        be.clear()  # CLEAR with a fresh nonce, acknowledged in STATE
+        assert be.counters["acks"] == 1
         assert be.fault()[0] == FaultCause.NONE
         be.close()
     finally:
@@ -179,8 +199,7 @@ def test_estop_reaches_the_device_and_clear_releases_it():
         assert np.all(dev.last_written == 0.0)
         time.sleep(0.05)
         assert em._status & FaultCause.ESTOP, "the device latched its own e-stop"
-        assert dev.clear_fault()
-        time.sleep(0.05)
+        assert dev.clear_fault(), "an acknowledged CLEAR releases it"
         assert not em._status & FaultCause.ESTOP
         dev.close()
     finally:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import struct
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,12 +30,53 @@ def _command(seq=1, effort=(1.0, 2.0, 3.0, 0.1, 0.2, 0.3), powered=True):
 
 
 def test_sizes_are_documented():
-    assert proto.HEADER.size == 20 and proto.CRC.size == 4
-    assert proto.packet_size(proto.MsgType.HELLO) == 24
-    assert proto.packet_size(proto.MsgType.COMMAND) == 80
-    assert proto.packet_size(proto.MsgType.STATE) == 248
-    assert proto.packet_size(proto.MsgType.CONTROL) == 32
-    assert proto.packet_size(proto.MsgType.INFO) == 24 + 204
+    """The sizes docs/protocol.md states (version 2: 24-byte header, CRC32 or 16-byte HMAC trailer)."""
+    assert proto.PROTOCOL_VERSION == 2
+    assert proto.HEADER.size == 24 and proto.CRC.size == 4 and proto.MAC_SIZE == 16
+    sizes = {t.name: proto.packet_size(t) for t in proto.MsgType}
+    assert sizes == {"HELLO": 32, "INFO": 240, "COMMAND": 84, "STATE": 260, "CONTROL": 36, "REFUSE": 84}
+    assert all(proto.packet_size(t, auth=True) == sizes[t.name] + 12 for t in proto.MsgType)
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "protocol.md").read_text()
+    for name, n in sizes.items():
+        assert f"| {name} " in doc and f"| {n} |" in doc, (name, n)
+
+
+def test_magic_is_the_bytes_PH_on_the_wire():
+    data = proto.encode_hello(0, 0, 1)
+    assert data[:3] == b"PH\x02", data[:3]
+    assert proto.peek_version(data) == 2 and proto.peek_version(b"HP\x02") is None
+
+
+def test_reserved_bits_and_pad_bytes_are_checked():
+    good = bytearray(_command())
+    body = bytearray(good[:-4])
+    struct.pack_into("<H", body, 6, 0xFFFF)  # header flags
+    assert proto.decode(bytes(body) + struct.pack("<I", zlib.crc32(body)))[1] == "flags"
+    body = bytearray(good[:-4])
+    body[24 + 4] = 0xFF  # COMMAND flags: only bit 0 (powered) is defined
+    assert proto.decode(bytes(body) + struct.pack("<I", zlib.crc32(body)))[1] == "flags"
+    body = bytearray(good[:-4])
+    body[24 + 5] = 1  # pad byte
+    assert proto.decode(bytes(body) + struct.pack("<I", zlib.crc32(body)))[1] == "flags"
+    st_bad = proto.encode_state(1, 0, t_device_us=0, t_echo_us=0, echo_hold_us=0, status=1 << 5, epoch=0,
+                                cmd_seq=0, values=(0.0,) * 24)
+    assert proto.decode(st_bad)[1] == "status", "a device may only report ESTOP / HW_FAULT / DEVICE_WATCHDOG"
+
+
+def test_hmac_is_required_when_keyed_and_detects_tampering():
+    key = b"k" * 32
+    signed = proto.encode_command(3, 4, (1.0,) * 6, ttl_us=1000, powered=True, session=9, key=key)
+    assert len(signed) == proto.packet_size(proto.MsgType.COMMAND, auth=True)
+    pkt, why = proto.decode(signed, key)
+    assert why == "" and pkt.session == 9
+    assert proto.decode(signed)[1] == "auth", "a keyless receiver refuses authenticated datagrams"
+    assert proto.decode(_command(), key)[1] == "auth", "a keyed receiver refuses unauthenticated ones"
+    assert proto.decode(signed, b"x" * 32)[1] == "mac"
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        b = bytearray(signed)
+        b[int(rng.integers(0, len(b)))] ^= 1 << int(rng.integers(0, 8))
+        assert proto.decode(bytes(b), key)[0] is None
 
 
 @given(st.integers(0, 2**32 - 1), st.lists(FLOATS, min_size=6, max_size=6), st.booleans())
@@ -59,9 +101,31 @@ def test_info_hello_control_round_trip():
                              max_torque_n_m=1.0, name="dev")
     info, _ = proto.decode(data)
     assert isinstance(info, proto.Info) and info.lockstep and info.name == "dev" and info.rate_hz == 2500.0
-    assert isinstance(proto.decode(proto.encode_hello(1, 2))[0], proto.Hello)
-    ctl, _ = proto.decode(proto.encode_control(1, 2, proto.ControlOp.RESET, 9))
-    assert ctl.op is proto.ControlOp.RESET and ctl.nonce == 9
+    assert info.max_ttl_us == proto.MAX_TTL_US and proto.check_info(info) == ""
+    hello, _ = proto.decode(proto.encode_hello(1, 2, 77))
+    assert isinstance(hello, proto.Hello) and hello.nonce == 77
+    ctl, _ = proto.decode(proto.encode_control(1, 2, proto.ControlOp.RESET, 9, session=5))
+    assert ctl.op is proto.ControlOp.RESET and ctl.nonce == 9 and ctl.session == 5
+    ref, _ = proto.decode(proto.encode_refuse(0, 1, proto.RefuseCode.BUSY, "busy", 4))
+    assert ref.code is proto.RefuseCode.BUSY and ref.text == "busy" and ref.detail == 4
+
+
+@pytest.mark.parametrize("field, value", [("rate_hz", 1e9), ("max_force_n", 1e9), ("max_torque_n_m", 1e9),
+                                          ("effort", 1e9), ("workspace", 1e9), ("max_ttl_us", 2**32 - 1)])
+def test_info_outside_sane_bounds_is_named(field, value):
+    kw = dict(rate_hz=2500.0, lockstep=False, effort_limit=[60.0] * 3 + [1.0] * 3, workspace_lo=[-0.4] * 6,
+              workspace_hi=[0.4] * 6, max_force_n=60.0, max_torque_n_m=1.0, name="dev")
+    if field == "effort":
+        kw["effort_limit"] = [value] * 6
+    elif field == "workspace":
+        kw["workspace_hi"] = [value] * 6
+    elif field == "max_ttl_us":
+        kw["max_ttl_us"] = value
+    else:
+        kw[field] = value
+    info, _ = proto.decode(proto.encode_info(0, 0, **kw))
+    why = proto.check_info(info)
+    assert why and ("1000000000" in why or "4294967295" in why), why
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
@@ -79,7 +143,7 @@ def test_rejection_reasons():
     assert proto.decode(good[:-1])[1] == "length"
     assert proto.decode(good + b"\x00")[1] == "length"
     flipped = bytearray(good)
-    flipped[30] ^= 0x10
+    flipped[34] ^= 0x10
     assert proto.decode(bytes(flipped))[1] == "crc"
     body = bytearray(good[:-4])
     body[2] = 9  # version
@@ -138,14 +202,14 @@ CLIENT = ("127.0.0.1", 9)
 @given(st.lists(st.one_of(st.binary(max_size=300),
                           st.builds(lambda p, i, x: p[:i] + bytes([p[i] ^ x]) + p[i + 1:] if i < len(p) else p,
                                     st.sampled_from([_command(seq=5), _command(seq=6, powered=True)]),
-                                    st.integers(0, 79), st.integers(1, 255))),
+                                    st.integers(0, 83), st.integers(1, 255))),
                 min_size=1, max_size=20))
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_garbage_never_makes_the_device_push(emulator, datagrams):
     em = emulator
-    em._client = CLIENT
-    em._cmd = None
-    em._last_cmd_seq = -1
+    em._end_session()
+    em._handle(proto.encode_hello(0, 0, 1), CLIENT)
+    assert em.session
     for d in datagrams:
         em._handle(d, CLIENT)
     assert em._cmd is None, "no malformed datagram may become a command"
@@ -172,7 +236,9 @@ def test_garbage_into_the_driver_never_raises_nor_pushes(driver, junk, data):
     good = be._state
     corrupted = []
     for _ in range(data.draw(st.integers(0, 5))):
-        raw = bytearray(_state(seq=good.seq + 1, epoch=good.epoch))
+        raw = bytearray(proto.encode_state(good.seq + 1, 123, t_device_us=456, t_echo_us=7, echo_hold_us=8,
+                                           status=0, epoch=good.epoch, cmd_seq=3, values=good.values,
+                                           session=be._session))
         raw[data.draw(st.integers(0, len(raw) - 1))] ^= 1 << data.draw(st.integers(0, 7))
         corrupted.append(bytes(raw))
     before = dict(be.counters)

@@ -2,14 +2,19 @@
 
 The emulator plays the device firmware of ``docs/protocol.md``:
 
-* answers HELLO with INFO and then streams STATE to that host (one session at a time; a new HELLO
-  takes the session over);
+* answers HELLO with INFO (a fresh random session token) and then streams STATE to that host; a
+  live session refuses every other HELLO (REFUSE BUSY) until its client says BYE or has been silent
+  for ``session_timeout_s`` (by then the watchdog has zeroed the force);
+* accepts COMMAND / CONTROL only with the session's token from the session's address, COMMAND
+  ``ttl_us`` only within 1 .. ``protocol.MAX_TTL_US``, CONTROL only with a newer seq and a fresh
+  nonce (a replay clears nothing), and acknowledges every CONTROL in the next STATE;
 * applies each COMMAND for at most its time-to-live after arrival (**device watchdog**): past it the
-  effort is zero and ``FaultCause.DEVICE_WATCHDOG`` is reported in STATE.status until the host sends
-  an unpowered command or CLEAR;
-* clamps every command to the motor limits keeping its direction (firmware limit, independent of
-  the host's safety layer);
-* counts what it receives: corrupt, duplicated, out-of-order and lost COMMANDs.
+  effort is zero and ``FaultCause.DEVICE_WATCHDOG`` latches in STATE.status; the e-stop and the
+  watchdog latches survive sessions and RESET, only an acknowledged CLEAR releases them;
+* clamps every command to the motor limits keeping its direction, also when its norm overflows
+  (firmware limit, independent of the host's safety layer);
+* beyond loopback requires a shared key (HMAC on every datagram) and refuses to start without one;
+* counts what it receives: corrupt, duplicated, out-of-order, lost, foreign, refused and replayed.
 
 Two modes: **real time** (default; free-running at ``rate_hz``, paced by ``RealtimeLoop``) and
 **lockstep** (``lockstep=True``: one control period per COMMAND, answered by one STATE; a
@@ -19,7 +24,10 @@ over the network bit-identical to the in-process simulated device.
 
 from __future__ import annotations
 
+import collections
+import ipaddress
 import math
+import secrets
 import select
 import socket
 import threading
@@ -35,10 +43,23 @@ from haptic.drivers.sim import SimBackend
 from haptic.drivers.types import FaultCause
 from haptic.params import CONTROL_PERIOD_S
 
-__all__ = ["DeviceEmulator", "DEFAULT_PORT"]
+__all__ = ["DeviceEmulator", "DEFAULT_PORT", "SESSION_TIMEOUT_S", "is_loopback"]
 
 #: Default UDP port of the emulator.
 DEFAULT_PORT: int = 7700
+#: A session whose client has been silent this long may be taken over by another HELLO [s]; it is
+#: longer than the largest TTL (``protocol.MAX_TTL_US``), so the watchdog has zeroed the force by then.
+SESSION_TIMEOUT_S: float = 0.5
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or ``localhost``) only reaches this machine."""
+    if host in ("localhost", "ip6-localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 def _now_us() -> int:
@@ -61,12 +82,18 @@ class DeviceEmulator:
             keep the loop's duty cycle below the kernel's 95 % RT budget (a batch of 1 with the default
             spin spins all the time and gets throttled for 50 ms every second).
         spin_s: the real-time loop's spin time before each batch [s].
+        key: shared key (>= 16 bytes): every datagram in and out carries an HMAC; required when
+            ``host`` is not a loopback address.
+        session_timeout_s: silence of the session's client after which another HELLO may take the
+            session [s]; must exceed the largest TTL.
+        refusals_per_s: most REFUSE datagrams sent per second, in all.
     """
 
     def __init__(self, *, host: str = "127.0.0.1", port: int = DEFAULT_PORT, friction: str = "stiction",
                  control_period_s: float = CONTROL_PERIOD_S, lockstep: bool = False,
                  faults: LinkFaults | None = None, batch_ticks: int = 4, backend: SimBackend | None = None,
-                 rt_priority: int | None = None, spin_s: float = 1.0e-3) -> None:
+                 rt_priority: int | None = None, spin_s: float = 1.0e-3, key: bytes | None = None,
+                 session_timeout_s: float = SESSION_TIMEOUT_S, refusals_per_s: float = 200.0) -> None:
         self.host = host
         self.port = int(port)
         self.lockstep = lockstep
@@ -74,10 +101,22 @@ class DeviceEmulator:
         self.batch_ticks = batch_ticks
         self.rt_priority = rt_priority
         self.spin_s = spin_s
+        if key is not None and len(key) < 16:
+            raise ValueError(f"key must be at least 16 bytes, got {len(key)}")
+        self.key = key or None
+        if not (math.isfinite(session_timeout_s) and session_timeout_s * 1e6 > proto.MAX_TTL_US):
+            raise ValueError(f"session_timeout_s must exceed the largest TTL "
+                             f"({proto.MAX_TTL_US * 1e-6:g} s), got {session_timeout_s!r}")
+        self.session_timeout_s = session_timeout_s
+        self.refusals_per_s = refusals_per_s
         self.backend = backend or SimBackend(friction=friction, control_period_s=control_period_s)
         self._sock: socket.socket | None = None
         self._link: FaultyLink | None = None
         self._client = None
+        self._session = 0
+        self._session_rx_s = -math.inf
+        self._hello_nonce = 0
+        self._ended: collections.deque = collections.deque(maxlen=16)
         self._stop = threading.Event()
         self._loop: RealtimeLoop | None = None
         self._thread: threading.Thread | None = None
@@ -86,16 +125,24 @@ class DeviceEmulator:
         self._cmd: proto.Command | None = None
         self._cmd_rx_s = -math.inf
         self._last_cmd_seq = -1
+        self._last_ctl_seq = -1
+        self._nonces: set[int] = set()
+        self._ack = (0, 0, 0)
         self._echo_us = 0
         self._echo_rx_us = 0
         self._status = FaultCause.NONE
         self._epoch = 0
         self._tx_seq = 0
         self._info_seq = 0
+        self._refuse_seq = 0
+        self._refuse_tokens = refusals_per_s
+        self._refuse_t = time.monotonic()
         self._last_state: bytes | None = None
         self.counters = {
             "ticks": 0, "rx_commands": 0, "corrupt": 0, "duplicated": 0, "out_of_order": 0, "lost": 0,
-            "watchdog_trips": 0, "sessions": 0, "resets": 0, "tx_states": 0,
+            "watchdog_trips": 0, "sessions": 0, "resets": 0, "tx_states": 0, "foreign": 0, "refused_hellos": 0,
+            "refused_commands": 0, "replayed_controls": 0, "duplicated_controls": 0, "clamped_commands": 0, "refusals_sent": 0,
+            "version_refused": 0, "auth_failed": 0, "sessions_expired": 0,
         }
         self.max_force_n = 0.0
         """Largest force norm the emulated motors applied [N] (after the MasterSim clip)."""
@@ -104,7 +151,15 @@ class DeviceEmulator:
 
     # ----------------------------------------------------------------------------- setup
     def bind(self) -> int:
-        """Open the simulated device and bind the socket; returns the UDP port."""
+        """Open the simulated device and bind the socket; returns the UDP port.
+
+        Raises:
+            ValueError: ``host`` is not a loopback address and no ``key`` was given (beyond loopback
+                every datagram must carry an HMAC, so the device refuses to start without one).
+        """
+        if not is_loopback(self.host) and self.key is None:
+            raise ValueError(f"refusing to serve on {self.host!r} (beyond loopback) without a shared key: "
+                             "pass key= / --key-file so every datagram is authenticated")
         self.backend.open()
         self.backend.enable()  # power is gated per command by the firmware logic below
         spec = self.backend.spec
@@ -125,6 +180,16 @@ class DeviceEmulator:
         """``udp://host:port`` a client should open."""
         return f"udp://{self.host}:{self.port}"
 
+    @property
+    def session(self) -> int:
+        """The live session's token (0: none)."""
+        return self._session
+
+    @property
+    def status(self) -> FaultCause:
+        """The device-side latched fault bits (what STATE.status carries)."""
+        return self._status
+
     # ----------------------------------------------------------------------------- receive
     def _drain(self, timeout_s: float = 0.0) -> None:
         sock = self._sock
@@ -141,72 +206,184 @@ class DeviceEmulator:
                 return
             self._handle(data, addr)
 
+    def _refuse(self, addr, code: proto.RefuseCode, text: str, detail: int = 0, *, auth: bool = True) -> None:
+        """Answer ``addr`` with a REFUSE, at most ``refusals_per_s`` per second in all (a flood of
+        junk must not turn the device into a traffic amplifier)."""
+        now = time.monotonic()
+        self._refuse_tokens = min(self.refusals_per_s, self._refuse_tokens + (now - self._refuse_t) * self.refusals_per_s)
+        self._refuse_t = now
+        if self._refuse_tokens < 1.0 or self._sock is None:
+            return
+        self._refuse_tokens -= 1.0
+        data = proto.encode_refuse(self._refuse_seq, _now_us(), code, text, detail,
+                                   key=self.key if auth else None)
+        self._refuse_seq += 1
+        self.counters["refusals_sent"] += 1
+        try:
+            self._sock.sendto(data, addr)
+        except OSError:
+            pass
+
+    def _session_expired(self, now_s: float) -> bool:
+        """A session may be taken over only once its client has been silent for ``session_timeout_s``
+        (longer than any TTL, so the watchdog has already zeroed the force)."""
+        if now_s - self._session_rx_s <= self.session_timeout_s:
+            return False
+        self._current_effort(now_s, check_ttl=True)  # latches the watchdog if a powered command expired
+        return True
+
+    def _end_session(self) -> None:
+        if self._session:
+            self._ended.append(self._session)
+        self._client = None
+        self._session = 0
+        self._cmd = None
+
+    def _on_hello(self, pkt: proto.Hello, addr) -> None:
+        c = self.counters
+        now = time.monotonic()
+        if self._session and addr == self._client and pkt.nonce == self._hello_nonce:
+            self._send_info(addr)  # the host repeats HELLO until INFO arrives: same session
+            if self.lockstep:
+                self._send_state()
+            return
+        if self._session and not self._session_expired(now):
+            c["refused_hellos"] += 1
+            self._refuse(addr, proto.RefuseCode.BUSY, "busy: a live session holds the device", self._session_seq())
+            return
+        if self._session:
+            c["sessions_expired"] += 1
+        self._end_session()
+        c["sessions"] += 1
+        self._client = addr
+        self._session = secrets.randbits(32) or 1
+        self._hello_nonce = pkt.nonce
+        self._session_rx_s = now
+        self._cmd = None
+        self._cmd_rx_s = -math.inf
+        self._last_cmd_seq = -1
+        self._last_ctl_seq = -1
+        self._nonces = set()
+        self._ack = (0, 0, 0)
+        self._echo_us = 0
+        self._echo_rx_us = 0
+        self._tx_seq = 0
+        self._info_seq = 0
+        # The latches (e-stop, watchdog) are the device's, not the session's: a HELLO clears nothing.
+        self._send_info(addr)
+        if self.lockstep:
+            self._send_state()
+
+    def _session_seq(self) -> int:
+        return max(self._last_cmd_seq, 0)
+
     def _handle(self, data: bytes, addr) -> None:
         c = self.counters
-        pkt, _ = proto.decode(data)
+        pkt, why = proto.decode(data, self.key)
         if pkt is None:
             c["corrupt"] += 1
+            version = proto.peek_version(data)
+            if version is not None and version != proto.PROTOCOL_VERSION:
+                c["version_refused"] += 1
+                # unauthenticated on purpose: a peer of another version cannot check our MAC anyway
+                self._refuse(addr, proto.RefuseCode.VERSION,
+                             f"version {version} unsupported; device speaks {proto.PROTOCOL_VERSION}",
+                             proto.PROTOCOL_VERSION, auth=False)
+            elif why in ("auth", "mac") and self.key is not None:
+                c["auth_failed"] += 1
+                self._refuse(addr, proto.RefuseCode.AUTH, "this device requires an HMAC (shared key)", auth=False)
             return
         if isinstance(pkt, proto.Hello):
-            if self._client != addr:
-                c["sessions"] += 1
-            self._client = addr
-            self._cmd = None
-            self._last_cmd_seq = -1
-            self._status = FaultCause.NONE
-            self._send_info(addr)
-            if self.lockstep:
-                self._send_state()
+            self._on_hello(pkt, addr)
             return
-        if addr != self._client:
-            return  # only the session's host may command the device
+        if not isinstance(pkt, (proto.Command, proto.Control)):
+            c["corrupt"] += 1  # INFO / STATE / REFUSE are never sent to a device
+            return
+        if not self._session or pkt.session != self._session or addr != self._client:
+            c["foreign"] += 1  # only the session's host, with its token, may command the device
+            if pkt.session not in self._ended:  # late copies of a finished session stay quiet
+                self._refuse(addr, proto.RefuseCode.NO_SESSION, "no session with this token: send HELLO",
+                             pkt.seq)
+            return
+        now = time.monotonic()
         if isinstance(pkt, proto.Command):
-            if pkt.seq == self._last_cmd_seq:
-                c["duplicated"] += 1
-                if self.lockstep and self._last_state is not None:
-                    self._link.sendto(self._last_state, self._client)  # retransmission: answer again
-                return
-            if pkt.seq < self._last_cmd_seq:
-                c["out_of_order"] += 1
-                return
-            if self._last_cmd_seq >= 0 and pkt.seq > self._last_cmd_seq + 1:
-                c["lost"] += pkt.seq - self._last_cmd_seq - 1
-            c["rx_commands"] += 1
-            self._last_cmd_seq = pkt.seq
-            self._cmd = pkt
-            self._cmd_rx_s = time.monotonic()
-            self._echo_us = pkt.t_send_us
-            self._echo_rx_us = _now_us()
-            if not pkt.powered:
-                self._status &= ~FaultCause.DEVICE_WATCHDOG
-            if self.lockstep:
-                self._step(lockstep_cmd=pkt)
+            self._on_command(pkt, now)
+        else:
+            self._on_control(pkt, now)
+
+    def _on_command(self, pkt: proto.Command, now: float) -> None:
+        c = self.counters
+        if not 0 < pkt.ttl_us <= proto.MAX_TTL_US:
+            c["refused_commands"] += 1
+            self._refuse(self._client, proto.RefuseCode.BAD_FIELD,
+                         f"ttl_us {pkt.ttl_us} outside 1..{proto.MAX_TTL_US}", pkt.seq, auth=True)
             return
-        if isinstance(pkt, proto.Control):
-            if pkt.op is proto.ControlOp.RESET:
-                self.backend.reset()
-                self.backend.enable()
-                self._epoch += 1
-                c["resets"] += 1
-                self._cmd = None
-                self._status &= ~FaultCause.DEVICE_WATCHDOG
-                self._send_state()
-            elif pkt.op is proto.ControlOp.ESTOP:
-                self._status |= FaultCause.ESTOP
-            elif pkt.op is proto.ControlOp.CLEAR:
-                self._status = FaultCause.NONE
-            elif pkt.op is proto.ControlOp.BYE:
-                self._client = None
-                self._cmd = None
+        self._session_rx_s = now
+        if pkt.seq == self._last_cmd_seq:
+            c["duplicated"] += 1
+            if self.lockstep and self._last_state is not None:
+                self._link.sendto(self._last_state, self._client)  # retransmission: answer again
             return
-        c["corrupt"] += 1  # INFO / STATE are never sent to a device
+        if pkt.seq < self._last_cmd_seq:
+            c["out_of_order"] += 1
+            return
+        if self._last_cmd_seq >= 0 and pkt.seq > self._last_cmd_seq + 1:
+            c["lost"] += pkt.seq - self._last_cmd_seq - 1
+        if self.lockstep:
+            # Lockstep honours the TTL too: a powered command whose TTL ran out before the next one
+            # arrived (the host went silent) latches the watchdog, exactly as in real time.
+            self._current_effort(now, check_ttl=True)
+        c["rx_commands"] += 1
+        self._last_cmd_seq = pkt.seq
+        self._cmd = pkt
+        self._cmd_rx_s = now
+        self._echo_us = pkt.t_send_us
+        self._echo_rx_us = _now_us()
+        if self.lockstep:
+            self._step(lockstep_cmd=pkt)
+
+    def _on_control(self, pkt: proto.Control, now: float) -> None:
+        c = self.counters
+        if pkt.seq == self._last_ctl_seq:
+            c["duplicated_controls"] += 1  # the host sends some CONTROLs in several copies
+            return
+        if pkt.seq < self._last_ctl_seq:
+            c["replayed_controls"] += 1  # an old CONTROL (a replay): clears nothing, stays quiet
+            return
+        if pkt.nonce == 0 or pkt.nonce in self._nonces:
+            c["replayed_controls"] += 1
+            self._refuse(self._client, proto.RefuseCode.NONCE, "CONTROL nonce is 0 or was used before", pkt.seq)
+            return
+        self._session_rx_s = now
+        self._last_ctl_seq = pkt.seq
+        if len(self._nonces) < 65536:
+            self._nonces.add(pkt.nonce)
+        op = pkt.op
+        if op is proto.ControlOp.BYE:
+            self._end_session()
+            return
+        if op is proto.ControlOp.RESET:
+            self.backend.reset()
+            self.backend.enable()
+            self._epoch += 1
+            c["resets"] += 1
+            self._cmd = None  # back home with zero effort; the latches stay as they are
+        elif op is proto.ControlOp.ESTOP:
+            self._status |= FaultCause.ESTOP
+        elif op is proto.ControlOp.CLEAR:
+            self._status = FaultCause.NONE
+            self._cmd = None  # the command that was cut off does not come back: zero until a new one
+        self._ack = (pkt.nonce, int(op), int(proto.AckResult.DONE))
+        self._send_state()  # the acknowledgement
 
     # ----------------------------------------------------------------------------- firmware tick
-    def _current_effort(self, now_s: float) -> np.ndarray:
+    def _current_effort(self, now_s: float, check_ttl: bool | None = None) -> np.ndarray:
         cmd = self._cmd
         if cmd is None or not cmd.powered or self._status & FaultCause.ESTOP:
             return self._zero
-        if not self.lockstep and now_s - self._cmd_rx_s > cmd.ttl_us * 1e-6:
+        if check_ttl is None:
+            check_ttl = not self.lockstep  # a lockstep COMMAND is applied on arrival (age 0)
+        if check_ttl and now_s - self._cmd_rx_s > cmd.ttl_us * 1e-6:
             if not self._status & FaultCause.DEVICE_WATCHDOG:
                 self.counters["watchdog_trips"] += 1
             self._status |= FaultCause.DEVICE_WATCHDOG
@@ -215,8 +392,10 @@ class DeviceEmulator:
             return self._zero
         e = self._effort
         e[:] = cmd.effort
-        e[:3], _ = clamp_keep_direction(e[:3], self._limit[:3], self._max_f)
-        e[3:], _ = clamp_keep_direction(e[3:], self._limit[3:], self._max_t)
+        e[:3], cf = clamp_keep_direction(e[:3], self._limit[:3], self._max_f)
+        e[3:], ct = clamp_keep_direction(e[3:], self._limit[3:], self._max_t)
+        if cf or ct:
+            self.counters["clamped_commands"] += 1
         return e
 
     def _step(self, lockstep_cmd=None) -> None:
@@ -238,10 +417,13 @@ class DeviceEmulator:
         s = self.backend.read()
         values = (*s.joint_pos, *s.joint_vel, *s.wrench_measured, *s.wrench_applied)
         now = _now_us()
+        ack_nonce, ack_op, ack_result = self._ack
         data = proto.encode_state(
             self._tx_seq, now, t_device_us=int(round(s.t_device_s * 1e6)), t_echo_us=self._echo_us,
             echo_hold_us=now - self._echo_rx_us if self._echo_us else 0, status=int(self._status),
-            epoch=self._epoch, cmd_seq=max(self._last_cmd_seq, 0), values=values,
+            epoch=self._epoch, cmd_seq=max(self._last_cmd_seq, 0), values=values, ack_nonce=ack_nonce,
+            ack_op=ack_op, ack_result=ack_result, cmd_valid=self._last_cmd_seq >= 0, session=self._session,
+            key=self.key,
         )
         self._tx_seq += 1
         self._last_state = data
@@ -254,6 +436,7 @@ class DeviceEmulator:
             self._info_seq, _now_us(), rate_hz=spec.nominal_rate_hz, lockstep=self.lockstep,
             effort_limit=spec.effort_limit, workspace_lo=spec.workspace_lo, workspace_hi=spec.workspace_hi,
             max_force_n=spec.max_force_n, max_torque_n_m=spec.max_torque_n_m, name="mujoco-master-emulator",
+            session=self._session, hello_nonce=self._hello_nonce, max_ttl_us=proto.MAX_TTL_US, key=self.key,
         )
         self._info_seq += 1
         try:

@@ -54,6 +54,7 @@ from haptic.drivers.types import (
     N_AXES,
     Pacing,
     Sample,
+    describe_cause,
     invalid_sample,
 )
 
@@ -130,10 +131,46 @@ class SafetyLimits:
     """Consecutive non-finite commands that latch FAULT(NAN_INPUT)."""
     invalid_sample_fault_after: int = 25
     """Consecutive invalid samples that latch FAULT(INVALID_SAMPLE)."""
+    host_effort_limit: np.ndarray = field(default_factory=lambda: np.array([60.0] * 3 + [1.0] * 3))
+    """The host's own per-axis effort ceiling [N, N m], applied whatever the device declares (a
+    device claiming 1e9 N gets at most this)."""
+    host_max_force_n: float = 60.0
+    """The host's own force norm ceiling [N]."""
+    host_max_torque_n_m: float = 1.0
+    """The host's own torque norm ceiling [N m]."""
+    host_workspace_lo: np.ndarray = field(default_factory=lambda: np.array([-0.5] * 3 + [-math.pi / 2] * 3))
+    """The host's own lower joint limits [m, rad]: the soft walls use the tighter of these and the
+    device's, and a sample beyond them by ``position_tolerance`` is FAULT(IMPLAUSIBLE)."""
+    host_workspace_hi: np.ndarray = field(default_factory=lambda: np.array([0.5] * 3 + [math.pi / 2] * 3))
+    """The host's own upper joint limits [m, rad]."""
+    position_tolerance: np.ndarray = field(default_factory=lambda: np.array([0.05] * 3 + [0.2] * 3))
+    """How far beyond the workspace a reported position may be before it is implausible [m, rad]."""
+    jump_tolerance: np.ndarray = field(default_factory=lambda: np.array([0.002] * 3 + [0.02] * 3))
+    """Allowed position change between two samples beyond what the reported velocities explain
+    (``1.5 * max(|v_prev|, |v|) * dt``) [m, rad]."""
+    plausibility_checks: bool = True
+    """Check every sample for position, jump and device-time plausibility (FAULT(IMPLAUSIBLE))."""
 
     def __post_init__(self) -> None:
         if self.effort_limit is not None:
             object.__setattr__(self, "effort_limit", _vec6("effort_limit", self.effort_limit))
+        for name in ("host_effort_limit", "position_tolerance", "jump_tolerance"):
+            object.__setattr__(self, name, _vec6(name, getattr(self, name)))
+        for name in ("host_workspace_lo", "host_workspace_hi"):
+            arr = np.asarray(getattr(self, name), dtype=np.float64).copy()
+            if arr.shape != (N_AXES,) or not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} must be 6 finite values, got {getattr(self, name)!r}")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        if np.any(self.host_workspace_lo >= self.host_workspace_hi):
+            raise ValueError(f"host_workspace_lo must be below host_workspace_hi, got "
+                             f"{self.host_workspace_lo.tolist()} / {self.host_workspace_hi.tolist()}")
+        if np.any(self.host_effort_limit <= 0):
+            raise ValueError(f"host_effort_limit must be > 0, got {self.host_effort_limit.tolist()}")
+        for name in ("host_max_force_n", "host_max_torque_n_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
         for name in ("wall_margin", "wall_stiffness", "wall_damping", "velocity_limit"):
             object.__setattr__(self, name, _vec6(name, getattr(self, name)))
         for name in ("max_force_n", "max_torque_n_m"):
@@ -174,29 +211,35 @@ def clamp_keep_direction(vec: np.ndarray, axis_limit: np.ndarray, norm_limit: fl
     Returns:
         The scaled vector (same direction, cosine similarity 1 unless zero) and whether it was scaled.
     """
-    scale = 1.0
-    norm = math.sqrt(float(np.dot(vec, vec)))
-    if norm > norm_limit:
-        scale = norm_limit / norm
-    ratio = float(np.max(np.abs(vec) / axis_limit))
-    if ratio * scale > 1.0:
-        scale = 1.0 / ratio
-    if scale < 1.0:
-        return vec * scale, True
+    peak = float(np.max(np.abs(vec))) if len(vec) else 0.0
+    if peak == 0.0:
+        return vec, False
+    # |vec / peak| lies in [1, sqrt(n)] and cannot overflow, so an effort of 1e154 N or more is
+    # scaled down to the limits (keeping its direction), never to 0 through an infinite norm
+    unit = vec / peak
+    k = norm_limit / math.sqrt(float(np.dot(unit, unit)))
+    k = min(k, float(np.min(axis_limit / np.maximum(np.abs(unit), 1e-300))))
+    if peak > k:
+        return unit * k, True
     return vec, False
 
 
 def _clamp3(x: float, y: float, z: float, lim: tuple[float, float, float], norm_limit: float):
     """``clamp_keep_direction`` for one 3-vector in plain floats -> ([x, y, z], scaled)."""
-    scale = 1.0
-    n2 = x * x + y * y + z * z
-    if n2 > norm_limit * norm_limit:
-        scale = norm_limit / math.sqrt(n2)
-    r = max(abs(x) / lim[0], abs(y) / lim[1], abs(z) / lim[2])
-    if r * scale > 1.0:
-        scale = 1.0 / r
-    if scale < 1.0:
-        return [x * scale, y * scale, z * scale], True
+    peak = max(abs(x), abs(y), abs(z))
+    if peak == 0.0:
+        return [x, y, z], False
+    ux, uy, uz = x / peak, y / peak, z / peak  # no overflow in the norm below (see clamp_keep_direction)
+    # largest k with |k u| <= norm_limit and |k u_i| <= lim_i; scale only if the effort is beyond it
+    k = norm_limit / math.sqrt(ux * ux + uy * uy + uz * uz)
+    if ux != 0.0:
+        k = min(k, lim[0] / abs(ux))
+    if uy != 0.0:
+        k = min(k, lim[1] / abs(uy))
+    if uz != 0.0:
+        k = min(k, lim[2] / abs(uz))
+    if peak > k:
+        return [ux * k, uy * k, uz * k], True
     return [x, y, z], False
 
 
@@ -253,6 +296,7 @@ class SafeDevice:
         self.last_written = np.zeros(N_AXES)
         """(6,) effort written to the backend on the last tick, after ramp-in [N, N m]."""
         self._last_valid: Sample | None = None
+        self._plaus_prev: Sample | None = None
         self.sample: Sample = invalid_sample(math.nan)
         """The newest sample (invalid until the first tick)."""
         self._configure(backend.spec)
@@ -273,17 +317,24 @@ class SafeDevice:
             self._clock = self._lockstep_clock if ticked else time.monotonic
         self.spec = spec
         self.period_s = spec.period_s
-        self.effort_limit = np.minimum(spec.effort_limit, lim.effort_limit) if lim.effort_limit is not None \
-            else spec.effort_limit.copy()
-        self.max_force_n = min(spec.max_force_n, lim.max_force_n or math.inf)
-        self.max_torque_n_m = min(spec.max_torque_n_m, lim.max_torque_n_m or math.inf)
+        # the tightest of the device's declaration, the caller's limits and the host's own ceilings:
+        # a device cannot raise what the host lets through by declaring large limits
+        effort = np.minimum(spec.effort_limit, lim.host_effort_limit)
+        self.effort_limit = np.minimum(effort, lim.effort_limit) if lim.effort_limit is not None else effort
+        self.max_force_n = min(spec.max_force_n, lim.max_force_n or math.inf, lim.host_max_force_n)
+        self.max_torque_n_m = min(spec.max_torque_n_m, lim.max_torque_n_m or math.inf, lim.host_max_torque_n_m)
         self._force_step = lim.max_force_rate_n_per_s * self.period_s
         self._torque_step = lim.max_torque_rate_n_m_per_s * self.period_s
         self._lim_f = tuple(float(v) for v in self.effort_limit[:3])
         self._lim_t = tuple(float(v) for v in self.effort_limit[3:])
         self._vel_limit = tuple(float(v) for v in lim.velocity_limit)
-        self._wall_lo = spec.workspace_lo + lim.wall_margin
-        self._wall_hi = spec.workspace_hi - lim.wall_margin
+        self.workspace_lo = np.maximum(spec.workspace_lo, lim.host_workspace_lo)
+        self.workspace_hi = np.minimum(spec.workspace_hi, lim.host_workspace_hi)
+        self._wall_lo = self.workspace_lo + lim.wall_margin
+        self._wall_hi = self.workspace_hi - lim.wall_margin
+        self._pos_lo = tuple((self.workspace_lo - lim.position_tolerance).tolist())
+        self._pos_hi = tuple((self.workspace_hi + lim.position_tolerance).tolist())
+        self._jump_tol = tuple(lim.jump_tolerance.tolist())
 
     def _lockstep_clock(self) -> float:
         return self._ticks * self.period_s
@@ -340,6 +391,7 @@ class SafeDevice:
             raise DeviceError(f"enable(): fault latched ({self._cause!r}: {self._message}); call clear_fault()")
         self._mailbox = None
         self._nan_run = 0
+        self._plaus_prev = None  # the jump check compares samples of one enabled stretch only
         self.backend.enable()
         self._t_enable = self._clock()
         self._ramp = 0.0
@@ -534,6 +586,10 @@ class SafeDevice:
             total = sum(sample.joint_pos.tolist()) + sum(vl)  # NaN or Inf anywhere makes it non-finite
             if total - total != 0.0:
                 sample = invalid_sample(sample.t_host_s, sample.seq)
+        if sample.valid and lim.plausibility_checks:
+            why = self._implausible(sample, vl)
+            if why:
+                self._fault(FaultCause.IMPLAUSIBLE, why)
         if sample.valid:
             self._invalid_run = 0
             self._last_valid = sample
@@ -559,6 +615,39 @@ class SafeDevice:
         self.sample = sample
         return sample
 
+    def _implausible(self, s: Sample, vl: list) -> str:
+        """Why sample ``s`` cannot be true ("" when plausible): a position beyond the workspace plus
+        ``position_tolerance``, device time running backwards, or (while ENABLED, against the
+        previous sample) a jump the reported velocities cannot explain."""
+        pl = s.joint_pos.tolist()
+        lo, hi = self._pos_lo, self._pos_hi
+        for i in range(6):
+            if not lo[i] <= pl[i] <= hi[i]:
+                return (f"axis {i} reported at {pl[i]:.6g}, outside the workspace "
+                        f"[{lo[i]:.4g}, {hi[i]:.4g}] (tolerance included)")
+        if self._state is not DeviceState.ENABLED:
+            self._plaus_prev = None
+            return ""
+        prev = self._plaus_prev
+        self._plaus_prev = s
+        if prev is None or prev.seq == s.seq and prev.t_device_s == s.t_device_s:
+            return ""
+        dt = s.t_device_s - prev.t_device_s
+        if dt < 0.0:
+            return f"device time went backwards: {prev.t_device_s:.6f} s -> {s.t_device_s:.6f} s"
+        if not math.isfinite(dt):
+            dt = self.period_s
+        dt = min(dt, 1.0)
+        ppl = prev.joint_pos.tolist()
+        pvl = prev.joint_vel.tolist()
+        tol = self._jump_tol
+        for i in range(6):
+            allowed = 1.5 * max(abs(pvl[i]), abs(vl[i])) * dt + tol[i]
+            if abs(pl[i] - ppl[i]) > allowed:
+                return (f"axis {i} jumped {pl[i] - ppl[i]:+.6g} in {dt * 1e3:.3g} ms; the reported velocity "
+                        f"allows at most {allowed:.3g}")
+        return ""
+
     # ----------------------------------------------------------------------------- introspection
     @property
     def state(self) -> DeviceState:
@@ -576,6 +665,14 @@ class SafeDevice:
             state=self._state, cause=self._cause, link=self.backend.link_state(), message=self._message,
             ramp=self._ramp, governor_flags=int(self._flags),
         )
+
+    def fault_summary(self) -> str:
+        """One line: the state, the latched causes in words and the first fault's message, e.g.
+        ``"FAULT: LINK_DOWN: the network link to the device is down -- udp://...: no valid STATE for 120 ms"``."""
+        if self._state is not DeviceState.FAULT:
+            return f"{self._state.value.upper()}: no fault"
+        line = f"FAULT: {describe_cause(self._cause)}"
+        return f"{line} -- {self._message}" if self._message else line
 
     def stats(self) -> dict:
         """Safety counters plus the backend's own statistics (link counters for UDP)."""

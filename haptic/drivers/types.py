@@ -43,6 +43,7 @@ __all__ = [
     "DeviceError",
     "DeviceConnectionError",
     "invalid_sample",
+    "describe_cause",
 ]
 
 #: Degrees of freedom of every device in this project (translations then rotations).
@@ -100,6 +101,51 @@ class FaultCause(enum.IntFlag):
     """The device reported a hardware fault (amplifier, encoder, thermal)."""
     DEVICE_WATCHDOG = 1 << 8
     """The device's own watchdog zeroed the force (no command reached it in time)."""
+    IMPLAUSIBLE = 1 << 9
+    """The device's samples are physically implausible: a position outside the host's workspace, a
+    jump the reported velocity cannot explain, or device time running backwards."""
+    PROTOCOL = 1 << 10
+    """The device broke the protocol: an epoch change the host did not ask for, a refusal of the
+    session, an exhausted sequence space."""
+
+
+_CAUSE_WORDS: dict[int, str] = {
+    FaultCause.ESTOP: "the emergency stop was pressed or estop() was called",
+    FaultCause.VELOCITY: "an axis moved faster than its velocity trip limit",
+    FaultCause.COMMAND_TIMEOUT: "no fresh force command arrived in time",
+    FaultCause.NAN_INPUT: "the controller sent non-finite or malformed commands",
+    FaultCause.INVALID_SAMPLE: "the device sent no usable samples",
+    FaultCause.LINK_DOWN: "the network link to the device is down",
+    FaultCause.DISCONNECT: "the device went away or refused the session",
+    FaultCause.HW_FAULT: "the device reported a hardware fault",
+    FaultCause.DEVICE_WATCHDOG: "the device's own watchdog cut the force (a command expired)",
+    FaultCause.IMPLAUSIBLE: "the device reported physically implausible motion",
+    FaultCause.PROTOCOL: "the device broke the protocol",
+}
+
+
+def describe_cause(cause: FaultCause) -> str:
+    """Name the latched fault causes in words, e.g. ``"LINK_DOWN: the network link to the device is down"``.
+
+    Args:
+        cause: one cause or several (a flag set); ``NONE`` gives ``"NONE: no fault"``.
+
+    Returns:
+        One ``NAME: words`` clause per cause, joined with ``"; "``, in bit order; unknown bits are
+        named by their value.
+    """
+    value = int(cause)
+    if value == 0:
+        return "NONE: no fault"
+    parts = []
+    for bit in range(value.bit_length()):
+        flag = 1 << bit
+        if value & flag:
+            if flag in _CAUSE_WORDS:
+                parts.append(f"{FaultCause(flag).name}: {_CAUSE_WORDS[flag]}")
+            else:
+                parts.append(f"0x{flag:x}: unknown fault bit")
+    return "; ".join(parts)
 
 
 class LinkState(enum.Enum):

@@ -17,12 +17,24 @@ Receive rules (every datagram goes through ``protocol.decode``, which never rais
 Link state: DOWN when no valid STATE arrived for ``link_timeout_s``; DEGRADED when, over the last
 window of ``window_s``, the loss exceeded ``degraded_loss`` or more than ``degraded_late`` of the
 STATEs were late (a single scheduling hiccup does not degrade the link); else UP.
+
+The host trusts nothing the device says (protocol version 2, docs/protocol.md):
+
+* INFO outside ``protocol.INFO_BOUNDS`` (limits of 1e9 N, a rate of 1e9 Hz, ...) is rejected at
+  connect with a ``DeviceConnectionError`` naming the value; a REFUSE (busy, wrong version, key
+  required) is reported in words;
+* a STATE of another session token is ``foreign``; an epoch change the host did not ask for with
+  RESET, or a REFUSE during the session, latches FAULT(PROTOCOL) / FAULT(DISCONNECT) in ``fault()``
+  and that STATE is not used;
+* a lockstep retransmission after a missed reply carries zero force (unpowered);
+* CLEAR / RESET carry a fresh random nonce and wait for the device's acknowledgement in STATE.
 """
 
 from __future__ import annotations
 
 import collections
 import math
+import secrets
 import select
 import socket
 import time
@@ -80,15 +92,34 @@ class UdpBackend(DeviceBackend):
         window_s: length of the loss / RTT window [s].
         read_timeout_s: how long a device-paced (lockstep) read waits before retransmitting [s].
         faults: fault injection on outgoing datagrams (None: none).
+        key: shared key (>= 16 bytes) when the device requires authentication (HMAC on every datagram).
+        lockstep_ttl_s: time-to-live sent to a lockstep device [s]: there the time between commands is
+            the host's own pacing, not the link's latency, so it gets the longest TTL a device accepts.
+        ack_timeout_s: how long CLEAR / RESET wait for the device's acknowledgement [s].
+        info_bounds: what INFO may declare (``protocol.INFO_BOUNDS``).
+
+    Raises:
+        ValueError: a TTL outside (0, ``protocol.MAX_TTL_US``] or a key shorter than 16 bytes.
     """
 
     def __init__(self, host: str, port: int, *, connect_timeout_s: float = 2.0, ttl_s: float = 0.05,
                  link_timeout_s: float = 0.1, late_after_s: float = 0.005, degraded_loss: float = 0.02,
                  degraded_late: float = 0.05, window_s: float = 0.5, read_timeout_s: float = 0.02,
-                 faults: LinkFaults | None = None) -> None:
+                 faults: LinkFaults | None = None, key: bytes | None = None,
+                 lockstep_ttl_s: float = proto.MAX_TTL_US * 1e-6, ack_timeout_s: float = 0.5,
+                 info_bounds: proto.InfoBounds = proto.INFO_BOUNDS) -> None:
         self.host, self.port = host, int(port)
         self.url = f"udp://{host}:{port}"
         self.connect_timeout_s = connect_timeout_s
+        for name, v in (("ttl_s", ttl_s), ("lockstep_ttl_s", lockstep_ttl_s)):
+            if not (math.isfinite(v) and 0 < v * 1e6 <= proto.MAX_TTL_US + 1e-6):
+                raise ValueError(f"{name} must be in (0, {proto.MAX_TTL_US * 1e-6:g}] s, got {v!r}")
+        if key is not None and len(key) < 16:
+            raise ValueError(f"key must be at least 16 bytes, got {len(key)}")
+        self.key = key or None
+        self.lockstep_ttl_s = lockstep_ttl_s
+        self.ack_timeout_s = ack_timeout_s
+        self.info_bounds = info_bounds
         self.ttl_s = ttl_s
         self.link_timeout_s = link_timeout_s
         self.late_after_s = late_after_s
@@ -114,6 +145,13 @@ class UdpBackend(DeviceBackend):
         self._powered = False
         self._tx_seq = 0
         self._ctl_seq = 0
+        self._hello_seq = 0
+        self._hello_nonce = 0
+        self._session = 0
+        self._refusal: proto.Refuse | None = None
+        self._other_version: int | None = None
+        self._latched: tuple[FaultCause, str] | None = None
+        self._reset_pending = False
         self._last_cmd: bytes | None = None
         self._state: proto.State | None = None
         self._state_rx_s = -math.inf
@@ -130,7 +168,7 @@ class UdpBackend(DeviceBackend):
         self.counters = {
             "tx_commands": 0, "rx_states": 0, "lost": 0, "late": 0, "duplicated": 0, "out_of_order": 0,
             "corrupt": 0, "foreign": 0, "retransmits": 0, "read_timeouts": 0, "link_down_events": 0,
-            "degraded_windows": 0, "windows": 0,
+            "degraded_windows": 0, "windows": 0, "refusals": 0, "epoch_faults": 0, "acks": 0,
         }
 
     # ----------------------------------------------------------------------------- lifecycle
@@ -148,29 +186,39 @@ class UdpBackend(DeviceBackend):
         self._sock = sock
         self._addr = (addr[0], addr[1])
         self._link = FaultyLink(sock, self.faults)
+        self._hello_nonce = secrets.randbits(32) or 1
         deadline = time.monotonic() + self.connect_timeout_s
         next_hello = 0.0
         while time.monotonic() < deadline:
             now = time.monotonic()
             if now >= next_hello:
                 # HELLO is not fault-injected: opening is a handshake, loss is tested on the stream.
+                # Every repeat carries the same nonce: the device re-sends the same session's INFO.
                 try:
-                    sock.sendto(proto.encode_hello(self._ctl_seq, _now_us()), self._addr)
+                    sock.sendto(proto.encode_hello(self._hello_seq, _now_us(), self._hello_nonce, key=self.key),
+                                self._addr)
                 except OSError:
                     pass
-                self._ctl_seq += 1
+                self._hello_seq += 1
                 next_hello = now + 0.1
             self._poll(0.02)
             if self._info is not None:
                 break
+            why = self._refusal_reason(final=False)
+            if why:
+                self._abort_open(why)
         if self._info is None:
-            sock.close()
-            self._sock = None
-            raise DeviceConnectionError(
-                f"{self.url}: no INFO answer within {self.connect_timeout_s:g} s "
-                f"(is `haptic device-emulator --port {self.port}` running?)"
-            )
+            why = self._refusal_reason(final=True) or (
+                f"no INFO answer within {self.connect_timeout_s:g} s "
+                f"(is `haptic device-emulator --port {self.port}` running?)")
+            self._abort_open(why)
         info = self._info
+        bad = proto.check_info(info, self.info_bounds)
+        if bad:
+            self._session = info.session
+            self._bye()
+            self._abort_open(f"rejected at connect: {bad}")
+        self._session = info.session
         self.lockstep = info.lockstep
         self.spec = DeviceSpec(
             name=info.name or "udp-device", driver="udp", workspace_lo=info.workspace_lo,
@@ -179,6 +227,7 @@ class UdpBackend(DeviceBackend):
             pacing=Pacing.DEVICE_PACED if info.lockstep else Pacing.HOST_PACED,
             velocity_latency_s=0.0,
         )
+        self._max_ttl_s = info.max_ttl_us * 1e-6
         self._win_t0 = time.monotonic()
         # wait for a first STATE so the first read is valid
         end = time.monotonic() + self.connect_timeout_s
@@ -189,15 +238,43 @@ class UdpBackend(DeviceBackend):
         if self._state is not None:
             self._returned_seq = self._state.seq  # the next read waits for the answer to the next write
 
+    def _refusal_reason(self, final: bool) -> str:
+        """Why the device will not give us a session ("" if no reason yet). A BUSY refusal is
+        retried until the connect timeout (the other session may end or expire); version and key
+        mismatches are final at once."""
+        if self._other_version is not None:
+            return (f"the device speaks protocol version {self._other_version}; this host speaks "
+                    f"{proto.PROTOCOL_VERSION}")
+        r = self._refusal
+        if r is None:
+            return ""
+        if r.code is proto.RefuseCode.BUSY and not final:
+            return ""
+        return f"device refused the session: {r.code.name}: {r.text}"
+
+    def _abort_open(self, why: str):
+        self._sock.close()
+        self._sock = None
+        raise DeviceConnectionError(f"{self.url}: {why}")
+
+    def _bye(self) -> None:
+        data = proto.encode_control(self._ctl_seq, _now_us(), proto.ControlOp.BYE, secrets.randbits(32) or 1,
+                                    session=self._session, key=self.key)
+        self._ctl_seq += 1
+        for _ in range(3):  # the same datagram: the device drops the copies as duplicates
+            try:
+                self._sock.sendto(data, self._addr)
+            except OSError:
+                pass
+
     def close(self) -> None:
         if self._sock is None:
             return
         try:
             self._powered = False
-            self._send_command(np.zeros(6))
-            for _ in range(3):
-                self._sock.sendto(proto.encode_control(self._ctl_seq, _now_us(), proto.ControlOp.BYE), self._addr)
-                self._ctl_seq += 1
+            if self._session:
+                self._send_command(np.zeros(6))
+                self._bye()
         except OSError:
             pass
         finally:
@@ -220,53 +297,87 @@ class UdpBackend(DeviceBackend):
             self._send_command(np.zeros(6))
 
     def reset(self) -> None:
-        """Ask a simulated device to go home (CONTROL RESET) and wait for the next epoch."""
+        """Ask a simulated device to go home (CONTROL RESET) and wait for its acknowledgement and the
+        next epoch (an epoch change is accepted only here)."""
         if self._sock is None:
             raise DeviceError(f"{self.url}: not open")
         epoch = self._state.epoch if self._state is not None else 0
         self._powered = False
-        end = time.monotonic() + self.connect_timeout_s
-        while time.monotonic() < end:
-            self._sock.sendto(proto.encode_control(self._ctl_seq, _now_us(), proto.ControlOp.RESET,
-                                                   nonce=self._ctl_seq), self._addr)
-            self._ctl_seq += 1
-            t_try = time.monotonic() + 0.05
-            while time.monotonic() < t_try:
-                self._poll(0.01)
-                if self._state is not None and self._state.epoch != epoch:
-                    self._returned_seq = self._state.seq
-                    new = self._state.epoch
-                    self._queue = collections.deque((q for q in self._queue if q[0].epoch == new), maxlen=4096)
-                    return
-        raise DeviceError(f"{self.url}: device did not confirm RESET within {self.connect_timeout_s:g} s")
+        self._reset_pending = True
+        try:
+            result = self._control(proto.ControlOp.RESET, wait_s=self.connect_timeout_s)
+        finally:
+            self._reset_pending = False
+        if result is None or self._state is None or self._state.epoch == epoch:
+            raise DeviceError(f"{self.url}: device did not confirm RESET within {self.connect_timeout_s:g} s")
+        if result == int(proto.AckResult.UNSUPPORTED):
+            raise DeviceError(f"{self.url}: device does not support RESET")
+        new = self._state.epoch
+        self._queue = collections.deque((q for q in self._queue if q[0].epoch == new), maxlen=4096)
 
-    def _control(self, op: proto.ControlOp, copies: int = 3) -> None:
-        if self._sock is None:
-            return
-        for _ in range(copies):  # not acknowledged: a few copies survive a lossy link
+    def _control(self, op: proto.ControlOp, *, wait_s: float = 0.0, copies: int = 3) -> int | None:
+        """Send one CONTROL with a fresh nonce. With ``wait_s`` > 0 retransmit the same datagram every
+        ``read_timeout_s`` until STATE acknowledges that nonce; returns the ``AckResult`` value, or
+        None (not acknowledged in time, or not waited for)."""
+        if self._sock is None or not self._session:
+            return None
+        nonce = secrets.randbits(32) or 1
+        data = proto.encode_control(self._ctl_seq, _now_us(), op, nonce, session=self._session, key=self.key)
+        self._ctl_seq += 1
+        if wait_s <= 0.0:
+            for _ in range(copies):  # the same datagram: a lossy link drops some, the device drops the rest
+                try:
+                    self._sock.sendto(data, self._addr)
+                except OSError:
+                    pass
+            return None
+        end = time.monotonic() + wait_s
+        while time.monotonic() < end:
             try:
-                self._sock.sendto(proto.encode_control(self._ctl_seq, _now_us(), op, nonce=self._ctl_seq), self._addr)
+                self._sock.sendto(data, self._addr)
             except OSError:
                 pass
-            self._ctl_seq += 1
+            t_try = min(time.monotonic() + self.read_timeout_s, end)
+            while time.monotonic() < t_try:
+                self._poll(min(0.005, max(t_try - time.monotonic(), 0.0)))
+                st = self._state
+                if st is not None and st.ack_nonce == nonce:
+                    self.counters["acks"] += 1
+                    self._returned_seq = st.seq  # the acknowledgement is not the answer to a COMMAND
+                    return st.ack_result
+        return None
 
     def estop(self) -> None:
-        """Latch the device-side e-stop (CONTROL ESTOP): the device outputs zero until CLEAR."""
+        """Latch the device-side e-stop (CONTROL ESTOP): the device outputs zero until an
+        acknowledged CLEAR. Does not wait (it is called from the servo tick)."""
         self._powered = False
         self._control(proto.ControlOp.ESTOP)
 
     def clear(self) -> None:
-        """Clear device-side faults (CONTROL CLEAR)."""
-        self._control(proto.ControlOp.CLEAR)
+        """Clear device-side latches (CONTROL CLEAR with a fresh nonce), waiting for the acknowledgement;
+        ``fault()`` then shows whether the device's status is clear."""
+        self._control(proto.ControlOp.CLEAR, wait_s=self.ack_timeout_s)
 
     # ----------------------------------------------------------------------------- I/O
-    def _send_command(self, effort) -> None:
-        data = proto.encode_command(self._tx_seq, _now_us(), effort, ttl_us=int(self.ttl_s * 1e6),
-                                    powered=self._powered)
-        self._tx_seq += 1
+    def _send_command(self, effort, *, powered: bool | None = None, seq: int | None = None) -> None:
+        if seq is None:
+            if self._tx_seq > proto.SEQ_MAX:
+                self._latch(FaultCause.PROTOCOL, f"{self.url}: COMMAND sequence space exhausted; reopen the device")
+                return
+            seq = self._tx_seq
+            self._tx_seq += 1
+        ttl = self.lockstep_ttl_s if self.lockstep else self.ttl_s
+        ttl = min(ttl, getattr(self, "_max_ttl_s", ttl))
+        data = proto.encode_command(seq, _now_us(), effort, ttl_us=max(1, int(ttl * 1e6)),
+                                    powered=self._powered if powered is None else powered, session=self._session,
+                                    key=self.key)
         self._last_cmd = data
         self.counters["tx_commands"] += 1
         self._link.sendto(data, self._addr)
+
+    def _latch(self, cause: FaultCause, message: str) -> None:
+        if self._latched is None:
+            self._latched = (cause, message)
 
     def write(self, effort: np.ndarray) -> None:
         self._send_command(effort if self._powered else np.zeros(6))
@@ -297,19 +408,40 @@ class UdpBackend(DeviceBackend):
         if self._addr is not None and (addr[0], addr[1]) != self._addr:
             c["foreign"] += 1
             return
-        pkt, _reason = proto.decode(data)
+        pkt, _reason = proto.decode(data, self.key)
         if pkt is None:
             c["corrupt"] += 1
+            version = proto.peek_version(data)
+            if version is not None and version != proto.PROTOCOL_VERSION and self._info is None:
+                self._other_version = version
+            elif self.key is not None and self._info is None:
+                # a REFUSE(AUTH/VERSION) comes unauthenticated: read it to say why in words
+                raw, _ = proto.decode(data, None)
+                if isinstance(raw, proto.Refuse):
+                    self._refusal = raw
+            return
+        if isinstance(pkt, proto.Refuse):
+            c["refusals"] += 1
+            if self._info is None:
+                self._refusal = pkt
+            elif pkt.code in (proto.RefuseCode.NO_SESSION, proto.RefuseCode.AUTH):
+                self._latch(FaultCause.DISCONNECT, f"{self.url}: device ended our session ({pkt.code.name}: {pkt.text})")
+            elif pkt.code is proto.RefuseCode.BAD_FIELD:
+                self._latch(FaultCause.PROTOCOL, f"{self.url}: device refused a command ({pkt.text})")
             return
         if isinstance(pkt, proto.Info):
-            self._info = pkt
-            return
+            if self._info is None and pkt.hello_nonce == self._hello_nonce and pkt.session:
+                self._info = pkt
+            return  # INFO for another HELLO, or after the session is set up: ignored
         if not isinstance(pkt, proto.State):
             c["corrupt"] += 1  # a device never sends HELLO / COMMAND / CONTROL
             return
+        if pkt.session != self._session or not self._session:
+            c["foreign"] += 1  # another session's STATE (a replay, or a device that restarted)
+            return
         now = time.monotonic()
         last = self._state
-        if last is not None and pkt.epoch == last.epoch:
+        if last is not None:
             if pkt.seq == last.seq:
                 c["duplicated"] += 1
                 return
@@ -317,6 +449,13 @@ class UdpBackend(DeviceBackend):
                 c["out_of_order"] += 1
                 if c["lost"] > 0:
                     c["lost"] -= 1  # it was counted as lost when the gap opened
+                return
+            if pkt.epoch != last.epoch and not self._reset_pending:
+                # a device changes epoch only when we ask for a RESET: anything else is a restarted
+                # or replaying device, whose data must not be used
+                c["epoch_faults"] += 1
+                self._latch(FaultCause.PROTOCOL, f"{self.url}: device epoch changed {last.epoch} -> {pkt.epoch} "
+                                                 "without a RESET (restarted or replaying device)")
                 return
             gap = pkt.seq - last.seq - 1
             if gap > 0:
@@ -330,7 +469,7 @@ class UdpBackend(DeviceBackend):
             self._queue.append((pkt, now))
             if len(self._queue) > c.get("backlog_max", 0):
                 c["backlog_max"] = len(self._queue)
-        if pkt.t_echo_us:
+        if pkt.cmd_valid and pkt.t_echo_us:
             rtt = (time.monotonic_ns() // 1000 - pkt.t_echo_us - pkt.echo_hold_us) * 1e-6
             if 0.0 <= rtt < 10.0:
                 self._rtt_s = rtt
@@ -365,9 +504,11 @@ class UdpBackend(DeviceBackend):
             self.counters["read_timeouts"] += 1
             if time.monotonic() >= give_up:
                 return False
-            if self._last_cmd is not None:
+            if self._tx_seq > 0:
                 self.counters["retransmits"] += 1
-                self._link.sendto(self._last_cmd, self._addr)  # same seq: the device answers, not re-steps
+                # same seq: the device answers again without re-stepping if the original arrived; if it
+                # did not, it steps with this one -- which carries zero force, never the powered original
+                self._send_command(np.zeros(6), powered=False, seq=self._tx_seq - 1)
 
     def read(self) -> Sample:
         if self._sock is None:
@@ -423,7 +564,11 @@ class UdpBackend(DeviceBackend):
     def fault(self) -> tuple[FaultCause, str]:
         if self._sock is None:
             return FaultCause.DISCONNECT, f"{self.url}: closed"
+        if self._latched is not None:
+            return self._latched
         age = self._silent_s()
+        if self._latched is not None:  # latched by what the poll just received
+            return self._latched
         if age > self.link_timeout_s:
             if not getattr(self, "_down_latched", False):
                 self.counters["link_down_events"] += 1
@@ -433,8 +578,11 @@ class UdpBackend(DeviceBackend):
             return FaultCause.LINK_DOWN, f"{self.url}: {what}"
         self._down_latched = False
         st = self._state
-        if st is not None and st.status and self._powered:
-            return FaultCause(st.status), f"{self.url}: device reports {FaultCause(st.status)!r}"
+        if st is not None and st.status:
+            # the device's latches count whether or not we are powered: an e-stop latched in an
+            # earlier session is still latched, and only an acknowledged CLEAR releases it
+            cause = FaultCause(st.status)
+            return cause, f"{self.url}: device reports {cause.name or cause!r} latched"
         return FaultCause.NONE, ""
 
     @property

@@ -6,7 +6,8 @@ URLs:
   ``realtime=1`` (wall-clock pacing), ``period_s=4e-4``.
 * ``udp://host:port`` -- a device speaking ``docs/protocol.md`` (e.g. ``haptic device-emulator``).
   Options: ``ttl_ms=50``, ``loss=0.1`` (injected on outgoing datagrams), ``delay_ms=20``,
-  ``link_timeout_ms=100``.
+  ``link_timeout_ms=100``, ``key_file=PATH`` (shared key of a device served beyond loopback:
+  every datagram then carries an HMAC).
 * ``replay://PATH.npz`` -- a recorded session (``haptic run --record``).
 """
 
@@ -65,8 +66,13 @@ def backend_from_url(url: str, *, faults: LinkFaults | None = None) -> DeviceBac
         host, port = parse_udp_url(url)
         if faults is None and ("loss" in q or "delay_ms" in q):
             faults = LinkFaults(loss=_float(q, "loss", 0.0), delay_s=_float(q, "delay_ms", 0.0) * 1e-3)
+        key = None
+        if "key_file" in q:
+            from haptic.drivers.protocol import load_key
+
+            key = load_key(q["key_file"])
         return UdpBackend(host, port, ttl_s=_float(q, "ttl_ms", 50.0) * 1e-3,
-                          link_timeout_s=_float(q, "link_timeout_ms", 100.0) * 1e-3, faults=faults)
+                          link_timeout_s=_float(q, "link_timeout_ms", 100.0) * 1e-3, faults=faults, key=key)
     if scheme == "replay":
         from haptic.drivers.replay import ReplayBackend
 
