@@ -171,6 +171,10 @@ class MasterSim:
         self._qvel_block = d.qvel[lo : lo + 6]
         self._qfrc_applied_block = d.qfrc_applied[lo : lo + 6]
         self._frictionloss_block = model.dof_frictionloss[lo : lo + 6]
+        self._armature_block = model.dof_armature[lo : lo + 6]
+        self._base_armature = self._armature_block.copy()
+        self.mass_offsets_kg: tuple[float, ...] = (0.0,) * 6
+        """Equivalent-mass offsets added by :meth:`set_mass_offsets` [kg, kg m^2]."""
         a0 = int(act[0])
         self._ctrl = d.ctrl[a0 : a0 + 6]
         self._qpos_index = [q_lo + int(i) for i in self._axis_to_qpos]
@@ -235,6 +239,17 @@ class MasterSim:
         self._rot = np.empty((3, 3))
         self._f3 = np.empty(3)
         self._wrench = np.empty(6)
+        # The loop spine's MasterSide interface (haptic.loop): plain-float views of the state.
+        self.dt_s = self.control_period_s
+        self.use_grip_sensor = True
+        """``sense()`` reads the grip F/T sensor into ``wrench_l`` (False: zeros, nobody holds the grip)."""
+        self._offset_l = self._offset_n.tolist()
+        self._lim_l = self.motor_limit.tolist()
+        self._inv_gear_l = self._inv_gear.tolist()
+        self._motor_l = [0.0] * 6
+        self.pos_l = [0.0] * 6
+        self.vel_l = [0.0] * 6
+        self.wrench_l = [0.0] * 6
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -290,6 +305,7 @@ class MasterSim:
         np.minimum(self._motor_n, self.motor_limit, out=self._motor_n)
         np.maximum(self._motor_n, self._neg_motor_limit, out=self._motor_n)
         np.multiply(self._motor_n, self._inv_gear, out=self._ctrl)
+        self._motor_l = self._motor_n.tolist()
 
     def set_operator_wrench(self, wrench) -> None:
         """Set the operator's force and torque on the grip, held until the next call.
@@ -361,6 +377,7 @@ class MasterSim:
         lim = self.motor_limit[axis_index]
         f = lim if f > lim else (-lim if f < -lim else f)
         self._motor_n[axis_index] = f
+        self._motor_l[axis_index] = f
         self._ctrl[axis_index] = f * self._inv_gear[axis_index]
         self.step()
         return self.data.qpos[self._qpos_index[axis_index]]
@@ -368,6 +385,72 @@ class MasterSim:
     def axis_velocity(self, axis_index: int) -> float:
         """Velocity of one axis [m/s or rad/s] as a float (companion of :meth:`step_axis`)."""
         return self.data.qvel[self._qvel_index[axis_index]]
+
+    def set_mass_offsets(self, offsets_kg) -> None:
+        """Add ``offsets_kg`` (6,) [kg, kg m^2] to each axis' equivalent mass (calibration).
+
+        The offsets go into the dof armature (a runtime model field) on top of the MJCF's own value,
+        so calling this again replaces the previous offsets instead of adding to them.
+
+        Raises:
+            ValueError: not six finite values.
+        """
+        off = np.asarray(offsets_kg, dtype=np.float64)
+        if off.shape != (6,) or not np.isfinite(off).all():
+            raise ValueError(f"mass offsets must be six finite values [kg, kg m^2], got {offsets_kg!r}")
+        # A negative offset may make the dof armature negative (the MJCF puts the rotor inertia on
+        # the actuator): the axis' total equivalent mass stays positive, which is what matters.
+        self._armature_block[self._axis_to_dof] = self._base_armature[self._axis_to_dof] + off
+        self.mass_offsets_kg = tuple(off.tolist())
+
+    # ------------------------------------------------------------------ haptic.loop.MasterSide
+    simulated = True
+    """The loop's hand model pushes this grip (``haptic.loop.MasterSide``)."""
+
+    def sense(self) -> bool:
+        """Refresh ``pos_l``, ``vel_l`` and ``wrench_l`` (six floats each) from the current state."""
+        self.pos_l = self._qpos_block[self._axis_to_qpos].tolist()
+        self.vel_l = self._qvel_block[self._axis_to_dof].tolist()
+        self.wrench_l = self.handle_wrench().tolist() if self.use_grip_sensor else [0.0] * 6
+        return True
+
+    def actuate(self, effort: list, hand_wrench: list | None) -> None:
+        """``set_motor_force`` and ``set_operator_wrench`` for lists of six floats (the loop's fast path).
+
+        Raises:
+            ValueError: a NaN or infinite entry.
+        """
+        t = sum(effort)
+        if t - t != 0.0:
+            raise ValueError(f"force_n must be finite, got {effort!r}")
+        off, lim, ig, m = self._offset_l, self._lim_l, self._inv_gear_l, self._motor_l
+        for i in range(6):
+            f = effort[i] + off[i]
+            li = lim[i]
+            if f > li:
+                f = li
+            elif f < -li:
+                f = -li
+            m[i] = f
+        self._motor_n[:] = m
+        self._ctrl[:] = [m[0] * ig[0], m[1] * ig[1], m[2] * ig[2], m[3] * ig[3], m[4] * ig[4], m[5] * ig[5]]
+        if hand_wrench is not None:
+            t = sum(hand_wrench)
+            if t - t != 0.0:
+                raise ValueError(f"wrench must be finite, got {hand_wrench!r}")
+            self._xfrc_grip[:] = hand_wrench
+
+    def advance(self) -> None:
+        """One control period (:meth:`step`)."""
+        self.step()
+
+    def applied(self) -> list:
+        """Motor force applied over the last period, after F_off and clipping (six floats)."""
+        return list(self._motor_l)
+
+    def close(self) -> None:
+        """Nothing to release (an in-process model); motors off."""
+        self.set_motor_force(np.zeros(6))
 
     # ------------------------------------------------------------------ outputs
     def motor_force(self) -> np.ndarray:

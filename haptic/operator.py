@@ -352,7 +352,7 @@ class Operator:
     """
 
     __slots__ = ("traj", "hand", "home", "dt_s", "m", "km", "bm", "kg", "bg", "x_h", "v_h",
-                 "force", "_k", "_tmp", "_tmp2", "_drive", "_neg_km", "_neg_bm", "_dt_over_m")
+                 "force", "_k", "_drive_l", "_kg", "_bg", "_nkm", "_nbm", "_dtm", "_f_l", "_n")
 
     def __init__(self, trajectory: Trajectory, hand: HandParams = HandParams(), home: np.ndarray | None = None) -> None:
         self.traj = trajectory
@@ -361,18 +361,20 @@ class Operator:
         self.dt_s = trajectory.dt_s
         self.m, self.km, self.bm, self.kg, self.bg = hand.per_axis()
         self.x_h = np.zeros(6)
+        """(6,) hand pose [m, rad]."""
         self.v_h = np.zeros(6)
+        """(6,) hand velocity [m/s, rad/s]."""
         self.force = np.zeros(6)
         """(6,) the last grip force/torque on the handle [N, N m], world frame: the felt force."""
-        self._tmp = np.zeros(6)
-        self._tmp2 = np.zeros(6)
-        # Intent-dependent part of the muscle force, precomputed for the whole path:
-        # K_m x_d + B_m v_d + m_h a_d  (n_steps, 6).
+        # Intent-dependent part of the muscle force, precomputed for the whole path (plain floats,
+        # one list per sample): K_m x_d + B_m v_d + m_h a_d.
         tr = trajectory
-        self._drive = self.km * (tr.pos + self.home) + self.bm * tr.vel + self.m * tr.acc
-        self._neg_km = -self.km
-        self._neg_bm = -self.bm
-        self._dt_over_m = self.dt_s / self.m
+        self._drive_l = (self.km * (tr.pos + self.home) + self.bm * tr.vel + self.m * tr.acc).tolist()
+        self._n = tr.n_steps
+        self._kg, self._bg = self.kg.tolist(), self.bg.tolist()
+        self._nkm, self._nbm = (-self.km).tolist(), (-self.bm).tolist()
+        self._dtm = (self.dt_s / self.m).tolist()
+        self._f_l = [0.0] * 6
         self.reset()
 
     def reset(self) -> None:
@@ -380,6 +382,7 @@ class Operator:
         self.x_h[:] = self.traj.pos[0] + self.home
         self.v_h[:] = self.traj.vel[0]
         self.force[:] = 0.0
+        self._f_l = [0.0] * 6
         self._k = 0
 
     @property
@@ -391,32 +394,41 @@ class Operator:
         """(6,) intended pose of the current sample (absolute) [m, rad]."""
         return self.traj.pos[min(self._k, self.traj.n_steps - 1)] + self.home
 
-    def step(self, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
-        """Advance one period: handle pose ``pos`` and velocity ``vel`` (6,) -> grip force (6,).
+    def intended_l(self) -> list:
+        """``intended_pose()`` as six floats."""
+        return self.intended_pose().tolist()
 
-        The returned force acts on the handle (apply it as the operator wrench); its reaction
-        acts on the hand, which is then integrated to the next sample.
+    def step_l(self, pos: list, vel: list) -> list:
+        """Advance one period: handle pose ``pos`` and velocity ``vel`` (six floats each) -> grip force.
+
+        The returned force (a list of six floats, reused by the next call) acts on the handle
+        (apply it as the operator wrench); its reaction acts on the hand, which is then
+        integrated to the next sample (semi-implicit Euler). Plain floats: for one 6-vector the
+        arithmetic is cheaper than a dozen numpy calls.
         """
-        k = self._k if self._k < self.traj.n_steps else self.traj.n_steps - 1
-        f, tmp, tmp2 = self.force, self._tmp, self._tmp2
-        # grip: k_g (x_h - x_m) + b_g (v_h - v_m)
-        np.subtract(self.x_h, pos, out=tmp)
-        np.multiply(self.kg, tmp, out=f)
-        np.subtract(self.v_h, vel, out=tmp)
-        tmp *= self.bg
-        f += tmp
-        # muscles: K_m (x_d - x_h) + B_m (v_d - v_h) + m_h a_d, minus the grip reaction
-        np.multiply(self._neg_km, self.x_h, out=tmp)
-        np.multiply(self._neg_bm, self.v_h, out=tmp2)
-        tmp += tmp2
-        tmp += self._drive[k]
-        tmp -= f
-        tmp *= self._dt_over_m
-        self.v_h += tmp
-        np.multiply(self.v_h, self.dt_s, out=tmp)
-        self.x_h += tmp
+        k = self._k if self._k < self._n else self._n - 1
+        d = self._drive_l[k]
+        xh = self.x_h.tolist()
+        vh = self.v_h.tolist()
+        f = self._f_l
+        kg, bg, nkm, nbm, dtm, dt = self._kg, self._bg, self._nkm, self._nbm, self._dtm, self.dt_s
+        for i in range(6):
+            # grip: k_g (x_h - x_m) + b_g (v_h - v_m)
+            fi = kg[i] * (xh[i] - pos[i]) + (vh[i] - vel[i]) * bg[i]
+            f[i] = fi
+            # muscles: K_m (x_d - x_h) + B_m (v_d - v_h) + m_h a_d, minus the grip reaction
+            vhi = vh[i] + (nkm[i] * xh[i] + nbm[i] * vh[i] + d[i] - fi) * dtm[i]
+            vh[i] = vhi
+            xh[i] = xh[i] + vhi * dt
+        self.x_h[:] = xh
+        self.v_h[:] = vh
         self._k += 1
         return f
+
+    def step(self, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        """``step_l`` for (6,) arrays; returns ``self.force`` (updated in place)."""
+        self.force[:] = self.step_l(np.asarray(pos, dtype=np.float64).tolist(), np.asarray(vel, dtype=np.float64).tolist())
+        return self.force
 
 
 #: Operators a simulated device can carry on its grip (``haptic device-emulator --operator``).

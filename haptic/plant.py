@@ -38,7 +38,7 @@ class OneDofPlant:
 
     __slots__ = (
         "params", "friction", "dt_s", "substep_s", "n_sub", "encoder_resolution_m", "name",
-        "_m_inv", "_nu", "_fc", "_fs", "_vs2_inv", "_f_off", "_brk", "_law", "x", "v", "time_s",
+        "_m_inv", "_nu", "_fc", "_fs", "_vs2_inv", "_f_off", "_brk", "_law", "x", "v", "time_s", "x_meas", "_f_cmd",
     )
 
     def __init__(
@@ -82,6 +82,41 @@ class OneDofPlant:
         self.x = 0.0
         self.v = 0.0
         self.time_s = 0.0
+        self.x_meas = 0.0
+        self._f_cmd = 0.0
+
+    # ------------------------------------------------------------------ haptic.loop.MasterSide
+    simulated = True
+    """In-process plant (``haptic.loop.MasterSide``); it has no grip sensor and no hand."""
+
+    @property
+    def pos_l(self) -> list:
+        """Measured position (encoder-quantised) on axis x, zeros elsewhere [m]."""
+        return [self.x_meas, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+    @property
+    def vel_l(self) -> list:
+        """True velocity on axis x, zeros elsewhere [m/s]."""
+        return [self.v, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+    wrench_l = [0.0] * 6
+    """No grip sensor: the measured operator force is zero."""
+
+    def sense(self) -> bool:
+        """Nothing to read: the state after the last step is current."""
+        return True
+
+    def actuate(self, effort: list, hand_wrench: list | None) -> None:
+        """Hold ``effort[0]`` (F_sys on x) over the next period; other axes and hands do not exist."""
+        self._f_cmd = effort[0]
+
+    def advance(self) -> None:
+        """One control period with the held force."""
+        self.step(self._f_cmd)
+
+    def applied(self) -> list:
+        """Force on the mechanism over the last period, F_sys + F_off [N] (x only)."""
+        return [self._f_cmd + self._f_off, 0.0, 0.0, 0.0, 0.0, 0.0]
 
     @property
     def velocity_m_per_s(self) -> float:
@@ -144,4 +179,5 @@ class OneDofPlant:
         self.x, self.v = x, v
         self.time_s += self.dt_s
         r = self.encoder_resolution_m
-        return round(x / r) * r if r > 0.0 else x
+        self.x_meas = round(x / r) * r if r > 0.0 else x
+        return self.x_meas

@@ -271,7 +271,7 @@ class SafetyLimiter:
         initial: (6,) starting output (default zeros).
     """
 
-    __slots__ = ("limits", "dt_s", "_lim", "_step", "_rate_on", "y", "_yl", "magnitude_clamps", "rate_clamps",
+    __slots__ = ("limits", "dt_s", "_lim", "_step", "_rate_on", "y", "y_l", "magnitude_clamps", "rate_clamps",
                  "clamped")
 
     def __init__(self, limits: SafetyLimits, dt_s: float, initial: np.ndarray | None = None) -> None:
@@ -285,13 +285,14 @@ class SafetyLimiter:
         self._step = (rt * dt_s if math.isfinite(rt) else 1e300, rr * dt_s if math.isfinite(rr) else 1e300)
         self.y = np.zeros(6)
         """(6,) the last output (the array ``step`` returns)."""
-        self._yl = [0.0] * 6
+        self.y_l = [0.0] * 6
+        """The last output as six floats (the same values as ``y``; the spine's tick reads it)."""
         self.reset(initial)
 
     def reset(self, initial: np.ndarray | None = None) -> None:
         """Set the output to ``initial`` (zeros by default) and zero the counters."""
         self.y[:] = 0.0 if initial is None else initial
-        self._yl = self.y.tolist()
+        self.y_l = self.y.tolist()
         self.magnitude_clamps = 0
         self.rate_clamps = 0
         self.clamped = False
@@ -308,7 +309,7 @@ class SafetyLimiter:
         s = sum(v)
         if s - s != 0.0 and not all(math.isfinite(x) for x in v):  # NaN/inf anywhere makes s - s NaN
             raise ValueError(f"safety limiter input must be finite, got {v!r}")
-        y = self._yl
+        y = self.y_l
         hit_rate = hit_mag = False
         for g in (0, 3):
             grp = 0 if g == 0 else 1

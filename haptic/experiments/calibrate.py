@@ -101,15 +101,9 @@ AXIS_MASS_OFFSETS_KG: tuple[float, ...] = ({offs})
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    import haptic.experiments.table1 as t1
-
-    # Calibrate from the MJCF/params masses, not from a previous calibration.
-    saved = t1._calibrated_offsets
-    t1._calibrated_offsets = lambda: (0.0,) * 6
-    try:
-        res = calibrate(tol=args.tol)
-    finally:
-        t1._calibrated_offsets = saved
+    # calibrate() starts from the MJCF/params masses (zero offsets), never from a previous fit:
+    # every run passes its offsets explicitly, and "none" does not use the gain rules.
+    res = calibrate(tol=args.tol)
     print("\naxis   params.MASTER_AXES   calibrated   (Table 1 'no controller' target)")
     for i, ax in enumerate(AXIS_NAMES):
         tgt = {1: "32 N", 2: "14 N"}.get(i, "identified" if i == 0 else "not in Table 1: kept")

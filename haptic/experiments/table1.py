@@ -1,33 +1,17 @@
 """``haptic table1``: the Table 1 spiral benchmark (paper Sect. 6, Table 1, Figs. 24-25).
 
 The operator model (``haptic.operator``) moves the master along the spatial spiral with force
-control off, with PD force control, and with PD + sliding-mode compensation, through the full
-bilateral loop of ``haptic.bilateral`` (slave in free space). Reported per axis: max |F_o| (the
-paper's "maximum sensed force"), p99 and RMS beside it, the rotational torques, the reduction
-ratios, motor peaks and tracking errors, and the acceptance bands of the issue.
+control off, with PD force control, and with PD + sliding-mode compensation, through the control
+spine (``haptic.loop``) in its bilateral configuration (``haptic.bilateral.BilateralLoop``), the
+slave in free space. Reported per axis: max |F_o| (the paper's "maximum sensed force"), p99 and
+RMS beside it, the rotational torques, the reduction ratios, motor peaks and tracking errors, and
+the acceptance bands of the issue.
 
-Settings, chosen on physical grounds and never fitted to the paper's PD or PD + SM rows:
-
-* PD gain: ``K_p = 11.5`` on every axis, the largest gain with a 6 dB margin on the sampled grip
-  mode, ``(1 + K_p) b_g Ts / m_hat <= 1`` (``haptic.bilateral.kp_from_grip_margin``: m_hat = 50 g,
-  b_g = 10 N s/m, Ts = 0.4 ms; rotations: 1e-4 kg m^2, 0.02 N m s/rad give 11.5 as well).
-* PD derivative gain: ``K_d = (1 + K_p)/w_r = 35.4 ms`` (``haptic.bilateral.kd_from_grip_mode``),
-  the PD zero on the rendered grip mode ``w_r = sqrt((1 + K_p) k_g / m_hat)`` (56 Hz; rotations
-  the same with 1 N m/rad and 1e-4 kg m^2). Derivative filter 1 ms (PDParams default). Without it
-  (K_d = 0) PD + SM limit-cycles at ~7.5 Hz through the hand on Y (1.0 N felt), the pitfall of
-  notes section 10; the rule was derived after seeing that failure, from the mode, never from
-  Table 1's PD or PD + SM numbers. It barely changes the PD row (< 0.5 %).
-* Sliding mode, variant ``boundary`` (eqest with a boundary layer):
-  ``Gamma = max(1.2 (F_C + F_S), T_f D)`` per axis: the relay can always break the axis free
-  (Eq. 43 with 20 % margin), and the integrator slope Gamma/T_f keeps up with the rate of change D
-  of the equivalent control (Sect. 4.2: Gamma must exceed its change between switches) over the
-  design envelope, the spiral at +20 % speed: D = (m - m_hat)|jerk| + (nu - nu_hat)|a| = 135 / 454 /
-  174 N/s, so Gamma = 2.70 / 9.07 / 3.47 N on X / Y / Z (0.0168 N m on the rotations); ``T_f = 20 ms`` (the ``robust`` family of notes sections 4 and 10: the paper's
-  1 ms integrator hunts with true stiction and limit-cycles through the grip, 20 ms puts its corner,
-  8 Hz, below the hand-grip mode); ``phi = 2 v_s`` (the boundary layer spans the Stribeck region).
-* The Y, Z and rotational plant parameters are those of ``haptic.params.MASTER_AXES``, or their
-  calibrated masses from ``haptic.calibration_data`` (``haptic calibrate``, fitted on the "no
-  controller" row only).
+The gains are the default design (``haptic.design.default_design``: PD gain from the grip-mode
+margin, K_d on the rendered grip mode, the sliding-mode rule from each axis' breakaway force and
+the envelope's equivalent-control rate), never fitted to the paper's PD or PD + SM rows; the Y
+and Z masses are the ones ``haptic calibrate`` fitted on the "no controller" row only. See
+``haptic/design.py`` for the rules and their reasons.
 """
 
 from __future__ import annotations
@@ -43,17 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers import PDParams
-from haptic.bilateral import BilateralLoop, BilateralParams, RunLog, kd_from_grip_mode, kp_from_grip_margin
-from haptic.operator import FreehandSpiral, HandParams, SpiralPath, Trajectory
-from haptic.params import (
-    AXIS_NAMES,
-    CONTROL_PERIOD_S,
-    MASTER_AXES,
-    REFERENCE_ROTATION,
-    REFERENCE_TRANSLATION,
-    CompensatorParams,
-)
+from haptic.bilateral import FREE_SPACE, BilateralLoop, BilateralParams, default_params
+from haptic.design import compensator_rule as default_compensator
+from haptic.loop import RunRecord
+from haptic.operator import FreehandSpiral, SpiralPath, Trajectory
+from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S
 
 __all__ = [
     "PAPER_TABLE1_N",
@@ -80,101 +58,6 @@ SWEEP_SPEEDS: tuple[float, ...] = (0.8, 1.0, 1.2)
 SWEEP_GAINS: tuple[float, ...] = (0.5, 0.71, 1.0, 1.41, 2.0)
 
 
-def _calibrated_offsets() -> tuple[float, ...]:
-    try:
-        from haptic.calibration_data import AXIS_MASS_OFFSETS_KG
-    except ImportError:
-        return (0.0,) * 6
-    return tuple(AXIS_MASS_OFFSETS_KG)
-
-
-#: Fastest spiral the compensator is designed for: the top of the ``--sweep`` speed range.
-DESIGN_SPEED_SCALE: float = 1.2
-#: Relay-filter (integrator) time constant of every axis [s] (module docstring).
-RELAY_FILTER_TAU_S: float = 20e-3
-
-
-@functools.lru_cache(maxsize=4)
-def equivalent_control_rate(speed_scale: float = DESIGN_SPEED_SCALE) -> tuple[float, ...]:
-    """Largest rate of change of the equivalent control per translational axis [N/s] on the spiral.
-
-    With the master on its reference model the compensator must supply
-    ``gamma_eq = (m - m_hat) a + (nu - nu_hat) v + F_f(v)``; away from the friction reversals (which
-    the relay covers) it changes at ``D = (m - m_hat) |jerk|max + (nu - nu_hat) |a|max``, from the
-    axis' mass (calibrated), damping and the spiral's kinematics at ``speed_scale``.
-    """
-    tr = SpiralPath(frequency_hz=1.2 * speed_scale).sample(CONTROL_PERIOD_S)  # the design spiral itself
-    jerk = np.abs(np.gradient(tr.acc, tr.dt_s, axis=0)).max(axis=0)
-    acc = np.abs(tr.acc).max(axis=0)
-    offs = _calibrated_offsets()
-    out = []
-    for i in range(3):
-        p = MASTER_AXES[i]
-        m = p.mass_kg + offs[i]
-        out.append((m - REFERENCE_TRANSLATION.mass_kg) * jerk[i]
-                   + (p.damping_n_s_per_m - REFERENCE_TRANSLATION.damping_n_s_per_m) * acc[i])
-    return tuple(out)
-
-
-def default_compensator(switching_scale: float = 1.0) -> tuple[CompensatorParams, ...]:
-    """Per-axis SM settings (module docstring), Gamma times ``switching_scale``.
-
-    ``Gamma = max(1.2 (F_C + F_S), T_f D)``: able to break the axis free (Eq. 43 + 20 %), and an
-    integrator slope ``Gamma / T_f`` that keeps up with the equivalent control over the design
-    envelope (Sect. 4.2; ``equivalent_control_rate`` at ``DESIGN_SPEED_SCALE``). Rotations: the
-    spiral does not rotate, so only the breakaway term applies.
-    """
-    if not (switching_scale > 0 and math.isfinite(switching_scale)):
-        raise ValueError(f"switching-gain scale must be > 0 and finite, got {switching_scale!r}")
-    rate = equivalent_control_rate() + (0.0, 0.0, 0.0)
-    out = []
-    for i, p in enumerate(MASTER_AXES):
-        gamma = max(1.2 * p.breakaway_n, RELAY_FILTER_TAU_S * rate[i])
-        out.append(
-            CompensatorParams(
-                variant="boundary",
-                switching_gain_n=gamma * switching_scale,
-                relay_filter_tau_s=RELAY_FILTER_TAU_S,
-                boundary_layer_m_per_s=2.0 * p.stribeck_velocity_m_per_s,
-            )
-        )
-    return tuple(out)
-
-
-def default_kp(hand: HandParams = HandParams()) -> tuple[float, ...]:
-    """K_p per axis from the 6 dB grip-mode margin (module docstring)."""
-    kt = kp_from_grip_margin(REFERENCE_TRANSLATION.mass_kg, hand.grip_damping_n_s_per_m)
-    kr = kp_from_grip_margin(REFERENCE_ROTATION.mass_kg, hand.grip_damping_n_m_s_per_rad)
-    return (kt,) * 3 + (kr,) * 3
-
-
-def default_kd(kp: tuple[float, ...], hand: HandParams = HandParams()) -> tuple[float, ...]:
-    """K_d per axis: the PD zero on the rendered grip mode (module docstring)."""
-    kt = [kd_from_grip_mode(k, REFERENCE_TRANSLATION.mass_kg, hand.grip_stiffness_n_per_m) for k in kp[:3]]
-    kr = [kd_from_grip_mode(k, REFERENCE_ROTATION.mass_kg, hand.grip_stiffness_n_m_per_rad) for k in kp[3:]]
-    return tuple(kt + kr)
-
-
-def default_params(
-    mode: str,
-    *,
-    switching_scale: float = 1.0,
-    kp: tuple[float, ...] | None = None,
-    kd_s: tuple[float, ...] | None = None,
-    hand: HandParams = HandParams(),
-) -> BilateralParams:
-    """The Table 1 configuration ``mode`` ("none", "pd", "pd_sm") with the documented settings."""
-    gains = default_kp(hand) if kp is None else tuple(kp)
-    kds = default_kd(gains, hand) if kd_s is None else tuple(kd_s)
-    return BilateralParams(
-        mode=mode,
-        pd=tuple(PDParams(kp=g, kd_s=d) for g, d in zip(gains, kds)),
-        compensator=default_compensator(switching_scale),
-        hand=hand,
-        axis_mass_offsets_kg=_calibrated_offsets(),
-    )
-
-
 def spiral_trajectory(speed_scale: float = 1.0, *, freehand_seed: int | None = None) -> Trajectory:
     """The Table 1 spiral (notes section 10) at ``speed_scale`` x 1.2 Hz; optionally freehand."""
     if not (speed_scale > 0 and math.isfinite(speed_scale)):
@@ -184,7 +67,7 @@ def spiral_trajectory(speed_scale: float = 1.0, *, freehand_seed: int | None = N
     return path.sample(CONTROL_PERIOD_S)
 
 
-def _metrics(log: RunLog, motor_limit: np.ndarray) -> dict:
+def _metrics(log: RunRecord, motor_limit: np.ndarray) -> dict:
     f = np.abs(log.operator_force)
     err = np.abs(log.master_pos - log.intended_pos)
     return {
@@ -199,10 +82,10 @@ def _metrics(log: RunLog, motor_limit: np.ndarray) -> dict:
     }
 
 
-def run_config(mode: str, trajectory: Trajectory, params: BilateralParams | None = None) -> tuple[dict, RunLog]:
-    """Run one configuration on ``trajectory``; return (metrics, log)."""
+def run_config(mode: str, trajectory: Trajectory, params: BilateralParams | None = None) -> tuple[dict, RunRecord]:
+    """Run one configuration on ``trajectory`` in free space; return (metrics, record)."""
     p = params if params is not None else default_params(mode)
-    loop = BilateralLoop(p.replace(mode=mode), trajectory)
+    loop = BilateralLoop(p.replace(mode=mode), trajectory, environment=FREE_SPACE)
     log = loop.run()
     return _metrics(log, loop.sim.motor_limit), log
 
