@@ -4,6 +4,8 @@ import json
 
 import pytest
 
+from haptic.plant import OneDofPlant
+
 from haptic.cli import main
 from haptic.experiments.pulses import make_plant, run_pulse, run_pulse_suite
 from haptic.params import PAPER_COMPENSATOR
@@ -96,30 +98,18 @@ def test_mujoco_master_with_the_paper_law_matches_the_1dof_model():
     assert mj.f_sys_steady_neg_n == pytest.approx(one.f_sys_steady_neg_n, abs=0.03)
 
 
-class _InterruptingPlant:
+class _InterruptingPlant(OneDofPlant):
     """A 1-DOF plant whose user presses Ctrl-C after ``after`` steps."""
 
     def __init__(self, after):
-        from haptic.plant import OneDofPlant
+        super().__init__()
+        self.after, self.count, self.name = after, 0, "interrupted"
 
-        self.inner, self.after, self.count = OneDofPlant(), after, 0
-        self.dt_s, self.name = self.inner.dt_s, "interrupted"
-
-    def reset(self):
-        self.inner.reset()
-
-    def step(self, f):
+    def advance(self):
         self.count += 1
         if self.count > self.after:
             raise KeyboardInterrupt
-        return self.inner.step(f)
-
-    @property
-    def velocity_m_per_s(self):
-        return self.inner.v
-
-    def close(self):
-        pass
+        super().advance()
 
 
 def test_ctrl_c_keeps_the_completed_part_of_a_run():

@@ -30,11 +30,15 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers import AxisModelFollowing, CompensatorParams
+from controllers import CompensatorParams, PDParams
+from haptic.design import PULSE_PLANT_DEFAULTS as PLANT_DEFAULTS
 from haptic.friction import FRICTION_LAWS
+from haptic.inputs import SquareWave, square_wave
+from haptic.loop import FLAG_SLIDING, ControlLoop, DeviceMaster, ForceLaw
 from haptic.params import (
     COMPENSATOR_PRESETS,
     CONTROL_PERIOD_S,
+    REFERENCE_AXES,
     REFERENCE_TRANSLATION,
     X_AXIS_IDENTIFIED,
     ReferenceModelParams,
@@ -61,23 +65,6 @@ STEADY_SHARE: float = 0.4
 #: measured breakaway and creep of this frictionloss set-up at 0.4 ms), and it makes the loop ~2.5x
 #: cheaper. The smooth law keeps MasterSim's 40 us. ``--physics-dt-s`` overrides.
 MUJOCO_IMPLICIT_TIMESTEP_S: float = 4.0e-4
-#: Default plant-specific settings: (friction law, compensator preset) and why.
-PLANT_DEFAULTS: dict[str, tuple[str, str]] = {
-    # The paper's own simulation law and its Appendix A settings: reproduces Figs. 10-15.
-    "1dof": ("smooth", "paper"),
-    # True stiction (MuJoCo frictionloss): the physical model of a geared drive. With T_f = 1 ms the
-    # eqest integrator hunts in stick-slip on true stiction (docs/paper-errata.md), 5 ms does not.
-    "mujoco": ("stiction", "robust"),
-    # A device behind --device URL (the emulator serves the MuJoCo master with true stiction).
-    "device": ("stiction", "robust"),
-}
-
-
-def square_wave(t_s: float, amplitude_n: float, period_s: float) -> float:
-    """+A during the first half of each period, -A during the second."""
-    return amplitude_n if (t_s % period_s) < 0.5 * period_s else -amplitude_n
-
-
 @dataclass(slots=True)
 class PulseRun:
     """One pulse run: settings, metrics and (optionally) the full-rate signals."""
@@ -111,6 +98,33 @@ class PulseRun:
         return d
 
 
+def pulse_loop(master, amplitude_n: float, *, compensator: CompensatorParams | None,
+               reference: ReferenceModelParams = REFERENCE_TRANSLATION, period_s: float = 2.0,
+               axis: int = 0) -> ControlLoop:
+    """The spine in its pulse configuration: F_ext a square wave on ``axis``, no hand, no slave.
+
+    With a compensator the law is ``pd_sm`` with zero PD gains (``F_in = F_ext``, ``F_sys = F_in +
+    F_comp``, the motors apply F_sys since no hand does); without, ``pd`` with zero gains
+    (``F_sys = F_in``: the friction is left in). The reference model runs in both, so the error
+    against it is measured either way.
+    """
+    comp = compensator if compensator is not None else CompensatorParams()
+    ref = tuple(reference if i == axis else REFERENCE_AXES[i] for i in range(6))
+    law = ForceLaw("pd_sm" if compensator is not None else "pd", (PDParams(kp=0.0),) * 6, (comp,) * 6, ref,
+                   master.dt_s, axes=(axis,))
+    return ControlLoop(master, law, input_force=SquareWave(amplitude_n, period_s, master.dt_s, axis=axis))
+
+
+def _as_master(plant):
+    """A pulse plant as the spine's ``MasterSide`` (a device behind ``DevicePulsePlant`` is wrapped)."""
+    if hasattr(plant, "sense") and hasattr(plant, "actuate"):
+        return plant
+    device = getattr(plant, "device", None)
+    if device is not None:
+        return DeviceMaster(device, use_sensor=False, ramp_in_on_reset=True, name=getattr(plant, "name", "device"))
+    raise ValueError(f"{type(plant).__name__} is not a master the control loop can drive")
+
+
 def run_pulse(
     plant,
     amplitude_n: float,
@@ -122,10 +136,11 @@ def run_pulse(
     friction: str = "",
     keep_signals: bool = True,
 ) -> PulseRun:
-    """Run one square-pulse experiment on ``plant`` (a ``PulsePlant``).
+    """Run one square-pulse experiment on ``plant`` through the control spine (``pulse_loop``).
 
     Args:
-        plant: object with ``dt_s``, ``reset()``, ``step(force_n) -> x`` and ``velocity_m_per_s``.
+        plant: a master (``OneDofPlant``, a ``MasterSim`` from ``make_plant``, or a device plant
+            from ``haptic.drivers.pulse_plant_from_url``).
         amplitude_n: pulse amplitude A [N], > 0.
         compensator: sliding-mode settings, or None for "no compensation" (F_sys = F_in).
         reference: reference model (default Eq. 1).
@@ -138,56 +153,24 @@ def run_pulse(
     check_positive("period_s", period_s)
     if n_periods < 2:
         raise ValueError(f"n_periods must be >= 2 (the first period is skipped), got {n_periods!r}")
-    dt = plant.dt_s
+    master = _as_master(plant)
+    dt = master.dt_s
     n = int(round(n_periods * period_s / dt))
-    t = np.arange(n) * dt
-    v = np.empty(n)
-    v_ref = np.empty(n)
-    x_log = np.empty(n)
-    f_in = np.empty(n)
-    f_sys = np.empty(n)
-    f_comp = np.empty(n)
-    s_log = np.empty(n)
-    sliding = np.zeros(n, dtype=bool)
-    plant.reset()
-    ctrl = AxisModelFollowing(compensator, reference, dt) if compensator is not None else None
-    # The uncompensated run still evaluates the reference model, to measure the error against it.
-    ref_only = AxisModelFollowing(CompensatorParams(switching_gain_n=0.0), reference, dt) if ctrl is None else None
-    x = 0.0
-    half = 0.5 * period_s
-    interrupted = False
-    k = 0
-    t0 = time.perf_counter()
-    step = plant.step
-    try:
-        for k in range(n):
-            fin = amplitude_n if (k * dt) % period_s < half else -amplitude_n
-            if ctrl is not None:
-                fs = ctrl.step(fin, x)
-                v_ref[k] = ctrl.v_ref
-                f_comp[k] = ctrl.f_comp
-                s_log[k] = ctrl.s
-                sliding[k] = ctrl.sliding
-            else:
-                ref_only.step(fin, x)
-                fs = fin
-                v_ref[k] = ref_only.v_ref
-                f_comp[k] = 0.0
-                s_log[k] = ref_only.s
-            x_log[k] = x
-            f_in[k] = fin
-            f_sys[k] = fs
-            x = step(fs)
-            v[k] = plant.velocity_m_per_s
-    except KeyboardInterrupt:
-        interrupted = True
-        n = k  # keep what ran; metrics cover the completed part
-        t, v, v_ref, x_log, f_in, f_sys, f_comp, s_log, sliding = (
-            a[:n] for a in (t, v, v_ref, x_log, f_in, f_sys, f_comp, s_log, sliding)
-        )
-    wall = time.perf_counter() - t0
-    # v[k] is the velocity at t_{k+1}; compare it with v_ref at the same instant.
-    v_ref_next = np.append(v_ref[1:], v_ref[-1]) if n else v_ref
+    loop = pulse_loop(master, amplitude_n, compensator=compensator, reference=reference, period_s=period_s)
+    rec = loop.run(n, catch_interrupt=True)
+    n = rec.n_ticks
+    master.sense()
+    t = rec.t_s
+    x_log = rec.x_m[:, 0].copy()
+    f_in = rec.f_in[:, 0].copy()
+    f_sys = rec.f_sys[:, 0].copy()
+    f_comp = rec.f_comp[:, 0].copy()
+    s_log = rec.s[:, 0].copy()
+    sliding = (rec.flags[:, 0].astype(np.int64) & int(FLAG_SLIDING)) != 0
+    v_hat = rec.v_hat[:, 0]
+    # Velocity after each tick (v at t_{k+1}) against the reference at the same instant.
+    v = np.append(rec.v[1:, 0], master.vel_l[0]) if n else np.empty(0)
+    v_ref_next = np.append(v_hat[1:], v_hat[-1]) if n else np.empty(0)
     metrics = _metrics(t, v, v_ref_next, f_in, f_sys, sliding, x_log, amplitude_n, period_s, reference, dt)
     run = PulseRun(
         plant=getattr(plant, "name", "plant"),
@@ -195,8 +178,8 @@ def run_pulse(
         friction=friction,
         amplitude_n=amplitude_n,
         control_period_s=dt,
-        wall_s=wall,
-        interrupted=interrupted,
+        wall_s=rec.wall_s,
+        interrupted=rec.interrupted,
         **metrics,
     )
     if keep_signals:
@@ -265,13 +248,16 @@ def make_plant(kind: str, *, friction: str, dt_s: float = CONTROL_PERIOD_S, offs
 
         return OneDofPlant(x, friction=friction, dt_s=dt_s, substep_s=physics_dt_s or 1.0e-5)
     if kind == "mujoco":
-        from haptic.experiments.plants import MasterAxisPlant
+        from haptic.master import MasterSim
         from haptic.params import MASTER_AXES
 
         if physics_dt_s is None and friction != "smooth":
             physics_dt_s = dt_s if dt_s <= MUJOCO_IMPLICIT_TIMESTEP_S else None
-        return MasterAxisPlant(axis=0, friction=friction, control_period_s=dt_s, physics_timestep_s=physics_dt_s,
-                               axes=(x,) + MASTER_AXES[1:])
+        sim = MasterSim(friction=friction, control_period_s=dt_s, physics_timestep_s=physics_dt_s,
+                        axes=(x,) + MASTER_AXES[1:])
+        sim.use_grip_sensor = False  # nobody holds the grip: F_in is the software pulse (Sect. 6)
+        sim.name = "mujoco-x"
+        return sim
     raise ValueError(f"unknown plant {kind!r}; choose '1dof' or 'mujoco'")
 
 
@@ -509,8 +495,9 @@ def _cmd(args) -> int:
         if args.plot_dir:
             for p in plot_runs(runs, Path(args.plot_dir)):
                 print(f"wrote {p}")
-    signum = guard.signum if guard is not None else None
-    if interrupted or signum is not None:
+        signum = guard.signum if guard is not None else None
+        if not interrupted and signum is None:
+            return 0
         n_done = sum(not r.interrupted for r in runs)
         how = f"interrupted ({signal.Signals(signum).name})" if signum is not None else "interrupted"
         if recording is not None:
@@ -520,8 +507,7 @@ def _cmd(args) -> int:
         else:
             saved = "nothing was recorded (no --save)"
         print(f"haptic: {how} after {n_done} completed run(s); {saved}", file=sys.stderr)
-        return guard.exit_code if signum is not None else 130
-    return 0
+        return guard.exit_code if signum is not None else 130  # the guard restores the handlers on return
 
 
 #: Pulse signal names -> the names ``viewer.recording`` lays out like the paper's figures.
