@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -171,3 +173,109 @@ def test_table1_command_save_holds_every_step_and_the_layout(tmp_path, capsys):
     np.testing.assert_allclose(np.diff(t), DT_S, atol=1e-9)  # every 0.4 ms control step
     assert t.shape[0] > 8000 and y.shape[1] == 6  # the whole ~3.8 s spiral
     assert "/viewport" in _blueprint_entities(out)
+
+
+def _rerun_verify(path) -> None:
+    """``rerun rrd verify`` (footer included) when the CLI has it."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    if exe is None or subprocess.run([exe, "rrd", "verify", "--help"], capture_output=True).returncode != 0:
+        return
+    res = subprocess.run([exe, "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_run_file_writer_keeps_each_run_whole(tmp_path):
+    """Runs of different lengths in one file, each with all its samples (no common time base)."""
+    from viewer.recording import RunFileWriter
+
+    path = tmp_path / "runs.rrd"
+    lengths = {"a": 10, "b": 25, "c": 7}
+    with RunFileWriter(path, params={"experiment": "test"}, views=("velocity", "felt")) as w:
+        for pre, n in lengths.items():
+            t = np.arange(n) * DT_S
+            assert w.add_run(pre, {"v_m_per_s": t * 2, "f_felt_n": np.c_[t, t, t]}, t, params={"n": n}) == n
+        with pytest.raises(ValueError, match="'a' is already"):
+            w.add_run("a", {"v_m_per_s": np.zeros(3)}, np.arange(3) * DT_S)
+        with pytest.raises(ValueError, match="shape"):
+            w.add_run("d", {"v_m_per_s": np.zeros(3)}, np.arange(4) * DT_S)
+    assert w.runs == lengths
+    _rerun_verify(path)
+    for pre, n in lengths.items():
+        t, y = _scalars(path, f"/plots/velocity/{pre}/v_m_per_s")
+        np.testing.assert_allclose(t, np.arange(n) * DT_S, atol=1e-9)
+        np.testing.assert_allclose(y[:, 0], 2 * t)
+        assert _scalars(path, f"/plots/felt/{pre}/f_felt_n")[1].shape == (n, 3)
+    params = _static_components(path, "/params")["TextDocument:text"][0][0]
+    assert "experiment" in params and "| b | 25 |" in params
+    assert "/viewport" in _blueprint_entities(path)
+    with pytest.raises(RuntimeError, match="closed"):
+        w.add_run("e", {"v_m_per_s": np.zeros(2)}, np.arange(2) * DT_S)
+    with pytest.raises(ValueError, match="'nope'"):
+        RunFileWriter(tmp_path / "x.rrd", views=("nope",))
+
+
+def test_signal_inside_a_run_is_raised_after_the_run_is_flushed(tmp_path, monkeypatch):
+    """SIGTERM while a run is being sent: the run is written whole, then KeyboardInterrupt."""
+    import os
+    import signal
+
+    import viewer.recording as recording
+
+    real_send = recording._send
+
+    def send_and_signal(rec, channels, t, rows):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)  # the handler runs here (main thread) and must only defer
+        real_send(rec, channels, t, rows)
+
+    previous = signal.getsignal(signal.SIGTERM)
+    path = tmp_path / "sig.rrd"
+    n = 2000
+    t = np.arange(n) * DT_S
+    w = recording.RunFileWriter(path, views=("velocity",))
+    assert signal.getsignal(signal.SIGTERM) != previous  # the writer's guard is installed
+    w.add_run("first", {"v_m_per_s": t}, t)
+    monkeypatch.setattr(recording, "_send", send_and_signal)
+    with pytest.raises(KeyboardInterrupt):
+        w.add_run("second", {"v_m_per_s": -t}, t)
+    assert w.runs == {"first": n, "second": n} and w.guard.signum == signal.SIGTERM and w.guard.exit_code == 143
+    w.close()
+    assert signal.getsignal(signal.SIGTERM) == previous  # restored
+    _rerun_verify(path)
+    tt, y = _scalars(path, "/plots/velocity/second/v_m_per_s")
+    assert tt.shape == (n,)
+    np.testing.assert_allclose(y[:, 0], -t)
+
+
+def test_interrupt_guard_raises_once_and_never_when_held():
+    import os
+    import signal
+
+    from viewer.recording import InterruptGuard
+
+    previous = signal.getsignal(signal.SIGINT)
+    with InterruptGuard(reraise=False) as g:
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)
+        os.kill(os.getpid(), signal.SIGINT)  # the second signal is only counted
+        time.sleep(0.05)
+        assert g.signum == signal.SIGTERM and g.count == 2 and g.raised
+    assert signal.getsignal(signal.SIGINT) == previous
+    with InterruptGuard(reraise=False) as g:
+        g.hold()
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+        assert g.exit_code == 130 and not g.raised
+    with InterruptGuard(reraise=True) as g:  # held back to the end, then raised for the caller
+        with pytest.raises(KeyboardInterrupt):
+            with g.deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
+                assert g.signum == signal.SIGINT and not g.raised
+    assert InterruptGuard(signals=()).__enter__().signals == ()
