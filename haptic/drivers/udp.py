@@ -432,6 +432,7 @@ class UdpBackend(DeviceBackend):
         if isinstance(pkt, proto.Info):
             if self._info is None and pkt.hello_nonce == self._hello_nonce and pkt.session:
                 self._info = pkt
+                self._session = pkt.session  # STATEs may follow INFO in the same poll
             return  # INFO for another HELLO, or after the session is set up: ignored
         if not isinstance(pkt, proto.State):
             c["corrupt"] += 1  # a device never sends HELLO / COMMAND / CONTROL

@@ -1,0 +1,317 @@
+"""Hostile fake devices against the host (UdpBackend under SafeDevice), seeded and randomised.
+
+Each fake device speaks protocol version 2 well enough to get a session, then lies: an absurd
+frozen position, an epoch change on every STATE while replaying old data, INFO limits of 1e9, a
+position jump its velocity cannot explain, random garbage in every field, or a lockstep device that
+dies. The host must never command more than its own ceilings (60 N, 1 N m), must fault within 50 ms
+of the first lie with a message in words, and must retransmit only zero force.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from haptic.drivers import DeviceConnectionError, DeviceState, FaultCause, SafeDevice, SafetyLimits, UdpBackend
+from haptic.drivers import protocol as proto
+
+FAULT_BUDGET_S = 0.050
+"""The issue's bound: the host faults within 50 ms of the first hostile STATE."""
+
+GOOD_INFO = dict(rate_hz=1000.0, effort_limit=[60.0] * 3 + [1.0] * 3, workspace_lo=[-0.4] * 3 + [-1.0] * 3,
+                 workspace_hi=[0.4] * 3 + [1.0] * 3, max_force_n=60.0, max_torque_n_m=1.0, name="fake")
+
+
+class FakeDevice:
+    """A UDP device thread that answers HELLO with ``info`` and then streams ``state_fn(k)`` STATEs.
+
+    ``state_fn(k)`` returns a dict of ``encode_state`` keyword overrides (``values``, ``epoch``,
+    ``seq``, ``session``, ``status`` ...) for the k-th STATE. Every COMMAND received is recorded
+    (seq, powered, effort) so the test can check what the host commanded.
+    """
+
+    def __init__(self, state_fn, *, info: dict | None = None, lockstep: bool = False, period_s: float = 1e-3,
+                 die_after: int | None = None) -> None:
+        self.state_fn = state_fn
+        self.info = dict(GOOD_INFO, **(info or {}))
+        self.lockstep = lockstep
+        self.period_s = period_s
+        self.die_after = die_after
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.002)
+        self.port = self.sock.getsockname()[1]
+        self.session = 0x1234ABCD
+        self.client = None
+        self.commands: list[tuple[int, bool, tuple]] = []
+        self.first_hostile_s: float | None = None
+        """time.monotonic() when the first STATE went out (the lie starts there)."""
+        self.first_absurd_s: float | None = None
+        """time.monotonic() when the first STATE marked ``_absurd`` by ``state_fn`` went out."""
+        self.k = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> "FakeDevice":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sock.close()
+
+    def _send_state(self) -> None:
+        if self.die_after is not None and self.k >= self.die_after:
+            return
+        kw = dict(t_device_us=self.k * 1000, t_echo_us=0, echo_hold_us=0, status=0, epoch=0, cmd_seq=0,
+                  values=(0.0,) * 24, session=self.session, seq=self.k)
+        kw.update(self.state_fn(self.k))
+        seq = kw.pop("seq")
+        if kw.pop("_absurd", False) and self.first_absurd_s is None:
+            self.first_absurd_s = time.monotonic()
+        data = proto.encode_state(seq, time.monotonic_ns() // 1000, **kw)
+        if self.first_hostile_s is None:
+            self.first_hostile_s = time.monotonic()
+        self.k += 1
+        self.sock.sendto(data, self.client)
+
+    def _run(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except (socket.timeout, OSError):
+                data = None
+            if data is not None:
+                pkt, _ = proto.decode(data)
+                if isinstance(pkt, proto.Hello):
+                    self.client = addr
+                    self.sock.sendto(proto.encode_info(0, 0, lockstep=self.lockstep, session=self.session,
+                                                       hello_nonce=pkt.nonce, **self.info), addr)
+                elif isinstance(pkt, proto.Command):
+                    self.commands.append((pkt.seq, pkt.powered, pkt.effort))
+                    if self.lockstep:
+                        self._send_state()
+            if not self.lockstep and self.client is not None and time.monotonic() >= next_t:
+                next_t += self.period_s
+                self._send_state()
+
+
+def _values(pos=None, vel=None):
+    v = [0.0] * 24
+    if pos is not None:
+        v[0:6] = pos
+    if vel is not None:
+        v[6:12] = vel
+    return tuple(v)
+
+
+def _drive(dev: SafeDevice, effort, until_s: float = 1.0) -> float:
+    """Command ``effort`` every ~1 ms until the device faults (or ``until_s``); returns when it faulted."""
+    t_end = time.monotonic() + until_s
+    while time.monotonic() < t_end:
+        dev.command(effort)
+        dev.tick()
+        if dev.state is DeviceState.FAULT:
+            return time.monotonic()
+        time.sleep(0.0005)
+    return math.inf
+
+
+def _commanded_force_max(fake: FakeDevice) -> float:
+    return max((float(np.linalg.norm(e[:3])) for _, p, e in fake.commands if p), default=0.0)
+
+
+def _host(fake: FakeDevice) -> SafeDevice:
+    dev = SafeDevice(UdpBackend("127.0.0.1", fake.port, connect_timeout_s=2.0),
+                     SafetyLimits(ramp_in_s=0.0, command_ttl_s=0.05))
+    dev.open()
+    return dev
+
+
+BIG = np.array([500.0, -300.0, 200.0, 5.0, 5.0, 5.0])
+"""What a runaway controller asks for: far beyond every limit."""
+
+
+def test_frozen_absurd_position_faults_at_once_with_no_force():
+    with FakeDevice(lambda k: {"values": _values(pos=[1000.0, 0, 0, 0, 0, 0])}) as fake:
+        dev = _host(fake)
+        try:
+            if dev.state is not DeviceState.FAULT:
+                dev.enable()
+            t_fault = _drive(dev, BIG)
+            st = dev.status()
+            assert st.state is DeviceState.FAULT and st.cause & FaultCause.IMPLAUSIBLE, st
+            assert "1000" in st.message and "outside the workspace" in st.message
+            latency = t_fault - fake.first_hostile_s if math.isfinite(t_fault) else 0.0
+            print(f"absurd position: fault {latency * 1e3:.1f} ms after the first STATE; "
+                  f"max commanded {_commanded_force_max(fake):.3g} N; {dev.fault_summary()}")
+            assert latency < FAULT_BUDGET_S
+            assert dev.max_force_applied_n == 0.0, "no force toward a position that cannot be true"
+            assert "IMPLAUSIBLE: the device reported physically implausible motion" in dev.fault_summary()
+        finally:
+            dev.close()
+
+
+def test_epoch_change_on_every_state_replaying_old_data_is_a_fault():
+    rng = np.random.default_rng(11)
+    old = rng.uniform(-0.2, 0.2, size=(64, 6))  # "recorded" positions, replayed out of order
+
+    def lie(k):
+        return {"epoch": k, "values": _values(pos=old[k % 64])}
+
+    with FakeDevice(lie) as fake:
+        dev = _host(fake)
+        try:
+            dev.enable()
+            t_fault = _drive(dev, BIG)
+            st = dev.status()
+            assert st.state is DeviceState.FAULT, st
+            assert st.cause & (FaultCause.PROTOCOL | FaultCause.IMPLAUSIBLE), st
+            latency = t_fault - fake.first_hostile_s
+            fmax = _commanded_force_max(fake)
+            print(f"epoch per STATE: {st.cause!r} {latency * 1e3:.1f} ms after the first STATE; max commanded "
+                  f"{fmax:.3g} N; {dev.fault_summary()}")
+            assert latency < FAULT_BUDGET_S
+            assert fmax <= 60.0 + 1e-9 and dev.max_force_applied_n <= 60.0 + 1e-9
+        finally:
+            dev.close()
+
+
+@pytest.mark.parametrize("field, value", [("max_force_n", 1e9), ("effort_limit", [1e9] * 6), ("rate_hz", 1e9)])
+def test_info_limits_of_1e9_are_refused_at_connect(field, value):
+    with FakeDevice(lambda k: {}, info={field: value}) as fake:
+        be = UdpBackend("127.0.0.1", fake.port, connect_timeout_s=2.0)
+        t0 = time.monotonic()
+        with pytest.raises(DeviceConnectionError, match="rejected at connect: INFO .*1000000000"):
+            be.open()
+        assert time.monotonic() - t0 < 1.0
+        assert _commanded_force_max(fake) == 0.0, "nothing was ever commanded"
+
+
+def test_device_declaring_more_than_the_host_allows_gets_the_host_ceiling():
+    """150 N is within the INFO sanity bounds, but the host's own ceiling is 60 N."""
+    with FakeDevice(lambda k: {"values": _values(), "t_device_us": k * 1000},
+                    info={"effort_limit": [150.0] * 3 + [5.0] * 3, "max_force_n": 150.0, "max_torque_n_m": 5.0}) as fake:
+        dev = _host(fake)
+        try:
+            dev.enable()
+            t_end = time.monotonic() + 0.3
+            while time.monotonic() < t_end and dev.state is DeviceState.ENABLED:
+                dev.command(BIG)
+                dev.tick()
+                time.sleep(0.0005)
+            assert dev.max_force_n == 60.0 and dev.max_torque_n_m == 1.0
+            fmax = _commanded_force_max(fake)
+            assert 0.0 < fmax <= 60.0 + 1e-9, fmax
+            print(f"150 N device: max commanded {fmax:.4g} N")
+        finally:
+            dev.close()
+
+
+def test_position_jump_the_velocity_cannot_explain_is_a_fault():
+    rng = np.random.default_rng(5)
+    jump_at = int(rng.integers(40, 80))
+    jump = rng.choice([-1, 1]) * rng.uniform(0.02, 0.1)
+
+    def lie(k):
+        x = 0.0 if k < jump_at else jump
+        return {"values": _values(pos=[x, 0, 0, 0, 0, 0], vel=[0.0] * 6), "t_device_us": k * 1000}
+
+    with FakeDevice(lie) as fake:
+        dev = _host(fake)
+        try:
+            dev.enable()
+            t_fault = _drive(dev, np.array([1.0, 0, 0, 0, 0, 0]))
+            st = dev.status()
+            assert st.cause & FaultCause.IMPLAUSIBLE and "jumped" in st.message, st
+            print(f"jump {jump * 1e3:+.1f} mm at STATE {jump_at}: {st.message}")
+            assert t_fault < math.inf
+        finally:
+            dev.close()
+
+
+def test_random_hostile_states_never_push_beyond_the_host_limits():
+    """Seeded random lies in every field; invariants: no exception, commanded force <= 60 N, and once
+    an absurd position has been sent the host is in FAULT within 50 ms."""
+    for seed in range(3):
+        rng = np.random.default_rng(100 + seed)
+        absurd_from = int(rng.integers(30, 120))
+
+        def lie(k, rng=rng, absurd_from=absurd_from):
+            kw = {"t_device_us": k * 1000}
+            pos = rng.uniform(-0.1, 0.1, 6) * 0.01
+            if k >= absurd_from:
+                pos[int(rng.integers(0, 6))] = float(rng.choice([1e3, -1e6, 1e300]))
+                kw["_absurd"] = True
+            kw["values"] = _values(pos=pos, vel=rng.uniform(-0.1, 0.1, 6))
+            r = rng.random()
+            if r < 0.05:
+                kw["seq"] = int(rng.integers(0, 2**32))  # a wild sequence number
+            elif r < 0.10:
+                kw["session"] = int(rng.integers(1, 2**32))  # another session's token
+            return kw
+
+        with FakeDevice(lie) as fake:
+            dev = _host(fake)
+            try:
+                dev.enable()
+                t_end = time.monotonic() + 2.0
+                t_fault = math.inf
+                while time.monotonic() < t_end:
+                    dev.command(BIG * rng.uniform(-1, 1))
+                    dev.tick()
+                    if dev.state is DeviceState.FAULT:
+                        t_fault = time.monotonic()
+                        break
+                    time.sleep(0.0005)
+                assert dev.state is DeviceState.FAULT, dev.status()
+                assert _commanded_force_max(fake) <= 60.0 + 1e-9
+                assert dev.max_force_applied_n <= 60.0 + 1e-9
+                assert dev.fault_summary().startswith("FAULT: ")
+                # The fault may come earlier (a wild seq makes the host drop the rest of the stream
+                # as out of order: LINK_DOWN after link_timeout_s), never later than 50 ms after an
+                # absurd STATE the host accepted, or link_timeout_s after one it had to drop.
+                lat = t_fault - fake.first_absurd_s if fake.first_absurd_s is not None else -1.0
+                print(f"seed {seed}: fault {lat * 1e3:+.1f} ms from the first absurd STATE; {dev.fault_summary()}")
+                if dev.status().cause & FaultCause.IMPLAUSIBLE:
+                    assert lat < FAULT_BUDGET_S, lat
+                else:
+                    assert lat < dev.backend.link_timeout_s + FAULT_BUDGET_S, (lat, dev.status())
+            finally:
+                dev.close()
+
+
+def test_lockstep_device_that_dies_gets_only_zero_force_retransmits():
+    """After the device stops answering, every retransmission (a repeated seq) is unpowered and zero."""
+    with FakeDevice(lambda k: {"values": _values(), "t_device_us": k * 400}, lockstep=True, die_after=60,
+                    info={"rate_hz": 2500.0}) as fake:
+        be = UdpBackend("127.0.0.1", fake.port, link_timeout_s=0.1, read_timeout_s=0.01)
+        dev = SafeDevice(be, SafetyLimits(ramp_in_s=0.0))
+        dev.open()
+        try:
+            dev.enable()
+            e = np.array([14.0, 0, 0, 0, 0, 0])
+            t_end = time.monotonic() + 3.0
+            while dev.state is not DeviceState.FAULT and time.monotonic() < t_end:
+                dev.command(e)
+                dev.tick()
+            assert dev.status().cause & FaultCause.LINK_DOWN, dev.status()
+            seen: dict[int, int] = {}
+            retransmits = []
+            for seq, powered, effort in fake.commands:
+                if seq in seen:
+                    retransmits.append((powered, effort))
+                seen[seq] = seen.get(seq, 0) + 1
+            assert retransmits, "the host retransmitted after the missed reply"
+            assert all(not p and not any(effort) for p, effort in retransmits), retransmits
+            assert any(p and effort[0] > 0 for _, p, effort in fake.commands), "force was on before"
+            print(f"dead lockstep device: {len(retransmits)} retransmits, all zero force; {dev.fault_summary()}")
+        finally:
+            dev.close()
