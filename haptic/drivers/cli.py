@@ -54,9 +54,24 @@ def _emulator(args) -> int:
     from haptic.drivers.emulator import DeviceEmulator
     from haptic.drivers.replay import SessionRecorder
 
-    if args.host not in ("127.0.0.1", "localhost", "::1"):
-        print(f"haptic device-emulator: WARNING: serving on {args.host}, reachable from other hosts",
-              file=sys.stderr)
+    from haptic.drivers.emulator import is_loopback
+    from haptic.drivers.protocol import load_key
+
+    key = None
+    if args.key_file:
+        try:
+            key = load_key(args.key_file)
+        except (OSError, ValueError) as exc:
+            print(f"haptic device-emulator: error: --key-file: {exc}", file=sys.stderr)
+            return 2
+    if not is_loopback(args.host):
+        if key is None:
+            # a device that pushes on a hand must not take commands from anyone on the network
+            print(f"haptic device-emulator: error: refusing to serve on {args.host} (beyond loopback) without "
+                  "--key-file: every datagram must carry an HMAC with a shared key", file=sys.stderr)
+            return 2
+        print(f"haptic device-emulator: serving on {args.host}, reachable from other hosts; every datagram is "
+              "authenticated with the shared key", file=sys.stderr)
     from haptic.drivers.sim import SimBackend
     from haptic.operator import rig_operator
 
@@ -65,7 +80,8 @@ def _emulator(args) -> int:
                         seed=args.operator_seed)
     em = DeviceEmulator(host=args.host, port=args.port, friction=args.friction, lockstep=args.lockstep,
                         faults=_faults(args), batch_ticks=args.batch_ticks, rt_priority=args.rt_priority,
-                        spin_s=args.spin_ms * 1e-3, backend=SimBackend(friction=args.friction, operator=hand))
+                        spin_s=args.spin_ms * 1e-3, backend=SimBackend(friction=args.friction, operator=hand),
+                        key=key)
     try:
         port = em.bind()
     except OSError as exc:
@@ -286,6 +302,9 @@ def register(sub) -> None:
     p.add_argument("--start-delay-s", type=float, default=1.0,
                    help="the operator holds the grip at home this long before the spiral [s] (default 1)")
     p.add_argument("--operator-seed", type=int, default=0, help="freehand spiral seed (default 0)")
+    p.add_argument("--key-file", default=None, metavar="PATH",
+                   help="shared key (>= 16 bytes) for HMAC on every datagram; required with a --host beyond "
+                        "loopback (clients open udp://HOST:PORT?key_file=PATH)")
     _add_fault_flags(p)
     p.set_defaults(func=_emulator)
 
