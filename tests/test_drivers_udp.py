@@ -159,7 +159,10 @@ def test_lossy_delayed_link_keeps_running_reports_and_stays_within_limits(tmp_pa
         assert m, line
         out_json = tmp_path / "run.json"
         run = subprocess.run(
-            [sys.executable, "-m", "haptic", "run", "--device", f"udp://127.0.0.1:{m.group(1)}", "--realtime",
+            # ttl 200 ms: the test is about loss and delay being reported, not about host stalls on a
+            # loaded CI machine (a stall past the TTL rightly trips the device watchdog and ends the run).
+            [sys.executable, "-m", "haptic", "run", "--device", f"udp://127.0.0.1:{m.group(1)}?ttl_ms=200",
+             "--realtime",
              "--duration-s", "2", "--inject-loss", "10", "--inject-delay-ms", "20", "--seed", "2",
              "--json", str(out_json)],
             cwd=ROOT, env=_python_env(), capture_output=True, text=True, timeout=60,

@@ -129,68 +129,19 @@ def _emulator(args) -> int:
 
 
 # --------------------------------------------------------------------------------- run
-class _PulseLoop:
-    """One tick of ``haptic run``: F_in square wave -> compensator -> SafeDevice.tick()."""
-
-    def __init__(self, device, *, axis: int, amplitude_n: float, period_s: float, compensator, keep: int) -> None:
-        from controllers import AxisModelFollowing
-        from haptic.params import REFERENCE_ROTATION, REFERENCE_TRANSLATION
-
-        self.dev = device
-        self.axis = axis
-        self.amp = amplitude_n
-        self.period_s = period_s
-        self.dt = device.spec.period_s
-        ref = REFERENCE_TRANSLATION if axis < 3 else REFERENCE_ROTATION
-        self.ctrl = AxisModelFollowing(compensator, ref, self.dt) if compensator is not None else None
-        self.ref = ref
-        self.effort = np.zeros(6)
-        self.k = 0
-        self.keep = keep
-        self.log = np.full((keep, 6), np.nan)  # t, F_in, F_sys, x, v, v_ref
-        self.recorder = None
-        self.invalid = 0
-
-    def tick(self) -> None:
-        k = self.k
-        t = k * self.dt
-        fin = self.amp if (t % self.period_s) < 0.5 * self.period_s else -self.amp
-        s = self.dev.sample
-        if s.valid:
-            x = float(s.joint_pos[self.axis])
-        else:
-            self.invalid += 1
-            x = math.nan
-        if self.ctrl is not None and x == x:
-            fs = self.ctrl.step(fin, x)
-            vr = self.ctrl.v_ref
-        else:
-            fs, vr = (fin if x == x else 0.0), math.nan
-        e = self.effort
-        e[self.axis] = fs
-        self.dev.command(e)
-        s = self.dev.tick()
-        if k < self.keep:
-            row = self.log[k]
-            row[0], row[1], row[2], row[3], row[4], row[5] = t, fin, fs, s.joint_pos[self.axis], s.joint_vel[self.axis], vr
-        if self.recorder is not None:
-            self.recorder.append(s, self.dev._out)
-        self.k = k + 1
-
-    def steady_velocity(self) -> tuple[float, float]:
-        """(measured, reference) mean of v*sign(F_in) over the last 40 % of each half-period after the first period."""
-        n = min(self.k, self.keep)
-        L = self.log[:n]
-        if n == 0:
-            return math.nan, math.nan
-        t = L[:, 0]
-        half = 0.5 * self.period_s
-        phase = (t % half) / half
-        m = (t >= self.period_s) & (phase >= 0.6) & np.isfinite(L[:, 4])
-        if not m.any():
-            return math.nan, math.nan
-        sg = np.sign(L[m, 1])
-        return float(np.mean(L[m, 4] * sg)), float(np.nanmean(L[m, 5] * sg))
+def _steady_velocity(rec, period_s: float) -> tuple[float, float]:
+    """(measured, reference) mean of v sign(F_in) over the last 40 % of each half-period after the first period."""
+    n = rec.n_ticks
+    if n == 0:
+        return math.nan, math.nan
+    t = rec.t_s
+    v, vr, fin = rec.v[:, 0], rec.v_hat[:, 0], rec.f_in[:, 0]
+    half = 0.5 * period_s
+    m = (t >= period_s) & ((t % half) / half >= 0.6) & np.isfinite(v) & np.isfinite(vr)
+    if not m.any():
+        return math.nan, math.nan
+    sg = np.sign(fin[m])
+    return float(np.mean(v[m] * sg)), float(np.mean(vr[m] * sg))
 
 
 def _run(args) -> int:
@@ -204,16 +155,25 @@ def _run(args) -> int:
 
 
 def _run_device(args) -> int:
-    from haptic.drivers.loop import RealtimeLoop, run_lockstep
+    """``haptic run``: the spine in its pulse configuration (``pulse_loop``) on a device."""
     from haptic.drivers.replay import SessionRecorder
     from haptic.drivers.safety import SafeDevice, SafetyLimits
     from haptic.drivers.url import backend_from_url
-    from haptic.params import AXIS_NAMES, COMPENSATOR_PRESETS
+    from haptic.experiments.pulses import pulse_loop
+    from haptic.loop import DeviceMaster, RunRecord
+    from haptic.pacing import RealtimeLoop, run_lockstep
+    from haptic.params import AXIS_NAMES, COMPENSATOR_PRESETS, REFERENCE_AXES
 
     if not (math.isfinite(args.duration_s) and args.duration_s > 0):
         raise ValueError(f"--duration-s must be > 0, got {args.duration_s!r}")
     if args.axis not in AXIS_NAMES:
         raise ValueError(f"--axis must be one of {', '.join(AXIS_NAMES)}, got {args.axis!r}")
+    if not (math.isfinite(args.amplitude_n) and args.amplitude_n > 0):
+        raise ValueError(f"--amplitude-n must be finite and > 0, got {args.amplitude_n!r}")
+    if not (math.isfinite(args.period_s) and args.period_s > 0):
+        raise ValueError(f"--period-s must be finite and > 0, got {args.period_s!r}")
+    if args.rate_hz is not None and not (math.isfinite(args.rate_hz) and args.rate_hz > 0):
+        raise ValueError(f"--rate-hz must be finite and > 0, got {args.rate_hz!r}")
     url = args.device
     if url.startswith("sim://") and args.realtime and "realtime=" not in url:
         url += ("&" if "?" in url else "?") + "realtime=1"
@@ -232,19 +192,31 @@ def _run_device(args) -> int:
     rate = args.rate_hz or dev.spec.nominal_rate_hz
     n_ticks = int(round(args.duration_s * rate))
     axis = AXIS_NAMES.index(args.axis)
-    keep = n_ticks if (args.save or args.json) else min(n_ticks, 2_000_000)
-    loop = _PulseLoop(dev, axis=axis, amplitude_n=args.amplitude_n, period_s=args.period_s, compensator=comp,
-                      keep=keep)
-    if args.record:
-        loop.recorder = SessionRecorder(dev.spec, capacity=n_ticks + 16)
+    # The pulse experiment: F_in is the square wave alone (the F/T sensor is not read).
+    master = DeviceMaster(dev, use_sensor=False, name=url)
+    loop = pulse_loop(master, args.amplitude_n, compensator=comp, reference=REFERENCE_AXES[axis],
+                      period_s=args.period_s, axis=axis)
+    recorder = SessionRecorder(dev.spec, capacity=n_ticks + 16) if args.record else None
     print(f"haptic run: {url} ({dev.spec.name}, {'real time' if args.realtime else 'lockstep'}), "
-          f"{args.duration_s:g} s at {rate:g} Hz, F_in +/-{args.amplitude_n:g} N on {args.axis}, "
-          f"compensator {args.compensator}", flush=True)
+          f"{args.duration_s:g} s at {rate:g} Hz, F_in +/-{args.amplitude_n:g} {'N' if axis < 3 else 'N m'} on "
+          f"{args.axis}, compensator {args.compensator}", flush=True)
+    stopper: list = []
+    loop_tick = loop.tick
+
+    def tick() -> None:
+        loop_tick()
+        if recorder is not None:
+            recorder.append(dev.sample, dev.applied)
+        if master.faulted and stopper:
+            stopper[0]()
+
     try:
-        dev.enable()
+        loop.reset()
+        loop.record = RunRecord.allocate(n_ticks, loop.dt_s, (axis,))
         if args.realtime:
-            rt = RealtimeLoop(loop.tick, rate, batch_ticks=args.batch_ticks, spin_s=args.spin_ms * 1e-3,
+            rt = RealtimeLoop(tick, rate, batch_ticks=args.batch_ticks, spin_s=args.spin_ms * 1e-3,
                               rt_priority=args.rt_priority, paced=not device_paced)
+            stopper.append(rt.stop)
             if device_paced:
                 print("  paced by the device's STATE stream: deadlines below are measured from the first sample and "
                       "include the device's own stalls; the device reports its loop statistics itself")
@@ -252,31 +224,40 @@ def _run_device(args) -> int:
             if args.rt_priority is not None:
                 print(f"SCHED_FIFO priority {args.rt_priority}: {'granted' if rt.rt_applied else 'refused'}")
         else:
-            stats = run_lockstep(loop.tick, n_ticks, rate_hz=rate)
+            stats = run_lockstep(tick, n_ticks, rate_hz=rate, should_stop=lambda: master.faulted)
     finally:
+        rec = loop.record if loop.record is not None else RunRecord.allocate(0, loop.dt_s, (axis,))
+        loop.record = None
+        fault = master.fault_text() if master.faulted else ""
         status = dev.status()
         dstats = dev.stats()
         dev.close()
     print(stats.format())
-    v, vr = loop.steady_velocity()
-    print(f"steady velocity {v:.5g} m/s (reference {vr:.5g} m/s, ideal {args.amplitude_n * loop.ref.dc_gain_m_per_s_per_n:.5g})")
-    print(f"device: state {status.state.value}, cause {dstats['cause']}, link {status.link.value}"
-          + (f", message: {status.message}" if status.message else ""))
+    v, vr = _steady_velocity(rec, args.period_s)
+    ideal = args.amplitude_n * REFERENCE_AXES[axis].dc_gain_m_per_s_per_n
+    unit = "m/s" if axis < 3 else "rad/s"
+    if v == v:
+        print(f"steady velocity {v:.5g} {unit} (reference {vr:.5g} {unit}, ideal {ideal:.5g})")
+    else:
+        print(f"steady velocity: n/a (the run ended before the second pulse period; ideal {ideal:.5g} {unit})")
+    print(f"device: state {status.state.value}, link {status.link.value}"
+          + (f", FAULT: {fault}" if fault else ""))
     print("device statistics:", json.dumps(dstats, default=float))
     if args.record:
-        p = loop.recorder.save(args.record)
+        p = recorder.save(args.record)
         print(f"wrote {p} (replay with --device replay://{p})")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"loop": stats.as_dict(), "device": dstats, "steady_velocity_m_per_s": v,
-                       "reference_velocity_m_per_s": vr}, fh, indent=2, default=float)
+                       "reference_velocity_m_per_s": vr, "fault": fault}, fh, indent=2, default=float)
         print(f"wrote {args.json}")
     if args.save:
-        n = min(loop.k, loop.keep)
-        L = loop.log[:n]
-        _save_rrd(args.save, {"f_in_n": L[:, 1], "f_sys_n": L[:, 2], "pos_m": L[:, 3], "v_m_per_s": L[:, 4],
-                              "v_ref_m_per_s": L[:, 5]}, L[:, 0],
+        _save_rrd(args.save, {"f_in_n": rec.f_in[:, 0], "f_sys_n": rec.f_sys[:, 0], "pos_m": rec.x_m[:, 0],
+                              "v_m_per_s": rec.v[:, 0], "v_ref_m_per_s": rec.v_hat[:, 0]}, rec.t_s,
                   {"command": "run", "device": url, "realtime": args.realtime, "compensator": args.compensator})
+    if fault:
+        print(f"haptic run: the run ended on a device fault after {rec.n_ticks} ticks: {fault}", file=sys.stderr)
+        return 1
     return 0
 
 

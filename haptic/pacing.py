@@ -1,0 +1,410 @@
+"""Wall-clock pacing of a tick function, with statistics: the one real-time loop of the project.
+
+``RealtimeLoop`` paces ``tick()`` at ``rate_hz`` in **batches**: it sleeps (``time.sleep``) until
+``spin_s`` before the batch's release time, busy-waits on ``time.perf_counter`` for the rest
+(sleep has a ~0.1-1 ms granularity with millisecond spikes, a spin is exact), then runs
+``batch_ticks`` ticks back to back. Tick ``k`` is released at ``t0 + k/rate`` and its deadline is
+``deadline_s`` later (default one period); it misses if it *completes* after its deadline. The
+release times never drift: a late batch is followed by catch-up ticks, not a shifted schedule,
+unless the loop falls more than ``max_lag_s`` behind, when it skips the ticks it cannot make up
+(counted) and resyncs. This is MuJoCo's "step while simulation time lags wall time" with a bounded
+lead (at most ``batch_ticks`` periods ahead of the wall clock), never one sleep per step.
+
+Users: ``haptic run --realtime`` and the device emulator (drivers), ``haptic serve``'s physics
+worker and its device loop (viewer). ``paced=False`` runs a device-paced tick (one that blocks
+until the device's next sample) back to back and measures the stream instead.
+
+Statistics: ``live`` (a :class:`LiveStats`, updated once per batch while running: steps, missed,
+skipped, lateness histogram, real-time factor) and, at the end, :class:`LoopStats` (achieved rate,
+deadline misses, wake-up jitter p50/p99/max, tick compute time p50/p99/max, worst lateness).
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["LoopStats", "LiveStats", "RealtimeLoop", "run_lockstep", "LATE_EDGES_S"]
+
+#: Lateness histogram bin edges [s]: < 0.5, 1, 2, 5, 10, 20, 50 ms, more.
+LATE_EDGES_S: tuple[float, ...] = (0.5e-3, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LoopStats:
+    """What a servo loop achieved."""
+
+    mode: str
+    """``"realtime"`` or ``"lockstep"``."""
+    ticks: int
+    """Ticks run."""
+    duration_s: float
+    """Wall-clock duration [s]."""
+    target_rate_hz: float
+    """Requested rate [Hz]."""
+    achieved_rate_hz: float
+    """ticks / duration [Hz]."""
+    deadline_misses: int
+    """Ticks that completed after their deadline (release + ``deadline_s``); 0 in lockstep."""
+    miss_fraction: float
+    """deadline_misses / ticks."""
+    jitter_p50_s: float
+    """Median wake-up lateness of a batch after its release [s]."""
+    jitter_p99_s: float
+    """99th percentile wake-up lateness [s]."""
+    jitter_max_s: float
+    """Worst wake-up lateness [s]."""
+    tick_p50_s: float
+    """Median compute time of one tick [s]."""
+    tick_p99_s: float
+    """99th percentile tick compute time [s]."""
+    tick_max_s: float
+    """Worst tick compute time [s]."""
+    worst_lateness_s: float
+    """Largest completion time past a deadline [s] (<= 0 when nothing missed)."""
+    batch_ticks: int
+    """Ticks per batch."""
+    deadline_s: float = math.nan
+    """The deadline after each tick's release [s]."""
+    skipped: int = 0
+    """Ticks skipped to resync after falling more than ``max_lag_s`` behind."""
+
+    def format(self) -> str:
+        """Human-readable multi-line report."""
+        us = 1e6
+        if self.mode == "lockstep":
+            return (
+                f"lockstep loop: {self.ticks} ticks in {self.duration_s:.3f} s "
+                f"({self.achieved_rate_hz / self.target_rate_hz:.1f} x real time at {self.target_rate_hz:g} Hz); "
+                f"no deadlines apply\n"
+                f"  tick time p50/p99/max: {self.tick_p50_s * us:.1f} / {self.tick_p99_s * us:.1f} / "
+                f"{self.tick_max_s * us:.1f} us"
+            )
+        return (
+            f"{self.mode} loop: {self.ticks} ticks in {self.duration_s:.3f} s, "
+            f"achieved {self.achieved_rate_hz:.1f} Hz (target {self.target_rate_hz:.1f} Hz, batch {self.batch_ticks})\n"
+            f"  deadline misses: {self.deadline_misses} ({100.0 * self.miss_fraction:.4f} %) of "
+            f"{self.deadline_s * us:.0f} us deadlines" + (f", {self.skipped} ticks skipped to resync" if self.skipped else "")
+            + "\n"
+            f"  wake-up jitter p50/p99/max: {self.jitter_p50_s * us:.1f} / {self.jitter_p99_s * us:.1f} / "
+            f"{self.jitter_max_s * us:.1f} us\n"
+            f"  tick time p50/p99/max: {self.tick_p50_s * us:.1f} / {self.tick_p99_s * us:.1f} / "
+            f"{self.tick_max_s * us:.1f} us; worst lateness {self.worst_lateness_s * us:.1f} us"
+        )
+
+    def as_dict(self) -> dict:
+        """Plain dict (JSON-ready)."""
+        return {f: getattr(self, f) for f in self.__dataclass_fields__}
+
+
+@dataclass(slots=True)
+class LiveStats:
+    """Counters of a running loop, updated once per batch (read from other threads)."""
+
+    steps: int = 0
+    """Ticks executed."""
+    missed: int = 0
+    """Ticks that completed after their deadline."""
+    skipped: int = 0
+    """Ticks dropped to resync after falling more than ``max_lag_s`` behind."""
+    max_late_s: float = 0.0
+    """Largest lateness of a tick past its release [s]."""
+    busy_s: float = 0.0
+    """Wall time spent ticking [s]."""
+    rtf: float = 0.0
+    """Real-time factor over the last ~1 s (ticks x period / wall time)."""
+    wall_s: float = 0.0
+    """Wall time the loop has been running unpaused [s]."""
+    late_hist: list = field(default_factory=lambda: [0] * (len(LATE_EDGES_S) + 1))
+    """Lateness histogram over ``LATE_EDGES_S``."""
+    period_s: float = 4.0e-4
+    """The loop's period [s]."""
+
+    @property
+    def miss_fraction(self) -> float:
+        """(missed + skipped) / (steps + skipped)."""
+        return (self.missed + self.skipped) / max(1, self.steps + self.skipped)
+
+    @property
+    def rtf_total(self) -> float:
+        """Real-time factor since the start."""
+        return self.steps * self.period_s / self.wall_s if self.wall_s > 0 else 0.0
+
+
+def _pct(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q)) if a.size else math.nan
+
+
+class RealtimeLoop:
+    """Pace a tick function against the wall clock (see the module docstring).
+
+    Args:
+        tick: called once per period with no arguments; its return value is ignored.
+        rate_hz: tick rate [Hz] (2500 for the paper's Ts = 0.4 ms).
+        batch_ticks: ticks per batch (>= 1); larger batches sleep longer and more reliably.
+        spin_s: the last part of each wait spent spinning instead of sleeping [s].
+        deadline_s: a tick misses when it completes this long after its release [s] (default
+            one period).
+        max_lag_s: falling further behind than this skips ticks and resyncs [s] (default never).
+        on_batch: called once before every batch (commands from another thread, status).
+        switch_interval_s: ``sys.setswitchinterval`` while running, so another Python thread cannot
+            hold the GIL for the default 5 ms (restored afterwards).
+        rt_priority: if set, run the loop thread under ``SCHED_FIFO`` at this priority (1-99; Linux,
+            needs root or CAP_SYS_NICE; restored afterwards).
+        paced: False for a device-paced tick (one that blocks until the device's next sample):
+            no sleeping or spinning; lateness is the gap between ticks beyond one period.
+        pause_gc: collect, then disable the cyclic garbage collector while running (a gen-2 pass
+            can take milliseconds; reference counting still frees everything the tick allocates).
+    """
+
+    def __init__(self, tick: Callable[[], object], rate_hz: float = 2500.0, *, batch_ticks: int = 8,
+                 spin_s: float = 1.0e-3, deadline_s: float | None = None, max_lag_s: float = math.inf,
+                 on_batch: Callable[[], object] | None = None, switch_interval_s: float = 5.0e-4,
+                 pause_gc: bool = True, rt_priority: int | None = None, paced: bool = True) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be finite and > 0, got {rate_hz!r}")
+        if not isinstance(batch_ticks, int) or batch_ticks < 1:
+            raise ValueError(f"batch_ticks must be an int >= 1, got {batch_ticks!r}")
+        if not (math.isfinite(spin_s) and spin_s >= 0):
+            raise ValueError(f"spin_s must be finite and >= 0, got {spin_s!r}")
+        self.tick = tick
+        self.rate_hz = float(rate_hz)
+        self.period_s = 1.0 / self.rate_hz
+        self.batch_ticks = batch_ticks
+        self.spin_s = spin_s
+        self.deadline_s = self.period_s if deadline_s is None else float(deadline_s)
+        if not (self.deadline_s > 0 and math.isfinite(self.deadline_s)):
+            raise ValueError(f"deadline_s must be finite and > 0, got {deadline_s!r}")
+        if not (max_lag_s > 0):
+            raise ValueError(f"max_lag_s must be > 0 (inf: never skip), got {max_lag_s!r}")
+        self.max_lag_s = float(max_lag_s)
+        self.on_batch = on_batch
+        self.switch_interval_s = switch_interval_s
+        self.pause_gc = pause_gc
+        self.rt_priority = rt_priority
+        self.paced = paced
+        self.paused = False
+        """While True the loop idles (10 ms sleeps) and restarts its schedule when resumed."""
+        self.rt_applied = False
+        """Whether ``SCHED_FIFO`` was granted on the last run."""
+        self.live = LiveStats(period_s=self.period_s)
+        """Counters of the running loop (updated once per batch)."""
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.last_stats: LoopStats | None = None
+
+    def stop(self) -> None:
+        """Ask a running loop to finish after the current batch (thread-safe, signal-safe)."""
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        """``stop()`` was called."""
+        return self._stop.is_set()
+
+    def start(self, duration_s: float | None = None) -> threading.Thread:
+        """Run in a background thread; ``stop()`` ends it, ``last_stats`` holds the result."""
+        self._stop.clear()
+        self._thread = threading.Thread(target=self.run, kwargs={"duration_s": duration_s}, name="servo", daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def join(self, timeout_s: float | None = None) -> LoopStats | None:
+        """Wait for a ``start()``-ed loop; returns its stats."""
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        return self.last_stats
+
+    def _enter_rt(self):
+        self.rt_applied = False
+        if self.rt_priority is None or not hasattr(os, "sched_setscheduler"):
+            return None
+        try:
+            old = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(self.rt_priority)))
+        except (OSError, ValueError) as exc:
+            print(f"RealtimeLoop: SCHED_FIFO {self.rt_priority} refused ({exc}); running at normal priority",
+                  file=sys.stderr)
+            return None
+        self.rt_applied = True
+        return old
+
+    @staticmethod
+    def _leave_rt(old) -> None:
+        if old is not None:
+            try:
+                os.sched_setscheduler(0, old[0], old[1])
+            except OSError:
+                pass
+
+    def run(self, duration_s: float | None = None, *, n_ticks: int | None = None) -> LoopStats:
+        """Run until ``duration_s`` elapsed, ``n_ticks`` ran or ``stop()`` (or KeyboardInterrupt).
+
+        Returns:
+            The loop statistics (also in ``last_stats``).
+        """
+        if n_ticks is None:
+            n_ticks = int(round(duration_s * self.rate_hz)) if duration_s is not None else 1 << 62
+        store = min(n_ticks, 2_000_000)  # 13 minutes at 2.5 kHz; later ticks are counted, not stored
+        tick_time = np.empty(store)
+        lateness = np.empty(store)
+        n_batches = (store + self.batch_ticks - 1) // self.batch_ticks
+        wake = np.empty(n_batches)
+        period, batch, spin, deadline = self.period_s, self.batch_ticks, self.spin_s, self.deadline_s
+        max_lag = self.max_lag_s
+        tick = self.tick
+        clock = time.perf_counter
+        sleep = time.sleep
+        live = self.live
+        hist = live.late_hist
+        edges = LATE_EDGES_S
+        n_edges = len(edges)
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(self.switch_interval_s)
+        old_sched = self._enter_rt()
+        gc_was_enabled = gc.isenabled()
+        if self.pause_gc:
+            gc.collect()
+            gc.disable()
+        k = 0  # ticks on the schedule (run + skipped)
+        ran = 0
+        b = 0
+        misses = 0
+        skipped = 0
+        self._stop.clear()
+        t0 = clock() + 1.0e-3
+        t_start = t0
+        last_end = t0
+        rtf_wall0, rtf_steps0 = t0, 0
+        if not self.paced and n_ticks > 0:
+            # Device-paced: the first tick blocks until the device's stream arrives; the schedule
+            # is anchored there, so the statistics measure the stream as the host sees it.
+            t_a = clock()
+            tick()
+            t_b = clock()
+            t0 = t_b - period
+            t_start = t0
+            last_end = t_b
+            tick_time[0], lateness[0] = t_b - t_a, 0.0
+            k = ran = 1
+        try:
+            while k < n_ticks and not self._stop.is_set():
+                hook = self.on_batch
+                if hook is not None:
+                    hook()
+                if self.paused:
+                    sleep(0.01)
+                    t0 = clock() - k * period  # restart the schedule where it stands
+                    rtf_wall0, rtf_steps0 = clock(), ran
+                    live.rtf = 0.0
+                    last_end = clock()
+                    continue
+                release = t0 + k * period
+                if self.paced:
+                    now = clock()
+                    if now - release > max_lag:
+                        lag = int((now - release) / period)
+                        skipped += lag
+                        k += lag
+                        release = t0 + k * period
+                    rem = release - clock()
+                    if rem > spin:
+                        sleep(rem - spin)
+                    while clock() < release:
+                        pass
+                start = clock()
+                if b < n_batches:
+                    wake[b] = start - release
+                b += 1
+                b0 = start
+                for _ in range(min(batch, n_ticks - k)):
+                    t_a = clock()
+                    tick()
+                    t_b = clock()
+                    if self.paced:
+                        late = t_b - (t0 + k * period)
+                    else:
+                        late = t_b - last_end - period  # the gap between two ticks beyond one period
+                    last_end = t_b
+                    if late > deadline:
+                        misses += 1
+                    if late > live.max_late_s:
+                        live.max_late_s = late
+                    i = 0
+                    while i < n_edges and late >= edges[i]:
+                        i += 1
+                    hist[i] += 1
+                    if ran < store:
+                        tick_time[ran] = t_b - t_a
+                        lateness[ran] = late - deadline
+                    k += 1
+                    ran += 1
+                end = clock()
+                live.steps = ran
+                live.missed = misses
+                live.skipped = skipped
+                live.busy_s += end - b0
+                live.wall_s = end - t_start
+                if end - rtf_wall0 >= 1.0:
+                    live.rtf = (ran - rtf_steps0) * period / (end - rtf_wall0)
+                    rtf_wall0, rtf_steps0 = end, ran
+        except KeyboardInterrupt:
+            pass
+        finally:
+            sys.setswitchinterval(old_switch)
+            if self.pause_gc and gc_was_enabled:
+                gc.enable()
+            self._leave_rt(old_sched)
+        duration = max(clock() - t_start, 1e-12)
+        m = min(ran, store)
+        tt, lt, wk = tick_time[:m], lateness[:m], wake[: min(b, n_batches)]
+        stats = LoopStats(
+            mode="realtime", ticks=ran, duration_s=duration, target_rate_hz=self.rate_hz,
+            achieved_rate_hz=ran / duration, deadline_misses=misses, miss_fraction=misses / ran if ran else 0.0,
+            jitter_p50_s=_pct(wk, 50), jitter_p99_s=_pct(wk, 99), jitter_max_s=float(wk.max()) if wk.size else math.nan,
+            tick_p50_s=_pct(tt, 50), tick_p99_s=_pct(tt, 99), tick_max_s=float(tt.max()) if tt.size else math.nan,
+            worst_lateness_s=float(lt.max()) if lt.size else math.nan, batch_ticks=batch,
+            deadline_s=deadline, skipped=skipped,
+        )
+        self.last_stats = stats
+        return stats
+
+
+def run_lockstep(tick: Callable[[], object], n_ticks: int, *, rate_hz: float = 2500.0,
+                 should_stop: Callable[[], bool] | None = None) -> LoopStats:
+    """Run ``n_ticks`` ticks back to back (deterministic, no pacing) and time them.
+
+    ``should_stop()`` (optional) is asked after every tick; True ends the run early.
+
+    Returns:
+        ``LoopStats`` with ``mode="lockstep"``; ``achieved_rate_hz`` is how much faster than real
+        time the loop runs times ``rate_hz``; no deadlines apply (misses = 0, jitter NaN).
+    """
+    tick_time = np.empty(n_ticks)
+    clock = time.perf_counter
+    t_start = clock()
+    k = 0
+    while k < n_ticks:
+        t_a = clock()
+        tick()
+        tick_time[k] = clock() - t_a
+        k += 1
+        if should_stop is not None and should_stop():
+            break
+    duration = max(clock() - t_start, 1e-12)
+    tt = tick_time[:k]
+    return LoopStats(
+        mode="lockstep", ticks=k, duration_s=duration, target_rate_hz=rate_hz,
+        achieved_rate_hz=k / duration, deadline_misses=0, miss_fraction=0.0,
+        jitter_p50_s=math.nan, jitter_p99_s=math.nan, jitter_max_s=math.nan,
+        tick_p50_s=_pct(tt, 50), tick_p99_s=_pct(tt, 99),
+        tick_max_s=float(tt.max()) if k else math.nan, worst_lateness_s=math.nan, batch_ticks=1,
+    )
