@@ -117,8 +117,13 @@ def run_table1(
     freehand_seed: int | None = None,
     configs: tuple[str, ...] = CONFIGS,
     keep_logs: bool = False,
+    on_config=None,
 ) -> dict:
     """Run the three configurations on the spiral; return the JSON-ready result.
+
+    ``on_config(mode, log)`` (optional) is called with each configuration's record as soon as it
+    has completed, e.g. to flush it to a recording; a ``KeyboardInterrupt`` it raises (a deferred
+    Ctrl-C) ends the loop like one during the run, with this configuration kept.
 
     Returns:
         ``{"configs": {mode: {"x","y","z", "max", "p99", "rms", ...}}, "p99": {mode: {"x","y","z"}},
@@ -139,13 +144,19 @@ def run_table1(
         out_cfg[mode] = met
         if keep_logs:
             logs[mode] = log
+        if on_config is not None:
+            try:
+                on_config(mode, log)
+            except KeyboardInterrupt:
+                interrupted = True
+                break
     result = {
         "configs": out_cfg,
         "p99": {m: dict(zip("xyz", c["p99"][:3])) for m, c in out_cfg.items()},
         "rms": {m: dict(zip("xyz", c["rms"][:3])) for m, c in out_cfg.items()},
         "torques": {m: dict(zip(AXIS_NAMES[3:], c["max"][3:])) for m, c in out_cfg.items()},
         "paper": {m: dict(zip("xyz", v)) for m, v in PAPER_TABLE1_N.items()},
-        "bands": evaluate_bands(out_cfg) if set(configs) == set(CONFIGS) else {},
+        "bands": evaluate_bands(out_cfg) if set(out_cfg) == set(CONFIGS) else {},  # not after a Ctrl-C
         "speed_scale": speed_scale,
         "switching_scale": switching_scale,
         "spiral_duration_s": traj.duration_s,
@@ -240,32 +251,87 @@ def _sweep() -> dict:
     return {"runs": runs, "band_frequency": freq, "median": median_cfg, "median_bands": median_bands}
 
 
-def save_rrd(path: str | Path, res: dict) -> Path:
-    """Record every configuration's full-rate signals (one prefix per configuration) to ``path``."""
-    from viewer.recording import runlog_signals, save_run  # composition root: see docs/architecture.md
+def _rrd_params(speed_scale: float, switching_scale: float) -> dict:
+    return {"experiment": "Table 1 spiral (Sect. 6, Figs. 24-25)", "speed_scale": speed_scale,
+            "switching_scale": switching_scale}
 
-    signals: dict = {}
-    times = None
-    for mode, log in res["_logs"].items():
-        sig, t = runlog_signals(log, mode)
-        n = t.shape[0] if times is None else min(times.shape[0], t.shape[0])
-        times = t[:n] if times is None else times[:n]
-        signals = {k: v[:n] for k, v in signals.items()}
-        signals.update({k: v[:n] for k, v in sig.items()})
-    params = {"experiment": "Table 1 spiral", "configurations": ", ".join(res["_logs"]),
-              "speed_scale": res["speed_scale"], "switching_scale": res["switching_scale"]}
-    return save_run(path, signals, times, params=params)
+
+def save_rrd(path: str | Path, res: dict) -> Path:
+    """Record every configuration's full-rate signals (one prefix per configuration) to ``path``.
+
+    Each configuration keeps all its steps. ``haptic table1 --save`` writes the same file
+    configuration by configuration, as each completes.
+    """
+    from viewer.recording import RUNLOG_NAMES, RunFileWriter, runlog_signals, views_for_names  # composition root
+
+    with RunFileWriter(path, params=_rrd_params(res["speed_scale"], res["switching_scale"]),
+                       views=views_for_names(RUNLOG_NAMES.values())) as writer:
+        for mode, log in res["_logs"].items():
+            sig, t = runlog_signals(log)
+            writer.add_run(mode, sig, t, params={"configuration": _LABEL.get(mode, mode)})
+    return Path(path)
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    res = run_table1(speed_scale=args.speed_scale, switching_scale=args.gamma_scale,
-                     freehand_seed=args.freehand_seed, keep_logs=bool(args.plot_dir or args.save))
+    for name, v in (("--speed-scale", args.speed_scale), ("--gamma-scale", args.gamma_scale)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be > 0 and finite, got {v!r}")
+    import contextlib
+    import signal
+
+    guard = writer = res = None
+    recorded: list[str] = []
+    interrupted = False
     if args.save:
-        print(f"wrote {save_rrd(args.save, res)}")
-    if res["interrupted"]:
-        print(f"haptic: interrupted after {len(res['configs'])} configuration(s); "
-              f"{'the recording holds them' if args.save else 'nothing else was written'}", file=sys.stderr)
-        return 130
+        # Composition root (docs/architecture.md). SIGINT and SIGTERM -> one KeyboardInterrupt,
+        # never inside the write of a configuration; each is flushed as it completes.
+        from viewer.recording import RUNLOG_NAMES, InterruptGuard, RunFileWriter, runlog_signals, views_for_names
+
+        guard = InterruptGuard(reraise=False)
+
+        def open_writer():
+            return RunFileWriter(args.save, params=_rrd_params(args.speed_scale, args.gamma_scale),
+                                 views=views_for_names(RUNLOG_NAMES.values()), guard=guard)
+
+        def on_config(mode: str, log) -> None:
+            with guard.deferred():
+                sig, t = runlog_signals(log)
+                n = writer.add_run(mode, sig, t, params={"configuration": _LABEL.get(mode, mode)})
+                recorded.append(mode)
+                print(f"haptic: recorded {mode} ({n} samples) to {writer.path}", file=sys.stderr, flush=True)
+
+    with guard if guard is not None else contextlib.nullcontext():
+        try:
+            if args.save:
+                writer = open_writer()
+                print(f"haptic: recording to {writer.path}; each configuration is written as it completes",
+                      file=sys.stderr, flush=True)
+            res = run_table1(speed_scale=args.speed_scale, switching_scale=args.gamma_scale,
+                             freehand_seed=args.freehand_seed, keep_logs=bool(args.plot_dir),
+                             on_config=on_config if args.save else None)
+            interrupted = res["interrupted"]
+            if guard is not None:
+                guard.hold()  # from here on a signal only sets the exit status: the file gets closed
+        except KeyboardInterrupt:  # outside a configuration's run (e.g. building the spiral)
+            if guard is not None:
+                guard.hold()
+            interrupted = True
+        finally:
+            if guard is not None:
+                guard.hold()
+            if args.save and writer is None and interrupted:
+                writer = open_writer()  # stopped before it opened: an empty file
+            if writer is not None:
+                print(f"wrote {writer.close()}")
+        signum = guard.signum if guard is not None else None
+        if interrupted or signum is not None:
+            n_done = len(res["configs"]) if res is not None else len(recorded)
+            how = f"interrupted ({signal.Signals(signum).name})" if signum is not None else "interrupted"
+            saved = (f"the {len(recorded)} completed configuration(s) were written to {writer.path}"
+                     if writer is not None else "nothing else was written")
+            print(f"haptic: {how} after {n_done} configuration(s); {saved}", file=sys.stderr)
+            return guard.exit_code if signum is not None else 130
+    # The recording is closed and the default handlers are back (the sweep can take minutes).
     _print_table(res)
     if args.plot_dir:
         for p in _plots(res, Path(args.plot_dir)):
