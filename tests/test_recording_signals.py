@@ -228,3 +228,39 @@ def test_sigint_and_sigterm_at_20_random_moments_keep_every_completed_run(baseli
     assert len(res) == 20 and sum(r["signal"] == "SIGTERM" for r in res) == 10
     # The moments spread over the whole recording phase (a weak check that the draw is not degenerate).
     assert len({r["complete"] for r in res}) >= 3
+
+
+def test_table1_sigterm_after_the_first_configuration_keeps_it(tmp_path):
+    """``haptic table1 --save``: SIGTERM once the first configuration is recorded keeps it whole."""
+    path = tmp_path / "t1.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "haptic", "table1", "--save", str(path)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = []
+        while not (seen and seen[-1].startswith("haptic: recorded none ")):
+            line = proc.stderr.readline()
+            assert line, "".join(seen)
+            seen.append(line)
+        proc.send_signal(signal.SIGTERM)
+        out, rest = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = "".join(seen) + rest
+    recorded = re.findall(r"^haptic: recorded (\S+) \((\d+) samples\) to ", err, re.M)
+    if proc.returncode == -signal.SIGTERM:  # the whole command had finished first (a very fast machine)
+        assert [m for m, _ in recorded] == ["none", "pd", "pd_sm"], err
+    else:
+        assert proc.returncode == 143, err
+        m = re.search(r"^haptic: interrupted \(SIGTERM\) after (\d+) configuration\(s\); the (\d+) completed", err, re.M)
+        assert m is not None and int(m.group(1)) == int(m.group(2)) == len(recorded), err
+    if RERUN is not None:
+        v = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+        assert v.returncode == 0, v.stdout + v.stderr
+    in_file = _file_runs(path)
+    assert set(in_file) == {m for m, _ in recorded}, err
+    for mode, n in recorded:
+        t = in_file[mode]["f_felt_n"]
+        assert int(n) > 9000 and t.shape == (int(n),), err  # the whole ~3.9 s spiral
+        np.testing.assert_allclose(t, np.arange(int(n)) * DT_S, atol=1e-9)

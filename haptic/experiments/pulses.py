@@ -454,9 +454,10 @@ def _cmd(args) -> int:
                 device_plant = pulse_plant_from_url(args.device, axis=0)
                 plants = ["device"]
             if args.save:
-                recording = PulseRecording(args.save, guard=guard, announce=True)
-                print(f"haptic: recording to {recording.path}; each run is written as it completes",
-                      file=sys.stderr, flush=True)
+                with guard.deferred():  # a signal here is raised once ``recording`` is set (and closed)
+                    recording = PulseRecording(args.save, guard=guard, announce=True)
+                    print(f"haptic: recording to {recording.path}; each run is written as it completes",
+                          file=sys.stderr, flush=True)
             runs = run_pulse_suite(
                 plants, list(args.amplitudes), friction=args.friction, compensator=comp,
                 period_s=args.period_s, n_periods=args.periods, dt_s=args.ts_s, compare_dt_s=args.compare_ts_s,

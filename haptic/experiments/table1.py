@@ -303,9 +303,10 @@ def _cmd(args: argparse.Namespace) -> int:
     with guard if guard is not None else contextlib.nullcontext():
         try:
             if args.save:
-                writer = open_writer()
-                print(f"haptic: recording to {writer.path}; each configuration is written as it completes",
-                      file=sys.stderr, flush=True)
+                with guard.deferred():  # a signal here is raised once ``writer`` is set (and closed)
+                    writer = open_writer()
+                    print(f"haptic: recording to {writer.path}; each configuration is written as it completes",
+                          file=sys.stderr, flush=True)
             res = run_table1(speed_scale=args.speed_scale, switching_scale=args.gamma_scale,
                              freehand_seed=args.freehand_seed, keep_logs=bool(args.plot_dir),
                              on_config=on_config if args.save else None)
