@@ -6,6 +6,7 @@ an optional first-order ZOH low-pass (derivative filter, time constant ``derivat
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,17 +27,26 @@ class PDParams:
     """Derivative gain K_d [N s/N]."""
     derivative_tau_s: float = 1.0e-3
     """Low-pass time constant on the error before differentiation [s]."""
+    proportional_filter_tau_s: float = 0.0
+    """Low-pass time constant on the proportional term, ``K_p LPF(e)`` [s]; 0 (default) is a pure
+    gain. With PD + SM the force gain ``1 + K_p`` renders the reference mass ``m_hat/(1 + K_p)``;
+    a light mass on the grip damper is a pole at ``(1 + K_p) b_g / m_hat`` (2.5 krad/s for the
+    defaults), beyond what a sampled loop can render. Filtering K_p keeps ``m_hat/(1 + K_p)`` over
+    the operator's motion band and renders ``m_hat`` above it (``controllers.design``). The filter
+    has direct feedthrough, ``y[k] = a y[k-1] + (1 - a) e[k]``."""
 
     def __post_init__(self) -> None:
         check_positive("kp", self.kp, allow_zero=True)
         check_positive("kd_s", self.kd_s, allow_zero=True)
         check_positive("derivative_tau_s", self.derivative_tau_s)
+        check_positive("proportional_filter_tau_s", self.proportional_filter_tau_s, allow_zero=True)
 
 
 class PDForceController:
     """Vectorised PD on the force error ``e = F_o - alpha_f F_r`` (n_axes,) -> command."""
 
-    __slots__ = ("kp", "kd", "b", "a", "dt_s", "n_axes", "_ef", "_ef_prev", "_e_prev", "_started", "out")
+    __slots__ = ("kp", "kd", "b", "a", "dt_s", "n_axes", "_ef", "_ef_prev", "_e_prev", "_started", "out",
+                 "pa", "_pfilt", "_pf")
 
     def __init__(self, params, dt_s: float, n_axes: int = 1) -> None:
         check_positive("dt_s", dt_s)
@@ -48,6 +58,11 @@ class PDForceController:
         coeffs = [zoh_first_order(p.derivative_tau_s, dt_s) for p in plist]
         self.b = np.array([c[0] for c in coeffs])
         self.a = np.array([c[1] for c in coeffs])
+        # Proportional low-pass pole per axis; 0 means no filter (y = e exactly).
+        self.pa = np.array([math.exp(-dt_s / p.proportional_filter_tau_s) if p.proportional_filter_tau_s > 0 else 0.0
+                            for p in plist])
+        self._pfilt = bool((self.pa > 0.0).any())
+        self._pf = np.zeros(n_axes)
         self.dt_s = dt_s
         self.n_axes = n_axes
         self._ef = np.zeros(n_axes)
@@ -61,6 +76,7 @@ class PDForceController:
         self._ef[:] = 0.0
         self._ef_prev[:] = 0.0
         self._e_prev[:] = 0.0
+        self._pf[:] = 0.0
         self._started = False
         self.out[:] = 0.0
 
@@ -71,11 +87,17 @@ class PDForceController:
             self._ef[:] = e
             self._e_prev[:] = e
             self._ef_prev[:] = e
+            self._pf[:] = e
             self._started = True
         self._ef_prev[:] = self._ef
         self._ef *= self.a
         self._ef += self.b * self._e_prev
         self._e_prev[:] = e
-        np.multiply(self.kp, e, out=self.out)
+        if self._pfilt:
+            self._pf *= self.pa
+            self._pf += (1.0 - self.pa) * e
+            np.multiply(self.kp, self._pf, out=self.out)
+        else:
+            np.multiply(self.kp, e, out=self.out)
         self.out += self.kd * (self._ef - self._ef_prev) / self.dt_s
         return self.out

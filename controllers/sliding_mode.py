@@ -98,6 +98,11 @@ class CompensatorParams:
     the sliding-mode part only handles the residual. Required (> 0) by ``dob``."""
     model_damping_n_s_per_m: float = 0.0
     """Plant viscous damping nu [N s/m] of the feed-forward (used when ``model_mass_kg`` > 0)."""
+    inertia_feedforward: bool = True
+    """Include the linear terms ``(m - m_hat) dv_hat/dt + (nu - nu_hat) v_hat`` in the feed-forward.
+    False keeps only friction and offset: the linear terms pass the operator's force to the motor
+    at a gain ``m/m_hat`` (up to 53 on Y) with no roll-off, which destabilises the loop through
+    the grip (``controllers.design``); ``dob`` still uses m and nu in its observer."""
     model_coulomb_n: float = 0.0
     """Coulomb level F_C [N] of the feed-forward friction model (Eq. 42)."""
     model_stribeck_n: float = 0.0
@@ -186,9 +191,10 @@ def _feedforward_terms(p: CompensatorParams, r: ReferenceModelParams) -> tuple[f
     """
     if not p.has_feedforward:
         return (0.0,) * 7
+    lin = 1.0 if p.inertia_feedforward else 0.0
     return (
-        p.model_mass_kg - r.mass_kg,
-        p.model_damping_n_s_per_m - r.damping_n_s_per_m,
+        lin * (p.model_mass_kg - r.mass_kg),
+        lin * (p.model_damping_n_s_per_m - r.damping_n_s_per_m),
         p.model_coulomb_n,
         p.model_stribeck_n,
         1.0 / p.model_stribeck_velocity_m_per_s**2,

@@ -250,3 +250,19 @@ def test_scalar_and_vector_velocity_forms_agree(form):
 def test_bad_velocity_filter_form_is_named():
     with pytest.raises(ValueError, match="bogus"):
         CompensatorParams(velocity_filter_form="bogus")
+
+
+def test_pd_proportional_filter_is_a_feedthrough_low_pass_and_off_by_default():
+    tau = 20e-3
+    pd = PDForceController(PDParams(kp=3.0, proportional_filter_tau_s=tau), TS)
+    rng = np.random.default_rng(4)
+    e = rng.normal(size=300)
+    out = [pd.step(np.array([ei]))[0] for ei in e]
+    a = math.exp(-TS / tau)
+    # oracle: y[0] = e[0] (the filter starts at the first sample), then y = a y + (1 - a) e
+    y = [e[0]]
+    for ei in e[1:]:
+        y.append(a * y[-1] + (1 - a) * ei)
+    np.testing.assert_allclose(out, 3.0 * np.array(y), atol=1e-12)
+    plain = PDForceController(PDParams(kp=3.0), TS)
+    np.testing.assert_allclose([plain.step(np.array([ei]))[0] for ei in e[:20]], 3.0 * e[:20], atol=1e-12)
