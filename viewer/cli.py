@@ -168,9 +168,9 @@ def serve(args) -> int:
     from viewer.server import is_loopback
 
     if not is_loopback(host):
-        print(f"haptic serve: WARNING: serving on {host}: anyone who can reach this port can drive the "
-              "simulation (no authentication)", file=sys.stderr)
-    url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{srv.port}/"
+        print(f"haptic serve: serving on {host} (beyond loopback): only a browser opening the URL below, "
+              "which carries the access token, gets the page's controls; keep it secret", file=sys.stderr)
+    url = getattr(srv, "url", None) or f"http://{host}:{srv.port}/"  # the real address (token included)
     print(f"haptic serve: {url}  (Ctrl-C to stop)", flush=True)
     # SIGTERM closes the recording like Ctrl-C does.
     prev = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))

@@ -215,17 +215,29 @@ class ViewerServer:
         port: TCP port; 0 picks a free one (see :attr:`port`).
         fps: render rate of the page [Hz] (30-60).
         save_path: where "Recording" writes (.rrd); recording starts at once when ``record_now``.
-        allow_remote: permit a non-loopback ``host`` (``haptic serve --host``).
+        allow_remote: permit a non-loopback ``host`` (``haptic serve --host``). Beyond loopback every
+            websocket must then present ``token`` in its path (the page URL in :attr:`url` carries
+            it); any other connection is closed before the server sends it anything.
+        token: the access token beyond loopback (default: 24 random URL-safe characters).
     """
 
     _client_ui = _ClientUi
     """The per-client controls class (the device page has its own)."""
 
     def __init__(self, session: "Session | SessionProcess", *, host: str = "127.0.0.1", port: int = 8080, fps: float = 30.0,
-                 save_path: str | Path | None = None, record_now: bool = False, allow_remote: bool = False) -> None:
+                 save_path: str | Path | None = None, record_now: bool = False, allow_remote: bool = False,
+                 token: str | None = None) -> None:
         if not allow_remote and not is_loopback(host):
             raise ValueError(f"refusing to bind {host!r}: not a loopback address (pass it with --host to allow)")
+        import secrets
+
         import viser
+
+        self.token: str | None = None if is_loopback(host) else (token or secrets.token_urlsafe(18))
+        """Access token of a server bound beyond loopback (None on loopback)."""
+        self.rejected_clients = 0
+        """Websocket connections closed for a missing or wrong token."""
+        self._rejected: set[int] = set()
 
         self.session = session
         self.fps = float(fps)
@@ -250,6 +262,25 @@ class ViewerServer:
         self.server = viser.ViserServer(host=host, port=port, label="haptic serve", verbose=False)
         self.port = self.server.get_port()
         self.host = host
+        shown = host
+        if host in ("0.0.0.0", "::", ""):
+            # bound to every interface: show the address other machines reach, not a loopback one
+            import socket
+
+            try:
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+                    probe.connect(("192.0.2.1", 9))  # TEST-NET-1: no packet leaves, the route picks the interface
+                    shown = probe.getsockname()[0]
+            except OSError:
+                shown = socket.gethostname()
+        netloc = f"[{shown}]:{self.port}" if ":" in shown else f"{shown}:{self.port}"
+        self.url = f"http://{netloc}/"
+        """The page's address (with the token beyond loopback)."""
+        if self.token is not None:
+            # viser's page opens its websocket at the URL given by ``?websocket=``; the token is
+            # that websocket's path, the only part of the request viser 1.1.1 lets us see.
+            self.url = f"http://{netloc}/?websocket=ws://{netloc}/{self.token}"
+            self._require_token(self.token)
         self._build_scene()
         self._build_shared_gui()
         self.server.on_client_connect(self._on_connect)
@@ -353,7 +384,39 @@ class ViewerServer:
         self.plot_v, self.plot_f, self.plot_felt, self.plot_s = self.plots.v, self.plots.f, self.plots.felt, self.plots.s
 
     # ------------------------------------------------------------------ roles
+    def _require_token(self, token: str) -> None:
+        """Close every websocket whose path is not ``/<token>`` before anything is sent to it, and
+        drop whatever such a client sent before the close (viser internals, checked on 1.1.1)."""
+        import hmac
+
+        ws = self.server._websock_server
+        expected = "/" + token
+
+        async def check(conn) -> None:
+            live = ws._live_connections.get(conn.client_id)
+            request = getattr(live, "request", None)
+            path = str(getattr(request, "path", "")).split("?", 1)[0].rstrip("/")
+            if hmac.compare_digest(path.encode(), expected.encode()):
+                return
+            self._rejected.add(conn.client_id)
+            self.rejected_clients += 1
+            if live is not None:
+                await live.close(4401, "haptic serve: this server needs its token (see the URL it printed)")
+
+        # runs before viser starts sending the scene to the new connection
+        ws.on_client_connect(check)
+        handle = ws._handle_incoming_message
+
+        async def guarded(client_id, message) -> None:
+            if client_id in self._rejected:
+                return  # a rejected client's messages never reach a GUI callback
+            await handle(client_id, message)
+
+        ws._handle_incoming_message = guarded
+
     def _on_connect(self, client) -> None:
+        if client.client_id in self._rejected:
+            return  # closed for a wrong token: no controls, no role
         ui = self._client_ui(self, client)
         with self._lock:
             self._uis[client.client_id] = ui
