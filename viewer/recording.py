@@ -1,8 +1,8 @@
 """rerun recordings of haptic runs: full-rate signals, sent in columns, with a paper-like layout.
 
-Two entry points share one entity layout and one blueprint:
+Three entry points share one entity layout and one blueprint:
 
-* :func:`save_run` writes a finished log in one go.
+* :func:`save_run` writes a finished log in one go (a :class:`RunFileWriter` with one run).
 * :class:`RunFileWriter` writes a file run by run (``haptic pulses --save``, ``haptic table1
   --save``): every :meth:`RunFileWriter.add_run` is complete on disk when it returns, and the file
   is finalised (rerun's footer) when the writer closes, so a command that stops on SIGINT or
