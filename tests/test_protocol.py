@@ -251,3 +251,60 @@ def test_garbage_into_the_driver_never_raises_nor_pushes(driver, junk, data):
     assert s.valid and np.isfinite(s.joint_pos).all()
     assert np.all(dev.last_written == 0.0)
     assert not dev.status().cause & ~FaultCause.NONE
+
+
+# ------------------------------------------------------------------- the document is enough
+DOC = Path(__file__).resolve().parent.parent / "docs" / "protocol.md"
+
+
+def _doc_hex_dumps() -> dict[str, bytes]:
+    """``**TITLE (n bytes)**:`` followed by a fenced hex dump, for every dump in docs/protocol.md."""
+    import re
+
+    out = {}
+    for m in re.finditer(r"^\*\*([^*\n]+) \((\d+) bytes\)\*\*:\n```\n(.*?)```", DOC.read_text(), re.S | re.M):
+        data = bytes.fromhex("".join(line[6:] for line in m.group(3).splitlines()))
+        assert len(data) == int(m.group(2)), m.group(1)
+        out[m.group(1)] = data
+    return out
+
+
+def test_the_documented_hex_dumps_decode_to_the_documented_values():
+    dumps = _doc_hex_dumps()
+    assert len(dumps) == 7, list(dumps)
+    kinds = {}
+    for title, data in dumps.items():
+        key = b"0123456789abcdef" if "authenticated" in title else None
+        pkt, why = proto.decode(data, key)
+        assert why == "", (title, why)
+        kinds[type(pkt).__name__] = pkt
+    assert kinds["Hello"].nonce == 0x1A2B3C4D
+    assert kinds["Info"].session == 0x5EEDC0DE and kinds["Info"].hello_nonce == 0x1A2B3C4D
+    assert kinds["Command"].effort[0] == 0.1 and kinds["Command"].ttl_us == 50_000 and kinds["Command"].powered
+    assert kinds["State"].values[18] == pytest.approx(0.169683) and kinds["State"].cmd_valid
+    assert kinds["Control"].op is proto.ControlOp.CLEAR and kinds["Control"].nonce == 0x0BADF00D
+    assert kinds["Refuse"].code is proto.RefuseCode.BUSY
+
+
+def _doc_client():
+    import re
+
+    code = re.search(r"## A client in 60 lines.*?```python\n(.*?)```", DOC.read_text(), re.S).group(1)
+    assert "haptic" not in code, "the documented client uses the standard library only"
+    namespace: dict = {}
+    exec(compile(code, str(DOC), "exec"), namespace)  # noqa: S102 -- our own document
+    return namespace["doc_client"]
+
+
+@pytest.mark.parametrize("lockstep", [True, False])
+def test_a_client_written_from_the_document_alone_works(lockstep):
+    client = _doc_client()
+    em = DeviceEmulator(port=0, lockstep=lockstep).start()
+    try:
+        out = client(em.port)
+    finally:
+        em.stop()
+    assert out["token"] and out["rate_hz"] == 2500.0 and out["lockstep"] == int(lockstep)
+    assert out["applied_x_n"] == pytest.approx(0.1 + 0.069683), "0.1 N plus the electronics offset"
+    assert out["status_after_estop"] == int(FaultCause.ESTOP) and out["status_after_clear"] == 0
+    assert em.counters["sessions"] == 1 and em.session == 0, "BYE ended the session"

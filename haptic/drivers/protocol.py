@@ -163,7 +163,7 @@ DEVICE_STATUS_MASK: int = (1 << 0) | (1 << 7) | (1 << 8)
 _HELLO = struct.Struct("<I")
 _INFO = struct.Struct("<dB3sII6d6d6d2d32s")
 _COMMAND = struct.Struct("<IB3s6d")
-_STATE = struct.Struct("<QQIIIIIBBBx24d")
+_STATE = struct.Struct("<QQIIIIIBBBB24d")
 _CONTROL = struct.Struct("<B3sI")
 _REFUSE = struct.Struct("<HHI48s")
 _PAD3 = b"\0\0\0"
@@ -416,7 +416,7 @@ def encode_state(seq: int, t_send_us: int, *, t_device_us: int, t_echo_us: int, 
     """STATE datagram (260 bytes, 272 authenticated); ``values`` is 24 floats (see ``State.values``)."""
     payload = _STATE.pack(t_device_us & _U64, t_echo_us & _U64, min(max(echo_hold_us, 0), _U32), status & _U32,
                           epoch & _U32, cmd_seq & _U32, ack_nonce & _U32, ack_op & 0xFF, ack_result & 0xFF,
-                          STATE_CMD_VALID if cmd_valid else 0, *values)
+                          STATE_CMD_VALID if cmd_valid else 0, 0, *values)
     return _frame(MsgType.STATE, seq, t_send_us, payload, session, key)
 
 
@@ -493,10 +493,10 @@ def decode(data: bytes, key: bytes | None = None):
         off = HEADER.size
         if kind is MsgType.STATE:
             f = _STATE.unpack_from(data, off)
-            vals = f[10:]
+            vals = f[11:]
             if not _finite(vals):
                 return None, "nan"
-            if f[9] & ~STATE_CMD_VALID:
+            if f[9] & ~STATE_CMD_VALID or f[10]:
                 return None, "flags"
             if f[3] & ~DEVICE_STATUS_MASK:
                 return None, "status"
