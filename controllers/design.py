@@ -30,7 +30,8 @@ Rules (each function's docstring gives the derivation):
 ``velocity_loop_bandwidth``    w_c = (90 deg - PM) / tau_d, PM = 60 deg: 1.29 krad/s at Ts = 0.4 ms
                                with one feedthrough stage.
 ``compensator_for_axis``       K_v = m w_c, phi = Gamma / K_v, T_f = 5 / w_c,
-                               Gamma = max(1.2 (F_C + F_S), D T_f), D = (m - m_hat) j_max +
+                               Gamma = max(Eq. 36 bound, D T_f): Eq. 36 bound = 1.2 (F_C + F_S) +
+                               (m - m_hat) a_max + (nu - nu_hat) v_max, D = (m - m_hat) j_max +
                                (nu - nu_hat) a_max from the envelope; friction + offset feed-forward.
 ``pd_params_for_axis``         K_p: 6 dB margin of the direct grip term (the historical rule),
                                K_d = m_hat / (2 b_g), low-pass w_p = (w_c/4)^2 m_hat / (K_p b_g).
@@ -295,9 +296,14 @@ def compensator_for_axis(
       Stribeck curve's negative slope ``0.65 F_S / v_s`` (the loop must out-damp it at low speed).
     * ``boundary`` law: ``-Gamma (1 + 1/(T_f s)) sat(s / phi)`` with ``Gamma / phi = K_v`` is the PI
       ``K_v (1 + 1/(T_f s))`` inside the layer, ``T_f = INTEGRAL_CORNER_RATIO / w_c``.
-    * ``Gamma = max(1.2 (F_C + F_S), D T_f)``: the layer spans the breakaway force (Eq. 43) and the
-      integrator's slope ``Gamma / T_f`` covers the rate of change of the equivalent control over
-      the envelope, ``D = (m - m_hat) j_max + (nu - nu_hat) a_max`` (Sect. 4.2).
+    * ``Gamma = max(1.2 (F_C + F_S) + (m - m_hat) a_max + (nu - nu_hat) v_max, D T_f)``: the paper's
+      sufficient condition Eq. 36 over the envelope (the P part alone can hold the state at the
+      surface: |gamma_eq| < Gamma), and an integrator slope ``Gamma / T_f`` that covers the rate of
+      change of the equivalent control, ``D = (m - m_hat) j_max + (nu - nu_hat) a_max`` (Sect.
+      4.2). Gamma is a saturation level, not a force the motor applies: with ``phi = Gamma / K_v``
+      the loop stays linear (``|s| < phi``) over the envelope. The narrower layer of
+      ``Gamma = 1.2 (F_C + F_S)`` saturated the P part at a wrist reversal and the outer loop then
+      wound up (0.033 N m felt on roll instead of 0.001).
     * Feed-forward: friction (Eq. 42 with the axis' F_C, F_S, v_s, sign smoothed over v_s) and
       F_off from the reference velocity; no inertial/viscous term (module docstring).
 
@@ -344,7 +350,11 @@ def compensator_for_axis(
     tf = INTEGRAL_CORNER_RATIO / wc
     rate = ((mass_kg - reference_mass_kg) * envelope.max_jerk_m_per_s3
             + (damping_n_s_per_m - reference_damping_n_s_per_m) * envelope.max_acceleration_m_per_s2)
-    gamma = max(BREAKAWAY_MARGIN * (coulomb_n + stribeck_n), rate * tf)
+    # Eq. 36 over the envelope: |gamma_eq| <= (m - m_hat) a + (nu - nu_hat) v + F_C + F_S.
+    eq36 = (BREAKAWAY_MARGIN * (coulomb_n + stribeck_n)
+            + max(mass_kg - reference_mass_kg, 0.0) * envelope.max_acceleration_m_per_s2
+            + max(damping_n_s_per_m - reference_damping_n_s_per_m, 0.0) * envelope.max_velocity_m_per_s)
+    gamma = max(eq36, rate * tf)
     if gamma <= 0.0:  # a frictionless, massless axis: keep a finite layer
         gamma = kv * stribeck_velocity_m_per_s
     phi = gamma / kv

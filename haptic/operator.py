@@ -20,7 +20,9 @@ acceleration per step, ``AXIS_NAMES`` order), so the hot loop only indexes array
     radius, turns, frequency and advance, entered and left with C2 raised-cosine speed ramps;
 ``FreehandSpiral``
     the same spiral with freehand-like variations (Fig. 24): slowly varying radius and speed, a
-    small 3-D wobble and wrist rotations, reproducible from a seed.
+    small 3-D wobble and wrist rotations, reproducible from a seed;
+``WristPath``
+    wrist roll / pitch / yaw (default +-30 deg at 0.5 Hz), alone or added to either path above.
 
 ``Trajectory.check_reachable`` rejects paths outside the 800 mm workspace or the +-60 deg gimbal.
 """
@@ -39,6 +41,7 @@ __all__ = [
     "Trajectory",
     "SpiralPath",
     "FreehandSpiral",
+    "WristPath",
     "Operator",
     "WORKSPACE_HALF_WIDTH_M",
     "TILT_LIMIT_RAD",
@@ -332,6 +335,75 @@ class FreehandSpiral:
         p[:, 3:] = math.radians(self.wrist_deg) * slow(1.0, 3).T * fade[:, None]
         p -= p[0]
         traj = Trajectory.from_positions(p, dt_s)
+        return traj.check_reachable() if check else traj
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class WristPath:
+    """Wrist rotations of the grip (roll, pitch, yaw), alone or on top of a translational path.
+
+    Each selected rotation is ``amplitude_deg sin(2 pi frequency_hz t + phase)``, faded in and out
+    with raised-cosine ramps of ``ramp_s`` so the path starts and ends at rest at home; the
+    translations (and any rotations) of ``base`` are kept and the wrist angles are added. The default
+    is the issue's case: +-30 deg at 0.5 Hz on all three axes, phases 0 / 120 / 240 deg so the three
+    never peak together (a coning motion of the knob).
+    """
+
+    base: "SpiralPath | FreehandSpiral | None" = None
+    """Translational path to combine with (None: the handle is held at home, wrist motion only)."""
+    amplitude_deg: float = 30.0
+    """Peak angle of each rotation [deg] (<= the 60 deg gimbal limit)."""
+    frequency_hz: float = 0.5
+    """Rotation frequency [Hz]."""
+    axes: tuple[bool, bool, bool] = (True, True, True)
+    """Which of roll, pitch, yaw rotate."""
+    phase_deg: tuple[float, float, float] = (0.0, 120.0, 240.0)
+    """Phase of roll, pitch, yaw [deg]."""
+    duration_s: float = 4.0
+    """Length of the path when ``base`` is None [s] (otherwise the base's duration)."""
+    ramp_s: float = 0.5
+    """Fade-in and fade-out time of the rotations [s]."""
+
+    def __post_init__(self) -> None:
+        check_positive("amplitude_deg", self.amplitude_deg, allow_zero=True)
+        if self.amplitude_deg > math.degrees(TILT_LIMIT_RAD):
+            raise ValueError(f"amplitude_deg must be <= {math.degrees(TILT_LIMIT_RAD):.0f} (gimbal limit), "
+                             f"got {self.amplitude_deg!r}")
+        check_positive("frequency_hz", self.frequency_hz)
+        check_positive("duration_s", self.duration_s)
+        check_positive("ramp_s", self.ramp_s, allow_zero=True)
+        if len(self.axes) != 3 or len(self.phase_deg) != 3:
+            raise ValueError(f"axes and phase_deg need three entries (roll, pitch, yaw), got {self.axes!r}, {self.phase_deg!r}")
+        for ph in self.phase_deg:
+            check_finite("phase_deg", ph)
+
+    @property
+    def total_duration_s(self) -> float:
+        """Length of the path [s]."""
+        return self.base.duration_s if self.base is not None else self.duration_s
+
+    def sample(self, dt_s: float, *, check: bool = True) -> Trajectory:
+        """Sample on the control grid; ``check`` raises ``ValueError`` for an unreachable path."""
+        check_positive("dt_s", dt_s)
+        if self.base is not None:
+            pos = self.base.sample(dt_s, check=False).pos.copy()
+        else:
+            pos = np.zeros((int(round(self.duration_s / dt_s)) + 1, 6))
+        n = pos.shape[0]
+        t = np.arange(n) * dt_s
+        end = (n - 1) * dt_s
+        if self.base is not None:  # the base rests for settle_s at its end: finish the wrist before it
+            end -= getattr(getattr(self.base, "base", self.base), "settle_s", 0.0)
+        r = self.ramp_s
+        fade = np.ones(n) if r == 0.0 else np.clip(np.minimum(t, end - t) / r, 0.0, 1.0)
+        fade = 0.5 - 0.5 * np.cos(math.pi * fade)
+        w = 2.0 * math.pi * self.frequency_hz
+        amp = math.radians(self.amplitude_deg)
+        for i, (on, ph) in enumerate(zip(self.axes, self.phase_deg)):
+            if on:
+                pos[:, 3 + i] += amp * np.sin(w * t + math.radians(ph)) * fade
+        pos[:, 3:] -= pos[0, 3:]
+        traj = Trajectory.from_positions(pos, dt_s)
         return traj.check_reachable() if check else traj
 
 

@@ -95,3 +95,46 @@ def test_hand_tracks_a_free_handle_and_feels_a_fixed_one():
     h = HandParams()
     k_series = h.muscle_stiffness_n_per_m * h.grip_stiffness_n_per_m / (h.muscle_stiffness_n_per_m + h.grip_stiffness_n_per_m)
     assert f[0] == pytest.approx(k_series * 0.01, rel=1e-3)
+
+
+def test_wrist_path_rotates_at_the_declared_amplitude_and_rate_and_rests_at_both_ends():
+    import math
+
+    from haptic.operator import WristPath
+
+    w = WristPath()  # +-30 deg at 0.5 Hz, roll / pitch / yaw
+    tr = w.sample(4e-4)
+    assert tr.duration_s == pytest.approx(4.0, abs=1e-3)
+    peak = np.degrees(np.abs(tr.pos[:, 3:]).max(axis=0))
+    np.testing.assert_allclose(peak, 30.0, atol=0.05)
+    assert np.abs(tr.pos[:, :3]).max() == 0.0  # the handle stays at home
+    assert np.abs(tr.pos[[0, -1]]).max() < 1e-9 and np.abs(tr.vel[[0, -1]]).max() < 1e-3
+    # the roll angle crosses zero every 1 s (0.5 Hz) in the flat part
+    roll = tr.pos[:, 3]
+    t = np.arange(tr.n_steps) * 4e-4
+    flat = (t > 0.6) & (t < 3.4)
+    crossings = np.sum(np.diff(np.sign(roll[flat])) != 0)
+    assert crossings == 3
+    # angular speed in the flat part: 30 deg x 2 pi 0.5 Hz
+    assert np.abs(tr.vel[flat, 3]).max() == pytest.approx(math.radians(30.0) * math.pi, rel=0.01)
+
+
+def test_wrist_path_composes_with_the_spiral():
+    from haptic.operator import WristPath
+
+    base = SpiralPath()
+    comb = WristPath(base=base).sample(4e-4)
+    alone = base.sample(4e-4)
+    np.testing.assert_allclose(comb.pos[:, :3], alone.pos[:, :3], atol=1e-12)
+    assert np.degrees(np.abs(comb.pos[:, 3:]).max()) == pytest.approx(30.0, abs=0.05)
+    only_roll = WristPath(axes=(True, False, False)).sample(4e-4)
+    assert np.abs(only_roll.pos[:, 4:]).max() == 0.0
+
+
+@pytest.mark.parametrize("kwargs, needle", [(dict(amplitude_deg=70.0), "gimbal"), (dict(frequency_hz=0.0), "frequency_hz"),
+                                            (dict(axes=(True, False)), "three")])
+def test_wrist_path_rejects_bad_values(kwargs, needle):
+    from haptic.operator import WristPath
+
+    with pytest.raises(ValueError, match=needle):
+        WristPath(**kwargs)
