@@ -125,7 +125,10 @@ DESIGNS: dict[str, dict[str, Any]] = {
     "paper": {"variant": "eqest", "relay_filter_tau_s": 1e-3},
 }
 
-_VARIANTS = ("relay", "plain", "eqest", "boundary", "super_twisting")
+try:  # the compensator's own list, so a new variant is sweepable without touching this module
+    from controllers.sliding_mode import COMPENSATOR_VARIANTS as _VARIANTS
+except ImportError:  # pragma: no cover
+    _VARIANTS = ("relay", "plain", "eqest", "boundary", "super_twisting")
 
 
 @dataclass(frozen=True, slots=True)
@@ -709,12 +712,13 @@ def run_point(point: dict) -> dict:
     """Run one point; return its journal record.
 
     Returns:
-        ``{"id", "params", "metrics", "error", "wall_s", "pid"}``; ``metrics`` holds every name of
+        ``{"id", "params", "metrics", "error", "wall_s", "cpu_s", "pid"}``; ``metrics`` holds every name of
         ``METRIC_NAMES`` (None where it does not apply, e.g. ``ratio_*`` without ``compare_pd``).
         An exception in the simulation (an unstable configuration, an unreachable path) is caught:
         ``error`` holds its type and message and ``metrics`` is None.
     """
     t0 = time.perf_counter()
+    c0 = time.process_time()
     rec: dict[str, Any] = {"id": point_id(point), "params": point, "metrics": None, "error": None}
     try:
         traj = build_trajectory(point)
@@ -758,6 +762,7 @@ def run_point(point: dict) -> dict:
     except (ValueError, FloatingPointError, ArithmeticError) as exc:
         rec["error"] = f"{type(exc).__name__}: {exc}"
     rec["wall_s"] = time.perf_counter() - t0
+    rec["cpu_s"] = time.process_time() - c0  # CPU time the run got: wall_s / cpu_s shows a shared machine
     rec["pid"] = os.getpid()
     return rec
 
@@ -1242,6 +1247,7 @@ def _scaling_check(args, spec: StudySpec) -> int:
     wall = {w: 0.0 for w in counts}
     done = {w: 0 for w in counts}
     cpu_s = {w: 0.0 for w in counts}
+    run_cpu_s = {w: 0.0 for w in counts}
     engine = None
     load = [os.getloadavg()[0]]
     for w in counts:
@@ -1255,14 +1261,16 @@ def _scaling_check(args, spec: StudySpec) -> int:
             done[w] += r["n_computed"]
             engine = r["engine"]
             cpu_s[w] = sum(x["wall_s"] for x in r["runs"])
+            run_cpu_s[w] = sum(x.get("cpu_s", 0.0) for x in r["runs"])
             load.append(os.getloadavg()[0])
             if not args.quiet:
                 print(f"  {w} worker(s): {done[w]}/{n} runs, {wall[w]:.1f} s so far (load {load[-1]:.2f})",
                       file=sys.stderr, flush=True)
     rate = {w: done[w] / wall[w] for w in counts}
     for w in counts:
-        print(f"{w} worker(s): {done[w]} runs, wall {wall[w]:.1f} s, {rate[w]:.3f} runs/s, "
-              f"mean run {cpu_s[w] / done[w]:.2f} s")
+        print(f"{w} worker(s): {done[w]} runs, wall {wall[w]:.1f} s, {rate[w]:.3f} runs/s, mean run "
+              f"{cpu_s[w] / done[w]:.2f} s wall / {run_cpu_s[w] / done[w]:.2f} s CPU; the runs got "
+              f"{run_cpu_s[w] / wall[w]:.2f} of the {w} CPU(s) asked for")
     wn = counts[-1]
     eff = rate[wn] / rate[1] / wn if wn > 1 else 1.0
     print(f"scaling efficiency 1 -> {wn} workers: {eff:.2f} (runs/s {rate[1]:.3f} -> {rate[wn]:.3f}; engine {engine}; "
@@ -1270,7 +1278,9 @@ def _scaling_check(args, spec: StudySpec) -> int:
     if args.json:
         doc = {"study": spec.name, "n_runs": n, "engine": engine, "blocks": SCALING_BLOCKS, "efficiency": eff,
                "by_workers": {str(w): {"wall_s": wall[w], "runs_per_s": rate[w], "n_runs": done[w],
-                                       "mean_run_wall_s": cpu_s[w] / done[w]} for w in counts},
+                                       "mean_run_wall_s": cpu_s[w] / done[w],
+                                       "mean_run_cpu_s": run_cpu_s[w] / done[w],
+                                       "cpus_used": run_cpu_s[w] / wall[w]} for w in counts},
                "loadavg_1min": load, "cpu_count": os.cpu_count()}
         _dump(doc, args.json)
     return 0
