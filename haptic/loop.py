@@ -95,6 +95,7 @@ SIGNAL_DOCS: dict[str, str] = {
     "x_s_ref": "slave position command after its limiter (NaN without a slave) [m, rad]",
     "f_r": "slave contact force after its sensor filter (force on the environment) [N, N m]",
     "f_ext": "input force of the experiment (square pulses, page buttons) [N, N m]",
+    "f_hand": "wrench the simulated hand applies to the grip (NaN without a simulated hand) [N, N m]",
     "flags": "per-axis bit flags: 1 sliding, 2 slave command clamped, 4 scaled force clamped, "
              "8 invalid master sample",
 }
@@ -105,7 +106,7 @@ N_SIGNALS = len(SIGNALS)
 FLAG_SLIDING, FLAG_SLAVE_CLAMP, FLAG_FORCE_CLAMP, FLAG_INVALID = 1.0, 2.0, 4.0, 8.0
 
 (_FO, _FIN, _FRM, _FE, _FCOMP, _FSYS, _FMOT, _FACT, _V, _VHAT, _S, _XM, _XD, _XS, _XSREF, _FR, _FEXT,
- _FLAGS) = range(N_SIGNALS)
+ _FHAND, _FLAGS) = range(N_SIGNALS)
 
 _NAN6 = [math.nan] * 6
 
@@ -431,6 +432,8 @@ class DeviceMaster:
         self._effort = np.zeros(6)
         self.sensor_seen = False
         """Whether a finite measured wrench has arrived."""
+        self.sensor_valid = False
+        """Whether the last sample's measured wrench was used (finite and ``use_sensor``); else F_o = 0."""
         self.commands_sent = 0
 
     def reset(self) -> None:
@@ -467,9 +470,10 @@ class DeviceMaster:
         self.vel_l = s.joint_vel.tolist()
         w = s.wrench_measured.tolist()
         if self.use_sensor and w[0] == w[0] and all(v == v for v in w):
-            self.sensor_seen = True
+            self.sensor_seen = self.sensor_valid = True
             self.wrench_l = w
         else:
+            self.sensor_valid = False
             self.wrench_l = [0.0] * 6
         return True
 
@@ -632,9 +636,12 @@ class ControlLoop:
                 flags = [f + extra for f in flags]
         else:
             xs = xref = fr = _NAN6
-        xd = hand.intended_l() if hand is not None else _NAN6
+        if hand is not None:
+            xd = hand.intended_l()
+        else:
+            xd = grip = _NAN6
         self._flat[:] = (fo + law.f_in + frm + law.f_e + fcomp + fsys + fmot + _NAN6 + v + vhat + sv + x + xd
-                         + xs + xref + fr + fext + flags)
+                         + xs + xref + fr + fext + grip + flags)
         m.advance()
         row[_FACT] = m.applied()
         if slave is not None:

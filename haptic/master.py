@@ -252,6 +252,18 @@ class MasterSim:
         self.wrench_l = [0.0] * 6
         self.reset()
 
+    @property
+    def grip_body_id(self) -> int:
+        """MuJoCo body id of the grip (the operator's hand acts on it; ``data.xpos[id]`` is its position)."""
+        return self._grip_id
+
+    def set_pose(self, pos) -> None:
+        """Set the six joint positions (AXIS_NAMES order) [m, rad] without stepping (display)."""
+        q = np.asarray(pos, dtype=np.float64)
+        if q.shape != (6,) or not np.isfinite(q).all():
+            raise ValueError(f"pose must be six finite values, got {pos!r}")
+        self._qpos_block[self._axis_to_qpos] = q
+
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Reset to the ``home`` keyframe (zero velocity, zero operator wrench, zero command + F_off)."""

@@ -87,9 +87,9 @@ def _x_arrow(page):
     return start, d / np.linalg.norm(d)
 
 
-def _felt_window(session, n: int = 2500) -> np.ndarray:
+def _felt_window(session, n: int = 2500, name: str = "f_felt_n") -> np.ndarray:
     _, rows = session.ring.latest(n)
-    return rows[:, col("f_felt_n")]
+    return rows[:, col(name)]
 
 
 @pytest.fixture(scope="module")
@@ -200,7 +200,7 @@ def test_disconnect_mid_drag_leaves_zero_operator_force(served):
     _wait(lambda: len(srv.client_roles()) == 1, what="disconnect seen by the server")
     assert session.hand_target_m is None
     time.sleep(0.1)
-    felt = _felt_window(session, 100)  # the last 40 ms
+    felt = _felt_window(session, 100, "f_hand_n")  # the hand's wrench on the grip, the last 40 ms
     assert np.all(felt == 0.0), f"operator force after disconnect: {np.abs(felt).max()} N"
     # Control passed to the remaining client.
     assert list(srv.client_roles().values()) == ["controller"]

@@ -53,7 +53,7 @@ def _pulse_velocity(rows: np.ndarray, axis: int = 0) -> tuple[float, float]:
 
 # ----------------------------------------------------------------------------------- unit (no network)
 def test_sim_device_compensated_pulse_follows_reference_and_none_sticks():
-    s = DeviceSession("sim://", DeviceConfig(mode="compensated"), display=False)
+    s = DeviceSession("sim://", DeviceConfig(), display=False)  # the default: pd_sm, the default design
     try:
         _steps(s, int(0.6 / DT))  # the safety layer's 0.5 s ramp-in, at rest
         s.update_config(pulse_amplitude_n=0.1, pulse_axis=0)
@@ -66,37 +66,40 @@ def test_sim_device_compensated_pulse_follows_reference_and_none_sticks():
         np.testing.assert_allclose(rows[-100:, dcol("f_written_n")], rows[-100:, dcol("f_cmd_n")], atol=1e-9)
         assert np.isfinite(rows[:, dcol("f_felt_n")]).all(), "the simulated grip has an F/T sensor"
         assert s.publish_status()["sensor_seen"]
-        # mode none: F_sys = F_in = 0.1 N is below the stiction breakaway
-        s.update_config(mode="none")
+        # no compensation (the pulse design, PD with zero gain): F_sys = F_in = 0.1 N is below the
+        # stiction breakaway
+        s.update_config(mode="pd", design="pulses", use_sensor=False)
         s.run_script("pulses")
         rows = _steps(s, int(1.0 / DT))
         v_none, _ = _pulse_velocity(rows)
         assert abs(v_none) < 0.05 * V_STEADY
         np.testing.assert_allclose(rows[:, dcol("f_sys_n")], rows[:, dcol("f_in_n")])
+        np.testing.assert_array_equal(rows[:, dcol("f_in_n")], rows[:, dcol("f_button_n")])
     finally:
         s.stop()
     assert s.status()["state"] == "disconnected"
 
 
-def test_hand_on_the_grip_feels_less_with_the_table1_compensator():
-    """sim:// with the rig's hand drawing the Table 1 spiral (F_in = the F/T sensor's force):
-    the per-axis Table 1 compensator cuts the force felt by > 10x; the pulse preset does not (its
-    0.5 N relay cannot keep the device on a reference driven by ~10-30 N: docs/viewer.md)."""
+def test_hand_on_the_grip_feels_less_with_the_default_design():
+    """sim:// with the rig's hand drawing the Table 1 spiral (F_o = the F/T sensor's force): the
+    page's default (PD + SM, the default design) cuts the force felt by > 10x against no control;
+    the pulse design (no PD gain, the paper's 0.5 N relay) does not (docs/viewer.md)."""
     from haptic.operator import rig_operator
 
     peak = {}
-    for mode, comp in (("none", "robust"), ("compensated", "table1"), ("compensated", "robust")):
+    for mode, design in (("none", "default"), ("pd_sm", "default"), ("pd_sm", "pulses")):
         dev = SafeDevice(SimBackend(operator=rig_operator("spiral", start_delay_s=1.0))).open()
-        s = DeviceSession("sim://", DeviceConfig(mode=mode, compensator=comp), device=dev, display=False)
+        s = DeviceSession("sim://", DeviceConfig(mode=mode, design=design), device=dev, display=False)
         try:
             rows = _steps(s, int(4.0 / DT))
         finally:
             s.stop()
-        peak[(mode, comp)] = np.abs(rows[int(1.0 / DT):, dcol("f_felt_n")]).max(axis=0)
+        peak[(mode, design)] = np.abs(rows[int(1.0 / DT):, dcol("f_felt_n")]).max(axis=0)
     print({k: np.round(v, 3).tolist() for k, v in peak.items()})
-    assert np.all(peak[("none", "robust")] > 5.0)
-    assert np.all(peak[("compensated", "table1")] < 0.1 * peak[("none", "robust")])
-    assert np.all(peak[("compensated", "table1")] < 1.0)
+    assert np.all(peak[("none", "default")] > 5.0)
+    assert np.all(peak[("pd_sm", "default")] < 0.1 * peak[("none", "default")])
+    assert np.all(peak[("pd_sm", "default")] < 1.0)
+    assert DeviceConfig() == DeviceConfig(mode="pd_sm", design="default"), "the page's default is the design"
 
 
 class _NoSensorBackend(SimBackend):
@@ -316,7 +319,7 @@ def test_serve_sim_device_in_process_thread_renders_and_pulses():
     session, srv = make_server(port=0, device="sim://", in_process=True, mode="pd_sm")
     try:
         srv.start()
-        assert session.config.mode == "compensated"
+        assert session.config.mode == "pd_sm" and session.config.design == "default"
         v = _pulse_run(srv, session)
         assert v == pytest.approx(V_STEADY, rel=0.05)
         srv.render_once()

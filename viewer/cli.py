@@ -50,7 +50,7 @@ def register(subparsers) -> None:
                    help="a step is a missed deadline when it finishes this late [ms] (default 2 = one batch)")
     p.add_argument("--device", default=None, metavar="URL",
                    help="show a device instead of the simulation: sim://, udp://host:port or replay://FILE.npz; "
-                        "the compensated loop runs on it (--mode none or pd_sm = compensated)")
+                        "the control loop runs on it with the default design (--mode none, pd or pd_sm)")
     p.add_argument("--in-process", action="store_true",
                    help="run the physics as a thread of this process (default: its own process)")
     p.set_defaults(func=_cmd)
@@ -106,7 +106,7 @@ def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0,
     from viewer.session import Session, SessionConfig
 
     # Bilateral: the documented Table 1 settings (free space; the environment is a checkbox).
-    cfg = SessionConfig.table1(mode, wall_enabled=False) if backend == "bilateral" else SessionConfig(mode=mode)
+    cfg = SessionConfig(mode=mode)  # the default design, free space (the environment is a checkbox)
     if in_process:
         # Finer GIL hand-over: the physics thread wakes every ~1 ms and must not wait 5 ms (the
         # default switch interval) for the render or websocket threads to yield.
@@ -123,17 +123,11 @@ def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0,
     return session, srv
 
 
-#: ``--mode`` -> device mode (the device loop has no PD: it is the compensated pulse loop).
-DEVICE_MODE_OF = {"none": "none", "pd_sm": "compensated"}
-
-
 def _make_device_server(url: str, *, host, port, fps, mode, save, in_process, deadline_ms):
     from viewer.device_server import DeviceViewerServer
     from viewer.device_session import DeviceConfig, DeviceSession, DeviceSessionProcess
 
-    if mode not in DEVICE_MODE_OF:
-        raise ValueError(f"--mode {mode} has no device equivalent; use none or pd_sm (= compensated)")
-    cfg = DeviceConfig(mode=DEVICE_MODE_OF[mode])
+    cfg = DeviceConfig(mode=mode)
     if in_process:
         sys.setswitchinterval(5e-4)
         session = DeviceSession(url, cfg, deadline_s=deadline_ms * 1e-3)

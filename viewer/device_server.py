@@ -4,7 +4,7 @@ The master model is posed from the device's joint positions, with the handle's t
 the measured force), the measured force in a 3-D force space, arrows for the measured force and the
 motor command, live uPlots (velocity vs reference, F_sys vs F_in, measured force per axis, sliding
 variable), and the device and link status (state, fault cause and message, link up / degraded /
-down, loss counters). Inputs: mode none / compensated, pulse buttons (0.1 / 0.01 / 0.005 /
+down, loss counters). Inputs: mode none / PD / PD + SM, design default / pulses, pulse buttons (0.1 / 0.01 / 0.005 /
 0.001 N square pulses on a chosen axis), *F_in from F/T sensor*, *Stop pulses*, *Re-enable*,
 *Recording*.
 
@@ -17,19 +17,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from viewer.device_session import DEVICE_COMPENSATORS, DEVICE_SIGNALS, PULSE_AMPLITUDES_N, dcol
+from viewer.device_session import DEVICE_DESIGNS, DEVICE_SIGNALS, PULSE_AMPLITUDES_N, dcol
 from viewer.panels import PLOT_WINDOW_S, ClientUiBase
 from viewer.scene import add_model
 from viewer.server import TRAIL_POINTS, TRAIL_S, ViewerServer, arrow_length_m
 
 __all__ = ["DeviceViewerServer", "GIZMO_NOTE"]
 
-_MODE_LABELS = {"none": "none (F_sys = F_in)", "compensated": "compensated (sliding mode)"}
+_MODE_LABELS = {"none": "none (motors off)", "pd": "PD", "pd_sm": "PD + SM"}
 _LABEL_TO_MODE = {v: k for k, v in _MODE_LABELS.items()}
 #: Where the 3-D measured-force plot stands in the device page (beside the master, no slave here) [m].
 FORCE_SPACE_POSITION_M = (0.2, 1.05, -0.1)
 GIZMO_NOTE = ("Device mode: no gizmo. A real hand moves a real device; the page only shows it and "
-              "sends pulses through the compensator.")
+              "sends pulses (F_ext) through the same control loop.")
 
 
 def _finite(a: np.ndarray) -> np.ndarray:
@@ -52,9 +52,9 @@ class _DeviceClientUi(ClientUiBase):
         g = gui.add_folder("Device controls", order=3)
         with g:
             self.mode = gui.add_dropdown("Mode", tuple(_MODE_LABELS.values()), initial_value=_MODE_LABELS[cfg.mode])
-            self.comp = gui.add_dropdown("Compensator", DEVICE_COMPENSATORS, initial_value=cfg.compensator,
-                                         hint="robust: ROBUST_COMPENSATOR (pulses on a free handle); table1: the "
-                                              "per-axis Table 1 settings (a hand on the grip needs them)")
+            self.comp = gui.add_dropdown("Design", DEVICE_DESIGNS, initial_value=cfg.design,
+                                         hint="default: the default design (a hand on the grip); pulses: the pulse "
+                                              "experiment's law (no PD gain, the paper's compensator) for a free handle")
             self.axis = gui.add_dropdown("Pulse axis", ("x", "y", "z"), initial_value="xyz"[cfg.pulse_axis])
             self.sensor = gui.add_checkbox("F_in from F/T sensor", cfg.use_sensor,
                                            hint="add the measured operator force to F_in (when the device has a sensor)")
@@ -83,7 +83,7 @@ class _DeviceClientUi(ClientUiBase):
 
     def _apply_config(self) -> None:
         cfg = self.owner.session.update_config(mode=_LABEL_TO_MODE[self.mode.value], pulse_axis=self._axis(),
-                                               use_sensor=bool(self.sensor.value), compensator=self.comp.value)
+                                               use_sensor=bool(self.sensor.value), design=self.comp.value)
         self.owner.on_config(cfg)
 
     def role_text(self, controller: bool, controller_name: str | None) -> str:
@@ -235,7 +235,7 @@ class DeviceViewerServer(ViewerServer):
         script = s.script
         op = (f"pulses {cfg.pulse_amplitude_n:g} N on {'xyz'[cfg.pulse_axis]}" if script == "pulses" else "no pulses")
         return (
-            f"**{_MODE_LABELS[cfg.mode]}** ({cfg.compensator} compensator) · {op} · loop: {s.priority}  \n"
+            f"**{_MODE_LABELS[cfg.mode]}** ({cfg.design} design) · {op} · loop: {s.priority}  \n"
             f"ticks {st.steps} · real-time factor {st.rtf:.3f} · late ticks "
             f"{st.missed + st.skipped} ({100 * st.miss_fraction:.3f} %) · max gap {1e3 * st.max_late_s:.1f} ms  \n"
             f"v = ({v[0]:+.4f}, {v[1]:+.4f}, {v[2]:+.4f}) m/s · max measured force (5 s) "

@@ -1,23 +1,16 @@
-"""``haptic serve --device URL``: the compensated control loop on a *device* (sim://, udp://, replay://).
+"""``haptic serve --device URL``: the control spine on a *device* (sim://, udp://, replay://).
 
 In device mode the page shows a device, not a simulation it owns: the master model is posed from
-the device's samples (joint positions), and the loop below runs on the device at the device's rate,
+the device's samples (joint positions), and the loop runs on the device at the device's rate,
 through the safety layer (``haptic.drivers.SafeDevice``), never waiting for the browser.
 
-One tick (:meth:`DeviceSession.step`, one device period Ts), translations x, y, z:
-
-1. take the device's latest sample (``SafeDevice.sample``, read at the end of the previous tick):
-   ``x[k]``, ``v[k]`` and the grip F/T sensor's force ``F_meas[k]`` (NaN without a sensor);
-2. ``F_in = F_button + F_meas``: the square pulse of the page's buttons on the chosen axis (the
-   operator force of Figs. 10-23, applied by the motors since no hand applies it) plus, when the
-   device has a sensor and *Use F/T sensor* is on, what the real hand pushes with;
-3. mode ``compensated``: ``F_sys = F_in + F_comp`` from ``controllers.ModelFollowingCompensator``
-   (``haptic.params.ROBUST_COMPENSATOR`` by default, or the per-axis Table 1 settings:
-   ``DeviceConfig.compensator``; reference model ``REFERENCE_AXES``: 20/(s+8), so 0.1 N gives
-   0.25 m/s); mode ``none``: ``F_sys = F_in`` (the friction is left in);
-4. the hand already applies ``F_meas`` itself, so the motors get ``F_mot = F_sys - F_meas``
-   (= ``F_button + F_comp``), gimbal torques zero; ``SafeDevice.command(F_mot)`` then
-   ``SafeDevice.tick()``.
+The loop is ``haptic.loop.ControlLoop`` with a ``haptic.loop.DeviceMaster``: the same tick, force
+law and default design (``haptic.design``) as ``haptic table1`` and ``haptic bilateral``; the hand
+is the device's (its F/T sensor gives F_o), and the page's pulse buttons are the loop's F_ext
+(``haptic.inputs.SquareWave`` on the chosen axis). Settings (:class:`DeviceConfig`): mode
+``none`` / ``pd`` / ``pd_sm`` (default ``pd_sm``), design ``default`` (the hand-in-the-loop design)
+or ``pulses`` (the pulse experiment's: zero PD gains and ``haptic.design.pulse_compensator``, for
+pulses on a free handle), and *F_in from F/T sensor* (off: F_o = 0, the pulses alone).
 
 Safety: the loop commands only while the device is ENABLED and the sample is valid. A fault (link
 down, command timeout, velocity trip, e-stop) latches in the ``SafeDevice``, which writes exactly
@@ -26,10 +19,10 @@ report the link coming back) until the page's *Re-enable* clears the fault. A dr
 ends in zero force on both ends (the device's own watchdog zeroes it too).
 
 Pacing: a free-running network device paces the loop (each tick takes the device's next STATE in
-order, ``UdpBackend.wait_for_new``); a lockstep device (sim://, ``device-emulator --lockstep``,
-replay://) is paced against the wall clock in batches like the simulated session
-(:meth:`DeviceSession._paced_run`). :class:`DeviceSessionProcess` runs the loop in a worker
-process with the same shared-memory ring as ``viewer.process.SessionProcess``.
+order, ``UdpBackend.wait_for_new``: ``haptic.pacing.RealtimeLoop(paced=False)``); a lockstep device
+(sim://, ``device-emulator --lockstep``, replay://) is paced against the wall clock in batches
+like the simulated session. :class:`DeviceSessionProcess` runs the loop in a worker process with
+the same shared-memory ring as ``viewer.process.SessionProcess``.
 """
 
 from __future__ import annotations
@@ -54,10 +47,10 @@ from viewer.process import (
     _WorkerProcess,
 )
 from viewer.ring import SignalRing
-from viewer.session import _COMMON_SIGNALS, SessionStats, _column_slices, _LoopThread
+from viewer.session import _COMMON_SIGNALS, _column_slices, _LoopThread, ring_index
 
 __all__ = [
-    "DEVICE_COMPENSATORS",
+    "DEVICE_DESIGNS",
     "DEVICE_MODES",
     "DEVICE_SIGNALS",
     "DEVICE_ROW_WIDTH",
@@ -68,12 +61,10 @@ __all__ = [
     "dcol",
 ]
 
-DEVICE_MODES = ("none", "compensated")
-#: Compensator settings of the device loop: ``robust`` = ``haptic.params.ROBUST_COMPENSATOR`` on every
-#: axis (the pulse experiment's, ``haptic run``'s default); ``table1`` = the per-axis Table 1 settings
-#: (``haptic.experiments.table1.default_params("pd_sm")``: boundary layer, Gamma up to ~9 N, T_f
-#: 20-30 ms), which a hand on the grip needs (measured in docs/viewer.md).
-DEVICE_COMPENSATORS = ("robust", "table1")
+DEVICE_MODES = ("none", "pd", "pd_sm")
+#: ``default``: the default design (``haptic.design.default_design``, a hand on the grip);
+#: ``pulses``: the pulse experiment's law (zero PD gains, ``haptic.design.pulse_compensator``).
+DEVICE_DESIGNS = ("default", "pulses")
 #: The amplitudes of the page's pulse buttons [N] (Figs. 10-23).
 PULSE_AMPLITUDES_N = (0.1, 0.01, 0.005, 0.001)
 
@@ -85,12 +76,12 @@ DEVICE_SIGNALS: dict[str, int] = {
     "f_cmd_n": 3,
     "f_written_n": 3,
     "joint_pos": 6,
-    "torque_meas_n_m": 3,
     "device_state": 1,
     "link_state": 1,
     "fault_cause": 1,
 }
 _DCOL, DEVICE_ROW_WIDTH = _column_slices(DEVICE_SIGNALS)
+_DEVICE_RING_INDEX = ring_index(DEVICE_SIGNALS, n_extra=3)
 
 #: ``device_state`` codes in the ring.
 STATE_CODES = {"disconnected": 0.0, "disabled": 1.0, "enabled": 2.0, "fault": 3.0}
@@ -107,8 +98,10 @@ def dcol(name: str) -> slice:
 class DeviceConfig:
     """Settings of a device session (the page's controls)."""
 
-    mode: str = "compensated"
-    """``none`` (F_sys = F_in) or ``compensated`` (sliding-mode model following)."""
+    mode: str = "pd_sm"
+    """Force law (``haptic.loop.ForceLaw``): ``none`` (motors off: the pulses do nothing), ``pd`` or ``pd_sm``."""
+    design: str = "default"
+    """``default`` or ``pulses`` (``DEVICE_DESIGNS``)."""
     pulse_axis: int = 0
     """Axis of the square pulses: 0, 1, 2 = x, y, z."""
     pulse_amplitude_n: float = 0.1
@@ -116,19 +109,7 @@ class DeviceConfig:
     pulse_period_s: float = 2.0
     """Square-pulse period [s] (``haptic run`` / ``haptic pulses`` default)."""
     use_sensor: bool = True
-    """Add the measured operator force to F_in when the device has an F/T sensor."""
-    compensator: str = "robust"
-    """Compensator settings, one of ``DEVICE_COMPENSATORS``."""
-
-    def compensator_params(self) -> list:
-        """One ``controllers.CompensatorParams`` per translation axis."""
-        if self.compensator == "robust":
-            from haptic.params import ROBUST_COMPENSATOR
-
-            return [ROBUST_COMPENSATOR] * 3
-        from haptic.experiments.table1 import default_params
-
-        return list(default_params("pd_sm").compensator[:3])
+    """F_o from the device's F/T sensor (off, or without a sensor: F_o = 0)."""
 
     def __post_init__(self) -> None:
         if self.mode not in DEVICE_MODES:
@@ -137,23 +118,35 @@ class DeviceConfig:
             raise ValueError(f"pulse_axis must be 0, 1 or 2 (x, y, z), got {self.pulse_axis!r}")
         if not (math.isfinite(self.pulse_amplitude_n) and 0.0 <= self.pulse_amplitude_n <= 1.0):
             raise ValueError(f"pulse_amplitude_n must be in [0, 1] N, got {self.pulse_amplitude_n!r}")
-        if self.compensator not in DEVICE_COMPENSATORS:
-            raise ValueError(f"unknown compensator {self.compensator!r}; choose one of {', '.join(DEVICE_COMPENSATORS)}")
+        if self.design not in DEVICE_DESIGNS:
+            raise ValueError(f"unknown design {self.design!r}; choose one of {', '.join(DEVICE_DESIGNS)}")
         if not (math.isfinite(self.pulse_period_s) and self.pulse_period_s > 0):
             raise ValueError(f"pulse_period_s must be positive, got {self.pulse_period_s!r}")
 
+    def law(self, dt_s: float):
+        """The loop's ``haptic.loop.ForceLaw`` for these settings."""
+        from controllers import PDParams
+        from haptic.bilateral import default_params, force_law
+        from haptic.design import pulse_compensator
+
+        p = default_params(self.mode)
+        if self.design == "pulses":
+            p = p.replace(pd=(PDParams(kp=0.0),) * 6, compensator=(pulse_compensator("device"),) * 6)
+        return force_law(p, dt_s)
+
     def summary(self) -> dict[str, object]:
         """Flat dict for the recording's parameter panel."""
-        cs = self.compensator_params()
+        law = self.law(4e-4)
+        cs = law.compensator
         return {
             "mode": self.mode,
-            "compensator": f"{self.compensator}: {cs[0].variant}, Gamma "
-                           f"{tuple(round(c.switching_gain_n, 3) for c in cs)} N, T_f {tuple(c.relay_filter_tau_s for c in cs)} s",
-            "reference": "REFERENCE_AXES[:3] (20/(s+8))",
+            "design": f"{self.design}: K_p {tuple(round(p.kp, 3) for p in law.pd[:3])}, {cs[0].variant}, Gamma "
+                      f"{tuple(round(c.switching_gain_n, 3) for c in cs[:3])} N, T_f "
+                      f"{tuple(c.relay_filter_tau_s for c in cs[:3])} s",
             "pulse axis": "xyz"[self.pulse_axis],
             "pulse A [N]": self.pulse_amplitude_n,
             "pulse period [s]": self.pulse_period_s,
-            "F_in from F/T sensor": self.use_sensor,
+            "F_o from F/T sensor": self.use_sensor,
         }
 
 
@@ -175,8 +168,7 @@ class _DisplayMixin:
         # The model the page draws: the device is this master (the emulator serves it; a real
         # device of the same kinematics shows the same).
         self.sim = MasterSim(friction="none", scene="scene_master.xml")
-        self.grip_home_m = self.sim.data.xpos[self.sim._grip_id].copy()  # noqa: SLF001
-        self._qidx = list(self.sim._qpos_index)  # noqa: SLF001 - AXIS_NAMES index -> qpos index
+        self.grip_home_m = self.sim.data.xpos[self.sim.grip_body_id].copy()
 
     def refresh_kinematics(self) -> None:
         """Pose the local model from the newest valid joint positions in the ring."""
@@ -188,10 +180,8 @@ class _DisplayMixin:
         q = rows[-1, _DCOL["joint_pos"]]
         if not np.all(np.isfinite(q)):
             return  # keep the last good pose: never draw NaN (or zero) as a position
-        d = self.sim.data
-        for i, j in enumerate(self._qidx):
-            d.qpos[j] = q[i]
-        mujoco.mj_kinematics(self.sim.model, d)
+        self.sim.set_pose(q)
+        mujoco.mj_kinematics(self.sim.model, self.sim.data)
 
     def handle_pos_m(self) -> np.ndarray:
         _, rows = self.ring.latest(1)
@@ -210,7 +200,7 @@ class _DisplayMixin:
 
 
 class DeviceSession(_DisplayMixin, _LoopThread):
-    """The device loop (see the module docstring), in the calling process.
+    """The spine on a device (see the module docstring), in the calling process.
 
     Args:
         url: device URL (``sim://``, ``udp://host:port``, ``replay://file.npz``); ignored with ``device``.
@@ -231,11 +221,11 @@ class DeviceSession(_DisplayMixin, _LoopThread):
     def __init__(self, url: str = "sim://", config: DeviceConfig | None = None, *, device=None,
                  ring: SignalRing | None = None, ring_capacity: int = 20_000, deadline_s: float = 2.0e-3,
                  batch_s: float = 1.0e-3, max_lag_s: float = 0.1, display: bool = True) -> None:
-        from controllers import ModelFollowingCompensator
-        from haptic.drivers import DeviceState, open_device
-        from haptic.params import REFERENCE_AXES
+        from haptic.drivers import open_device
+        from haptic.inputs import SquareWave
+        from haptic.loop import ControlLoop, DeviceMaster
+        from haptic.pacing import RealtimeLoop
 
-        self._DeviceState = DeviceState
         self.url = url
         self.config = config or DeviceConfig()
         self.device = device if device is not None else open_device(url)
@@ -247,44 +237,47 @@ class DeviceSession(_DisplayMixin, _LoopThread):
             be.wait_for_new = True
         self.dt_s = dev.spec.period_s
         self.ring = ring if ring is not None else SignalRing(DEVICE_ROW_WIDTH, ring_capacity)
-        self.stats = SessionStats()
-        self.batch_s = batch_s
-        self.lead_s = batch_s
-        self.deadline_s = deadline_s
-        self.max_lag_s = max_lag_s
-        self.paused = False
         self.on_batch = None
         self.recorder = None
         self.session_time_s = 0.0
         self.script: str | None = None
-        self._script_t0 = 0.0
         self._pending_config: DeviceConfig | None = None
         self._pending_reenable = False
-        self._stop = threading.Event()
+        self._pending_script: tuple | None = None
         self._thread: threading.Thread | None = None
-        self._reference = list(REFERENCE_AXES[:3])
-        self._mfc = ModelFollowingCompensator(self.config.compensator_params(), self._reference, self.dt_s, 3)
+        c = self.config
+        self.master = DeviceMaster(dev, use_sensor=c.use_sensor, name=url)
+        self.pulses = SquareWave(c.pulse_amplitude_n, c.pulse_period_s, self.dt_s, axis=c.pulse_axis)
+        self.pulses.active = False
+        self.loop = ControlLoop(self.master, c.law(self.dt_s), input_force=self.pulses)
+        self._flat = self.loop.signals.array.reshape(-1)
         self._row = np.zeros(DEVICE_ROW_WIDTH)
-        self._effort = np.zeros(6)
-        self._zero3 = np.zeros(3)
-        self._nan3 = np.full(3, np.nan)
         self.has_sensor = bool(dev.spec.has_force_sensor)
         """Whether the device declares an F/T sensor (its samples may still be NaN)."""
-        self.sensor_seen = False
-        """Whether a finite measured wrench has arrived."""
-        self.commands_sent = 0
         self.status_info: dict = {}
         """Snapshot of the device status and counters (:meth:`publish_status`), JSON-ready."""
         self._status_t = 0.0
-        self._hook_user = None
         if display:
             self._init_display()
         self.enable()
         self.publish_status()
+        batch = max(1, int(round(batch_s / self.dt_s)))
+        self._pacer = RealtimeLoop(self._tick, 1.0 / self.dt_s, batch_ticks=batch, spin_s=0.0,
+                                   deadline_s=deadline_s, max_lag_s=max_lag_s, on_batch=self._batch_hook,
+                                   pause_gc=False, paced=not self.device_paced)
+
+    @property
+    def sensor_seen(self) -> bool:
+        """Whether a finite measured wrench has arrived."""
+        return self.master.sensor_seen
+
+    @property
+    def commands_sent(self) -> int:
+        return self.master.commands_sent
 
     # ------------------------------------------------------------------ inputs
     def set_config(self, config: DeviceConfig) -> None:
-        """Apply new settings at the next tick."""
+        """Apply new settings at the next batch."""
         self._pending_config = config
 
     def update_config(self, **changes) -> DeviceConfig:
@@ -296,112 +289,87 @@ class DeviceSession(_DisplayMixin, _LoopThread):
         """``"pulses"`` starts the square pulses (from their positive half); None stops them."""
         if name not in (None, "pulses"):
             raise ValueError(f"device mode has only the 'pulses' script, got {name!r}")
-        self._script_t0 = self.session_time_s
-        self._mfc.reset()  # a run starts from rest, like haptic run / haptic pulses
         self.script = name
+        self._pending_script = (name,)
 
     def reenable(self) -> None:
-        """Clear a latched fault (once its cause is gone), home a simulated device, enable (next tick)."""
+        """Clear a latched fault (once its cause is gone), home a simulated device, enable (next batch)."""
         self._pending_reenable = True
 
     def reset(self) -> None:
-        self.script = None
+        self.run_script(None)
         self.reenable()
 
     def enable(self) -> None:
         dev = self.device
-        if dev.state is self._DeviceState.FAULT and not dev.clear_fault():
+        from haptic.drivers import DeviceState
+
+        if dev.state is DeviceState.FAULT and not dev.clear_fault():
             return
         dev.enable()
-        self._mfc.reset()
+        self.loop.law.reset()
 
-    def _do_reenable(self) -> None:
+    def _apply_pending(self) -> None:
         from haptic.drivers import DeviceError
 
-        dev = self.device
-        dev.disable()
-        try:
-            dev.backend.reset()  # simulators go home; a real device refuses (it stays where the hand is)
-        except (DeviceError, NotImplementedError, AttributeError):
-            pass
-        if dev.clear_fault():
-            dev.enable()
-            self._mfc.reset()
-
-    # ------------------------------------------------------------------ the hot path
-    def step(self) -> None:
-        """One device period: control law, ``SafeDevice.command``, ``SafeDevice.tick``."""
         if self._pending_reenable:
             self._pending_reenable = False
-            self._do_reenable()
+            try:
+                self.loop.reset()  # a simulated device goes home; a real one stays where the hand is
+            except DeviceError:
+                pass  # still faulted (the cause is not gone): the page keeps showing it
         pc = self._pending_config
         if pc is not None:
             self._pending_config = None
-            if pc.compensator != self.config.compensator:
-                from controllers import ModelFollowingCompensator
-
-                self._mfc = ModelFollowingCompensator(pc.compensator_params(), self._reference, self.dt_s, 3)
-            elif pc.mode != self.config.mode:
-                self._mfc.reset()
+            if (pc.mode, pc.design) != (self.config.mode, self.config.design):
+                self.loop.law = pc.law(self.dt_s)
+            self.master.use_sensor = pc.use_sensor
+            self.pulses.amplitude_n = pc.pulse_amplitude_n
+            self.pulses.period_s = pc.pulse_period_s
+            self.pulses.axis = pc.pulse_axis
             self.config = pc
-        c = self.config
+        ps = self._pending_script
+        if ps is not None:
+            self._pending_script = None
+            self.pulses.active = ps[0] == "pulses"
+            if self.pulses.active:
+                self.pulses.restart(self.loop.k)
+                self.loop.law.reset()  # a run starts from rest, like haptic run / haptic pulses
+
+    def _batch_hook(self) -> None:
+        if self._pending_reenable or self._pending_config is not None or self._pending_script is not None:
+            self._apply_pending()
+        now = time.monotonic()
+        if now - self._status_t >= 0.1:
+            self._status_t = now
+            self.publish_status()
+        hook = self.on_batch
+        if hook is not None:
+            hook()
+
+    # ------------------------------------------------------------------ the tick
+    def _tick(self) -> None:
         dev = self.device
-        s = dev.sample
+        enabled = dev.state.value == "enabled"
+        self.loop.tick()
         row = self._row
-        D = _DCOL
-        fb = row[D["f_button_n"]]
-        fb[:] = 0.0
-        if self.script == "pulses":
-            t = self.session_time_s - self._script_t0
-            a = c.pulse_amplitude_n
-            fb[c.pulse_axis] = a if (t % c.pulse_period_s) < 0.5 * c.pulse_period_s else -a
-        enabled = dev.state is self._DeviceState.ENABLED
-        if s.valid:
-            q = s.joint_pos[:3]
-            fm = s.wrench_measured[:3]
-            sensor = bool(np.isfinite(fm).all())
-            if sensor:
-                self.sensor_seen = True
-            use = sensor and c.use_sensor
-            f_in = row[D["f_in_n"]]
-            np.add(fb, fm, out=f_in) if use else np.copyto(f_in, fb)
-            self._mfc.step(f_in, q)
-            if c.mode == "compensated":
-                f_sys = self._mfc.f_sys
-                row[D["f_comp_n"]] = self._mfc.f_comp
-            else:
-                f_sys = f_in
-                row[D["f_comp_n"]] = 0.0
-            row[D["f_sys_n"]] = f_sys
-            f_cmd = row[D["f_cmd_n"]]
-            np.subtract(f_sys, fm, out=f_cmd) if use else np.copyto(f_cmd, f_sys)
-            row[D["pos_m"]] = q
-            row[D["v_m_per_s"]] = s.joint_vel[:3]
-            row[D["v_ref_m_per_s"]] = self._mfc.v_ref
-            row[D["s_m_per_s"]] = self._mfc.s
-            row[D["f_felt_n"]] = fm
-            row[D["torque_meas_n_m"]] = s.wrench_measured[3:6]
-            row[D["joint_pos"]] = s.joint_pos
-            if enabled:
-                e = self._effort
-                e[:3] = f_cmd
-                dev.command(e)
-                self.commands_sent += 1
-            else:
-                row[D["f_cmd_n"]] = np.nan  # nothing commanded: the safety layer holds zero
-        else:
-            # No trustworthy position: command nothing new (the TTL decays the last command to zero
-            # and the safety layer latches the fault); the page shows NaN, never zeros, as data.
-            for name in ("pos_m", "v_m_per_s", "f_felt_n", "f_in_n", "f_sys_n", "f_cmd_n", "torque_meas_n_m",
-                         "joint_pos", "v_ref_m_per_s", "s_m_per_s", "f_comp_n"):
-                row[D[name]] = np.nan
-        dev.tick()
-        row[D["f_written_n"]] = dev.last_written[:3]
-        row[D["device_state"]] = STATE_CODES[dev.state.value]
-        row[D["link_state"]] = LINK_CODES[dev.backend.link_state().value]
-        row[D["fault_cause"]] = float(int(dev._cause))  # noqa: SLF001 - the latched cause bits
+        row[:-3] = self._flat[_DEVICE_RING_INDEX]
+        if not enabled:
+            row[_DCOL["f_cmd_n"]] = np.nan  # nothing commanded: the safety layer holds zero
+        if not self.master.sensor_valid:
+            row[_DCOL["f_felt_n"]] = np.nan  # no (finite) reading: unknown, never zero as data
+        st = dev.status()
+        row[-3] = STATE_CODES[st.state.value]
+        row[-2] = LINK_CODES[st.link.value]
+        row[-1] = float(int(st.cause))
         self.session_time_s += self.dt_s
         self.ring.append(self.session_time_s, row)
+
+    def step(self) -> None:
+        """One device period (pending inputs first)."""
+        if self._pending_reenable or self._pending_config is not None or self._pending_script is not None:
+            self._apply_pending()
+        self._tick()
 
     # ------------------------------------------------------------------ status
     def publish_status(self) -> dict:
@@ -443,118 +411,11 @@ class DeviceSession(_DisplayMixin, _LoopThread):
         """The latest status snapshot (refreshed by the loop about 10 times a second)."""
         return self.status_info
 
-    # ------------------------------------------------------------------ loop
-    def _paced_run(self) -> None:
-        """Wall-clock pacing in batches (the simulated session's scheme, ``Session._run``): run the
-        ticks that came due, sleep once per batch. A batch ends after ``batch_s`` of work at the
-        latest, so the command and status hook runs even when ticks block (a lockstep network
-        device waits up to its link timeout per tick once it is gone)."""
-        from viewer.session import _LATE_EDGES_S
-
-        dt = self.dt_s
-        perf = time.perf_counter
-        st = self.stats
-        hist = st.late_hist
-        t0 = perf()
-        k = 0
-        rtf_wall0, rtf_steps0 = t0, 0
-        while not self._stop.is_set():
-            self._batch_hook()
-            now = perf()
-            due = int((now - t0 + self.lead_s) / dt)
-            lag = due - k
-            if lag * dt > self.max_lag_s:
-                # The device (or this machine) cannot keep up: resync instead of bursting, counted.
-                st.skipped += lag
-                k = due
-                lag = 0
-            b0 = perf()
-            n = 0
-            while n < lag:
-                self.step()
-                n += 1
-                k += 1
-                end = perf()
-                late = end - (t0 + k * dt)
-                if late > self.deadline_s:
-                    st.missed += 1
-                if late > st.max_late_s:
-                    st.max_late_s = late
-                i = 0
-                while i < 7 and late >= _LATE_EDGES_S[i]:
-                    i += 1
-                hist[i] += 1
-                if end - b0 > self.batch_s:
-                    break
-            st.steps += n
-            end = perf()
-            st.busy_s += end - b0
-            st.wall_s = end - t0
-            if end - rtf_wall0 >= 1.0:
-                st.rtf = (st.steps - rtf_steps0) * dt / (end - rtf_wall0)
-                rtf_wall0, rtf_steps0 = end, st.steps
-            if n >= lag:
-                time.sleep(max(self.batch_s, t0 + (k + 1) * dt - self.lead_s - perf()))
-
-    def _device_paced_run(self) -> None:
-        """Tick back to back: each read waits for the device's next STATE, so the device sets the rate."""
-        st = self.stats
-        perf = time.perf_counter
-        t0 = perf()
-        last_end = t0
-        rtf_wall0, rtf_steps0 = t0, 0
-        hook_every = max(1, int(round(self.batch_s / self.dt_s)))
-        hist = st.late_hist
-        from viewer.session import _LATE_EDGES_S
-
-        while not self._stop.is_set():
-            self._batch_hook()
-            for _ in range(hook_every):
-                b0 = perf()
-                self.step()
-                end = perf()
-                st.busy_s += end - b0
-                # "late": the gap between two ticks beyond one device period (a stall of the
-                # stream or of this loop); a miss when it exceeds the deadline.
-                late = end - last_end - self.dt_s
-                last_end = end
-                if late > self.deadline_s:
-                    st.missed += 1
-                if late > st.max_late_s:
-                    st.max_late_s = late
-                i = 0
-                while i < 7 and late >= _LATE_EDGES_S[i]:
-                    i += 1
-                hist[i] += 1
-                st.steps += 1
-            now = perf()
-            st.wall_s = now - t0
-            if now - rtf_wall0 >= 1.0:
-                st.rtf = (st.steps - rtf_steps0) * self.dt_s / (now - rtf_wall0)
-                rtf_wall0, rtf_steps0 = now, st.steps
-
     def _run(self) -> None:
-        self._hook_user = self.on_batch
         try:
-            if self.device_paced:
-                self._device_paced_run()
-            else:
-                self.on_batch = self._batch_hook  # Session._run calls it once per batch
-                try:
-                    self._paced_run()
-                finally:
-                    self.on_batch = self._hook_user
+            self._pacer.run()
         finally:
             self.close_device()
-
-    def _batch_hook(self) -> None:
-        now = time.monotonic()
-        if now - self._status_t >= 0.1:
-            self._status_t = now
-            self.publish_status()
-        hook = self._hook_user
-        if hook is not None:
-            hook()
 
     def stop(self) -> None:
         """Stop the loop (the device is closed: zero effort, disabled)."""
@@ -616,7 +477,7 @@ def _device_worker(ring_path: str, state_path: str, capacity: int, conn, url: st
                 elif cmd == "reenable":
                     session.reenable()
                 elif cmd == "stop":
-                    session._stop.set()
+                    session.request_stop()
             _export_stats(stats, session)
             if session.status_info.get("time_s") != last_status[0]:
                 last_status[0] = session.status_info.get("time_s")

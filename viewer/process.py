@@ -106,7 +106,7 @@ class _ParentWatch:
         if now - self.last_check > 1.0:
             self.last_check = now
             if os.getppid() != self.parent:
-                session._stop.set()
+                session.request_stop()
 
 
 def _arm(session, on_batch, stats: np.ndarray) -> None:
@@ -153,7 +153,7 @@ def _worker(ring_name: str, state_name: str, capacity: int, conn, nq: int, confi
                 elif cmd == "reset":
                     session.reset()
                 elif cmd == "stop":
-                    session._stop.set()
+                    session.request_stop()
             _export_stats(stats, session)
             qpos_out[:] = qpos
             watch.check(session)
@@ -312,7 +312,7 @@ class SessionProcess(_WorkerProcess):
         self.sim = MasterSim(friction=friction, scene="scene.xml" if backend == "bilateral" else "scene_master.xml")
         self.dt_s = self.sim.control_period_s
         self._config = config or SessionConfig()
-        self.grip_home_m = self.sim.data.xpos[self.sim._grip_id].copy()
+        self.grip_home_m = self.sim.data.xpos[self.sim.grip_body_id].copy()
         nq = self.sim.model.nq
         self._hand: np.ndarray | None = None
         self._paused = False

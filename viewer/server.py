@@ -27,7 +27,7 @@ import numpy as np
 from viewer.panels import PLOT_POINTS, PLOT_WINDOW_S, ClientUiBase, LivePlots  # noqa: F401 - PLOT_* re-exported
 from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder
 from viewer.scene import add_model
-from viewer.session import SIGNALS, Session, SessionConfig, col
+from viewer.session import SIGNALS_RING, Session, SessionConfig, col
 
 if False:  # typing only
     from viewer.process import SessionProcess
@@ -471,7 +471,7 @@ class ViewerServer:
 
     def toggle_recording(self) -> None:
         """Start or stop the rerun recording of every physics step."""
-        self._toggle_recorder("serve", SIGNALS, self.session.config.summary)
+        self._toggle_recorder("serve", SIGNALS_RING, self.session.config.summary)
 
     def _toggle_recorder(self, tag: str, signals: dict, params) -> None:
         """Start (``haptic-<tag>-<time>.rrd`` unless ``save_path``) or stop the recording of the ring."""
@@ -554,13 +554,12 @@ class ViewerServer:
             env_on = cfg.wall_enabled
             self.wall_node.visible = env_on
             k = SLAVE_GEOMETRY_SCALE * gain
+            env_on = env_on and self.environment is not None  # the master-only backend has no slave
+            self.wall_node.visible = env_on
             if env_on:
-                if self.environment is not None:
-                    self.wall_node.position = (k * self.environment.wall_pos_x_m, 0.0, 0.0)
-                    self.sample_node.position = (0.0, 0.0, k * self.environment.sample_surface_z_m - 0.002)
-                else:
-                    self.wall_node.position = (k * cfg.wall_m, 0.0, 0.0)
-            self.sample_node.visible = env_on and self.environment is not None
+                self.wall_node.position = (k * self.environment.wall_pos_x_m, 0.0, 0.0)
+                self.sample_node.position = (0.0, 0.0, k * self.environment.sample_surface_z_m - 0.002)
+            self.sample_node.visible = env_on
             hand = s.grip_home_m + last[col("hand_m")]
             self.hand_marker.position = tuple(hand)
             # Trail of the handle (Fig. 24), coloured by |F_felt|.
