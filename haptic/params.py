@@ -136,6 +136,17 @@ Z_AXIS_ASSUMED = AxisPlantParams(
     source="assumed, counterbalanced vertical axis; calibrated on Table 1 row 'no controller'",
 )
 
+# Rotational (gimbal) axes: the paper gives no number for them ("six DOF", +-60 deg, Sect. 2.1),
+# and no experiment shows a torque. Stated assumptions, each order-of-magnitude only:
+#   * inertia 2e-3 kg m^2 about each gimbal axis at home: three 50 g links and the handle at the
+#     intersection (a few 1e-5 kg m^2) plus the reflected rotor inertia of a geared motor (gear 20,
+#     the MJCF's armature makes the total 2.0e-3 on each axis; assets/mjcf/master.xml);
+#   * friction F_C 4e-3 + F_S 1e-2 N m with v_s 0.05 rad/s and viscous 5e-3 N m s/rad: a small
+#     planetary stage behind a +-1 N m motor: breakaway 1.4 % of the motor torque (X: 1.68 N of
+#     60 N, 2.8 %); not identified; the Stribeck velocity is X's 2.6 mm/s at the ~50 mm lever of
+#     a knob, 0.05 rad/s.
+# The compensator design (controllers.design) and the wrist experiments (haptic.operator.WristPath)
+# use these; replace them by identified values before quoting rotational results as a device's.
 ROT_AXIS_ASSUMED = AxisPlantParams(
     name="rot",
     mass_kg=2.0e-3,  # inertia [kg m^2]
