@@ -47,7 +47,7 @@ from typing import Callable
 import numpy as np
 
 from haptic.drivers.safety import SafeDevice, SafetyLimits
-from haptic.drivers.types import DeviceBackend, DeviceError, DeviceState, FaultCause, Sample
+from haptic.drivers.types import DeviceBackend, DeviceError, DeviceState, FaultCause, Sample, describe_cause
 
 __all__ = ["CheckResult", "ConformanceReport", "run_conformance", "CHECKS", "main"]
 
@@ -119,6 +119,10 @@ def _device(factory, limits: SafetyLimits) -> SafeDevice:
         dev.backend.reset()
     except DeviceError:
         pass  # a real device cannot be reset: it starts where it is
+    if dev.backend.fault()[0]:
+        # device latches outlive sessions (protocol 2): a previous check may have left the watchdog
+        # latched; each check starts from a device whose latches were cleared on purpose
+        dev.backend.clear()
     return dev
 
 
@@ -312,6 +316,8 @@ def _check_units(factory, limits, seen, axis, duration_s: float = 1.6) -> CheckR
         ok &= abs(err) <= 0.02 and other <= 0.01 * ideal and st.state is DeviceState.ENABLED
         parts.append(f"F_in {amp:+g} N -> v {v:+.5f} (target {target:+.3f}, {100 * err:+.2f} %), "
                      f"other axes <= {other:.2e}")
+        if st.state is not DeviceState.ENABLED:  # say why, so a failure is not a bare number
+            parts[-1] += f" [device {st.state.value}: {describe_cause(st.cause)} -- {st.message}]"
     return CheckResult("units_and_frames", ok, "; ".join(parts))
 
 

@@ -124,6 +124,7 @@ class DeviceEmulator:
         self._effort = np.zeros(6)
         self._cmd: proto.Command | None = None
         self._cmd_rx_s = -math.inf
+        self._drained_s = -math.inf
         self._last_cmd_seq = -1
         self._last_ctl_seq = -1
         self._nonces: set[int] = set()
@@ -192,11 +193,16 @@ class DeviceEmulator:
 
     # ----------------------------------------------------------------------------- receive
     def _drain(self, timeout_s: float = 0.0) -> None:
+        # The watchdog judges a command's age at the last time the socket was read: a stall of the
+        # emulator itself (no physics ran, no force acted) must not look like a silent host.
         sock = self._sock
         if timeout_s > 0.0:
             r, _, _ = select.select([sock], [], [], timeout_s)
+            self._drained_s = time.monotonic()
             if not r:
                 return
+        else:
+            self._drained_s = time.monotonic()
         while True:
             try:
                 data, addr = sock.recvfrom(2048)
@@ -383,7 +389,7 @@ class DeviceEmulator:
             return self._zero
         if check_ttl is None:
             check_ttl = not self.lockstep  # a lockstep COMMAND is applied on arrival (age 0)
-        if check_ttl and now_s - self._cmd_rx_s > cmd.ttl_us * 1e-6:
+        if check_ttl and min(now_s, self._drained_s) - self._cmd_rx_s > cmd.ttl_us * 1e-6:
             if not self._status & FaultCause.DEVICE_WATCHDOG:
                 self.counters["watchdog_trips"] += 1
             self._status |= FaultCause.DEVICE_WATCHDOG

@@ -378,6 +378,8 @@ class UdpBackend(DeviceBackend):
     def _latch(self, cause: FaultCause, message: str) -> None:
         if self._latched is None:
             self._latched = (cause, message)
+            self.latched_at_s = time.monotonic()
+            """When the protocol / session fault was detected (``time.monotonic``)."""
 
     def write(self, effort: np.ndarray) -> None:
         self._send_command(effort if self._powered else np.zeros(6))
