@@ -254,6 +254,8 @@ class ForceLaw:
                 raise ValueError(f"{name}: expected six entries (AXIS_NAMES order), got {len(v)}")
         self.mode = mode
         self._mode = MODES.index(mode)
+        self.compensating = mode == "pd_sm"
+        """The sliding-mode compensator drives the motors (``pd_sm``)."""
         self.dt_s = dt_s
         self.axes = tuple(axes)
         self.pd: tuple[PDParams, ...] = pd
@@ -618,7 +620,7 @@ class ControlLoop:
         flags = [0.0] * 6
         fsys = [fo[0] + fmot[0], fo[1] + fmot[1], fo[2] + fmot[2], fo[3] + fmot[3], fo[4] + fmot[4],
                 fo[5] + fmot[5]]
-        sm = law._mode == 2
+        sm = law.compensating
         for i in law.axes:
             c = comps[i]
             vhat[i] = c.v_ref

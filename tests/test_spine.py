@@ -1,0 +1,231 @@
+"""The control spine: one tick behind every entry point, the same numbers as before, one design,
+no import cycle, public signals."""
+
+from __future__ import annotations
+
+import ast
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from haptic.design import default_design, pulse_compensator
+from haptic.loop import SIGNAL_DOCS, SIGNALS, ControlLoop, RunRecord, TickSignals
+
+ROOT = Path(__file__).resolve().parent.parent
+GOLDEN = json.loads((ROOT / "tests" / "golden" / "spine_regression.json").read_text())
+REL = 1e-6
+
+
+def _close(a, b) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return bool(np.all(np.abs(a - b) <= REL * np.maximum(np.abs(b), 1e-12)))
+
+
+# ------------------------------------------------------------------------------ same numbers
+def test_pulses_reproduce_the_pre_spine_numbers():
+    """Pinned to 1e-6 relative: metrics captured from the per-experiment loops before the spine."""
+    from haptic.experiments.pulses import PLANT_DEFAULTS, make_plant, run_pulse
+    from haptic.params import COMPENSATOR_PRESETS
+
+    it = iter(GOLDEN["pulses"])
+    for kind in ("1dof", "mujoco"):
+        law, preset = PLANT_DEFAULTS[kind]
+        plant = make_plant(kind, friction=law)
+        for a in (0.1, 0.005):
+            for comp in (None, COMPENSATOR_PRESETS[preset]):
+                g = next(it)
+                r = run_pulse(plant, a, compensator=comp, period_s=2.0, n_periods=2, friction=law,
+                              keep_signals=False)
+                for k, v in g.items():
+                    if k in ("plant", "amplitude_n", "compensated"):
+                        continue
+                    assert _close(getattr(r, k), v), (kind, a, comp is not None, k, getattr(r, k), v)
+
+
+def test_table1_reproduces_the_pre_spine_numbers_in_free_space():
+    from haptic.experiments.table1 import CONFIGS, run_config, spiral_trajectory
+
+    traj = spiral_trajectory()
+    for mode in CONFIGS:
+        met, rec = run_config(mode, traj)
+        for k, v in GOLDEN["table1_free_space"][mode].items():
+            assert _close(met[k], v), (mode, k, met[k], v)
+        assert isinstance(rec, RunRecord) and rec.n_ticks == traj.n_steps
+    # on this spiral the slave never reaches the wall: free space changed nothing
+    assert GOLDEN["table1_free_space"] == GOLDEN["table1"]
+
+
+@pytest.mark.slow
+def test_contact_reproduces_the_pre_spine_numbers():
+    from haptic.experiments.contact import run_contact
+
+    for g in GOLDEN["contact"]:
+        r = run_contact(g["mode"], g["environment"])
+        for k, v in g.items():
+            if k not in ("mode", "environment"):
+                assert _close(r[k], v), (g["mode"], g["environment"], k, r[k], v)
+
+
+# ------------------------------------------------------------------------------ one design
+def test_every_entry_point_defaults_to_the_one_design():
+    from haptic.bilateral import BilateralParams, default_params
+    from haptic.experiments import bilateral_device, pulses, table1
+    from haptic.params import COMPENSATOR_PRESETS
+    from viewer.device_session import DeviceConfig
+    from viewer.session import SessionConfig
+
+    d = default_design()
+    for mode in ("none", "pd", "pd_sm"):
+        for p in (default_params(mode), table1.default_params(mode), bilateral_device.device_params(mode),
+                  SessionConfig(mode=mode).params(), BilateralParams(mode=mode)):
+            assert p.pd == d.pd and p.compensator == d.compensator and p.reference == d.reference
+            assert p.axis_mass_offsets_kg == d.mass_offsets_kg
+    law = DeviceConfig().law(4e-4)
+    assert law.mode == "pd_sm" and law.pd == d.pd and law.compensator == d.compensator
+    # the pulse experiments (paper settings) take theirs from the same module
+    for kind in ("1dof", "mujoco", "device"):
+        assert COMPENSATOR_PRESETS[pulses.PLANT_DEFAULTS[kind][1]] == pulse_compensator(kind)
+    assert pulse_compensator("device") == COMPENSATOR_PRESETS["robust"]  # haptic run --compensator default
+
+
+def test_design_rules_are_per_axis_and_documented():
+    d = default_design()
+    assert len(d.pd) == len(d.compensator) == 6
+    assert set(d.summary()) == {"x", "y", "z", "roll", "pitch", "yaw"}
+    # the rules, not fitted numbers: K_p from the grip margin of each axis' rendered mass
+    from haptic.design import kp_from_grip_margin
+
+    assert d.pd[0].kp == pytest.approx(kp_from_grip_margin(d.reference[0].mass_kg, d.hand.grip_damping_n_s_per_m))
+    assert d.pd[3].kp == pytest.approx(kp_from_grip_margin(d.reference[3].mass_kg, d.hand.grip_damping_n_m_s_per_rad))
+
+
+# ------------------------------------------------------------------------------ the one tick
+def test_every_loop_is_a_control_loop():
+    from haptic.bilateral import BilateralLoop, default_params
+    from haptic.drivers import SafeDevice, SimBackend
+    from haptic.experiments import bilateral_device
+    from haptic.experiments.pulses import make_plant, pulse_loop
+    from viewer.device_session import DeviceSession
+    from viewer.session import Session
+
+    assert isinstance(BilateralLoop(default_params("pd")), ControlLoop)
+    assert type(pulse_loop(make_plant("1dof", friction="smooth"), 0.1, compensator=None)) is ControlLoop
+    dev = SafeDevice(SimBackend()).open()
+    assert type(bilateral_device.device_loop(dev, bilateral_device.device_params("pd"))) is ControlLoop
+    dev.close()
+    assert isinstance(Session().loop, ControlLoop)
+    s = DeviceSession("sim://", display=False)
+    try:
+        assert type(s.loop) is ControlLoop
+    finally:
+        s.stop()
+
+
+def test_tick_signals_are_public_named_and_documented():
+    assert list(SIGNALS) == list(SIGNAL_DOCS)
+    for name in ("f_o", "f_in", "f_rm", "f_e", "f_comp", "f_sys", "v", "v_hat", "s", "f_mot", "x_m", "x_s",
+                 "x_s_ref", "flags"):
+        assert name in SIGNALS, name
+    sig = TickSignals()
+    assert sig.f_o.shape == (6,) and np.isnan(sig.f_o).all()
+    with pytest.raises(AttributeError, match="no tick signal"):
+        _ = sig.f_nope
+    from haptic.bilateral import BilateralLoop, default_params
+    from haptic.operator import SpiralPath
+
+    loop = BilateralLoop(default_params("pd_sm"), SpiralPath(turns=1.0, ramp_s=0.3).sample(4e-4))
+    rec = loop.run(500)
+    # F_sys = F_in + F_comp (Eq. 30) and F_mot = F_sys - F_o, in the published signals
+    np.testing.assert_allclose(rec.f_sys[:, :3], rec.f_in[:, :3] + rec.f_comp[:, :3], atol=1e-12)
+    np.testing.assert_allclose(rec.f_mot[:, :3], rec.f_sys[:, :3] - rec.f_o[:, :3], atol=1e-12)
+    np.testing.assert_allclose(rec.f_e, rec.f_o - rec.f_rm, atol=1e-15)
+    np.testing.assert_array_equal(loop.signals.x_m, rec.x_m[-1])
+
+
+# ------------------------------------------------------------------------------ layering
+def _module_imports(path: Path) -> set[str]:
+    """Modules imported at module level (not inside functions: the documented lazy imports)."""
+    tree = ast.parse(path.read_text())
+    out: set[str] = set()
+
+    def visit(node, top: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+                continue
+            if isinstance(child, ast.Import):
+                out.update(a.name for a in child.names)
+            elif isinstance(child, ast.ImportFrom) and child.module and child.level == 0:
+                out.add(child.module)
+                out.update(f"{child.module}.{a.name}" for a in child.names)
+            visit(child, top)
+
+    visit(tree, True)
+    return out
+
+
+def _graph() -> dict[str, set[str]]:
+    mods = {}
+    for pkg in ("controllers", "haptic", "viewer"):
+        for p in (ROOT / pkg).rglob("*.py"):
+            rel = p.relative_to(ROOT).with_suffix("")
+            name = ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
+            mods[name] = p
+    graph = {}
+    for name, p in mods.items():
+        deps = set()
+        for imp in _module_imports(p):
+            while imp and imp not in mods:
+                imp = imp.rpartition(".")[0]
+            if imp and imp != name:
+                deps.add(imp)
+        graph[name] = deps
+    return graph
+
+
+def test_import_graph_has_no_cycle_and_points_one_way():
+    graph = _graph()
+    rank = {"controllers": 0, "haptic": 1, "viewer": 2}
+    for mod, deps in graph.items():
+        for d in deps:
+            # a package's __init__ re-exporting its own modules is not a dependency cycle
+            assert rank[d.split(".")[0]] <= rank[mod.split(".")[0]], f"{mod} imports {d} (controllers <- haptic <- viewer)"
+    # cycles between files (Tarjan), ignoring a package __init__ -> its own submodule re-exports
+    edges = {m: {d for d in deps if not (d.startswith(m + ".") and (ROOT / m.replace(".", "/") / "__init__.py").exists())}
+             for m, deps in graph.items()}
+    index, low, stack, on, sccs = {}, {}, [], set(), []
+    counter = [0]
+
+    def strong(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in edges.get(v, ()):
+            if w not in index:
+                strong(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                sccs.append(sorted(comp))
+
+    for v in edges:
+        if v not in index:
+            strong(v)
+    assert not sccs, f"import cycles: {sccs}"
+
+
+def test_nothing_reads_another_modules_private_fields_through_noqa():
+    hits = [str(p) for pkg in ("haptic", "viewer", "controllers") for p in (ROOT / pkg).rglob("*.py")
+            if "noqa: SLF001" in p.read_text()]
+    assert not hits, hits
