@@ -39,6 +39,7 @@ __all__ = [
     "PAPER_COMPENSATOR",
     "ROBUST_COMPENSATOR",
     "PAPER_SIMULINK_COMPENSATOR",
+    "DESIGN_COMPENSATOR_X",
     "COMPENSATOR_PRESETS",
     "CONTROL_PERIOD_S",
     "check_positive",
@@ -201,8 +202,25 @@ ROBUST_COMPENSATOR = CompensatorParams(relay_filter_tau_s=5.0e-3)
 #: pulses to 0.7 / 0.8 % RMS, where the strictly proper stages give 41 / 92 % (erratum 13).
 PAPER_SIMULINK_COMPENSATOR = CompensatorParams(velocity_filter_stages=3, velocity_filter_form="feedthrough")
 
+def _design_x() -> CompensatorParams:
+    from controllers.design import TRANSLATION_ENVELOPE, compensator_for_axis
+
+    x, r = X_AXIS_IDENTIFIED, REFERENCE_TRANSLATION
+    return compensator_for_axis(
+        mass_kg=x.mass_kg, damping_n_s_per_m=x.damping_n_s_per_m, coulomb_n=x.coulomb_n, stribeck_n=x.stribeck_n,
+        stribeck_velocity_m_per_s=x.stribeck_velocity_m_per_s, offset_n=x.offset_n, reference_mass_kg=r.mass_kg,
+        reference_damping_n_s_per_m=r.damping_n_s_per_m, dt_s=CONTROL_PERIOD_S, envelope=TRANSLATION_ENVELOPE)
+
+
+#: The issue-9 design rule (``controllers.design.compensator_for_axis``) for the identified X axis:
+#: feedthrough velocity filter, linear PI velocity loop at 1285 rad/s, Gamma from Eq. 36 over the
+#: translational envelope, friction/offset feed-forward. Pulses on the 1-DOF model (no grip loop):
+#: 0.1 % RMS error at 0.1 / 0.01 / 0.005 / 0.001 N (smooth friction).
+DESIGN_COMPENSATOR_X = _design_x()
+
 COMPENSATOR_PRESETS: dict[str, CompensatorParams] = {
     "paper": PAPER_COMPENSATOR,
     "paper_feedthrough": PAPER_SIMULINK_COMPENSATOR,
     "robust": ROBUST_COMPENSATOR,
+    "design": DESIGN_COMPENSATOR_X,
 }

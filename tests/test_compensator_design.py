@@ -190,3 +190,26 @@ def test_design_beats_table1_without_chatter_on_the_default_spiral():
     assert (felt <= np.array(PAPER_TABLE1_N["pd_sm"])).all(), felt
     assert (high_frequency_rms(log.operator_force[:, :3], log.dt_s) <= 0.005).all()
     assert (high_frequency_rms(log.motor_force[:, :3], log.dt_s) <= 0.5).all()
+
+
+def test_design_preset_tracks_pulses_down_to_one_millinewton():
+    # No grip loop in the pulse experiment: the design's fast linear velocity loop + friction
+    # feed-forward tracks where the paper's relay law breaks down (65.8 % at 0.005 N, 40.8 % at 0.001 N).
+    plant = make_plant("1dof", friction="smooth")
+    r = run_pulse(plant, 0.001, compensator=COMPENSATOR_PRESETS["design"], keep_signals=False)
+    assert r.tracking_error_rms_rel < 0.01
+    assert r.steady_velocity_m_per_s == pytest.approx(r.reference_velocity_m_per_s, rel=0.005)
+
+
+def test_rotational_design_is_stable_with_the_wrist_hand():
+    pd = pd_params_for_axis(reference_mass_kg=1e-4, grip_damping_n_s_per_m=0.02, dt_s=TS)
+    c = compensator_for_axis(mass_kg=2e-3, damping_n_s_per_m=5e-3, coulomb_n=4e-3, stribeck_n=1e-2,
+                             stribeck_velocity_m_per_s=0.05, reference_mass_kg=1e-4, reference_damping_n_s_per_m=8e-4,
+                             dt_s=TS, envelope=ROTATION_ENVELOPE)
+    for inertia in (2e-3, 5e-4):  # the assumed gimbal inertia, and 4x lighter
+        rho, _ = linearised_loop_spectral_radius(
+            mass_kg=inertia, damping_n_s_per_m=5e-3 - 0.65 * 1e-2 / 0.05, pd=pd, compensator=c,
+            reference_mass_kg=1e-4, reference_damping_n_s_per_m=8e-4, dt_s=TS, hand_mass_kg=5e-4,
+            muscle_stiffness_n_per_m=2.0, muscle_damping_n_s_per_m=0.1, grip_stiffness_n_per_m=1.0,
+            grip_damping_n_s_per_m=0.02)
+        assert rho < 1.0
