@@ -44,10 +44,11 @@ package versions, git commit, wall time, runs/s, statistics: median / p95 of the
 failure rate against the stated criterion), ``maps/*.png``.
 
 Limit-cycle flag (``limit_cycle_metrics``): a sustained oscillation of the felt force that the
-path does not explain. Over the last half of the spiral's full-speed part (after the speed ramp,
-before the slow-down), the Hann-windowed spectrum of each translational F_o is searched between
-``max(2.5 f_path, 2 Hz)`` and 50 Hz; a peak of at least ``LIMIT_CYCLE_AMPLITUDE_N`` (0.1 N
-sinusoidal amplitude, half the 0.2 N criterion) on any axis sets the flag. The paper's settings
+path does not explain. In two windows, the last half of the spiral's full-speed part (after the
+speed ramp) and the slow-down with the final rest, the Hann-windowed spectrum of each
+translational F_o is searched between ``max(2.5 f_path, 2 Hz)`` and 50 Hz; a peak of at least
+``LIMIT_CYCLE_AMPLITUDE_N`` (0.1 N sinusoidal amplitude, half the 0.2 N criterion) on any axis
+in either window sets the flag. The paper's settings
 limit-cycle there at 4-7 Hz with 0.8-1.7 N; the default design's largest peak in that band is
 0.01-0.02 N. Above 50 Hz is chatter, reported separately (``chatter_rms_*``, RMS above 50 Hz).
 """
@@ -673,35 +674,46 @@ def _high_frequency_rms(x: np.ndarray, dt_s: float, cutoff_hz: float = CHATTER_C
     return np.asarray(high_frequency_rms(x, dt_s, cutoff_hz))
 
 
+def _band_peak(seg: np.ndarray, dt_s: float, f_lo_hz: float) -> tuple[float, float] | None:
+    """(frequency [Hz], sinusoidal amplitude) of the largest Hann-windowed peak in [f_lo, 50 Hz]."""
+    if seg.shape[0] < 64:
+        return None
+    w = np.hanning(seg.shape[0])[:, None]
+    amp = 2.0 * np.abs(np.fft.rfft((seg - seg.mean(axis=0)) * w, axis=0)) / w.sum()
+    freq = np.fft.rfftfreq(seg.shape[0], dt_s)
+    band = (freq >= f_lo_hz) & (freq <= CHATTER_CUTOFF_HZ)
+    if not band.any():
+        return None
+    a = amp[band]
+    k, ax = np.unravel_index(int(np.argmax(a)), a.shape)
+    return float(freq[band][k]), float(a[k, ax])
+
+
 def limit_cycle_metrics(force: np.ndarray, dt_s: float, point: dict) -> dict[str, Any]:
     """The limit-cycle flag of the module docstring from the felt force (n, >= 3).
 
+    Two windows: the last half of the spiral's full-speed part, and the slow-down with the final
+    rest (a limit cycle can start where the axis decelerates toward stiction). In each, the
+    largest spectral peak of F_o on X, Y, Z in ``[max(2.5 f_path, 2 Hz), 50 Hz]``; the flag is set
+    when either reaches ``LIMIT_CYCLE_AMPLITUDE_N``.
+
     Returns:
-        ``{"limit_cycle": bool, "limit_cycle_freq_hz", "limit_cycle_amp_n"}``: the largest
-        peak's frequency and sinusoidal amplitude over X, Y, Z in the band.
+        ``{"limit_cycle": bool, "limit_cycle_freq_hz", "limit_cycle_amp_n"}``: the larger peak's
+        frequency and sinusoidal amplitude (None when the path is too short to tell).
     """
     f_path = point["path_frequency_hz"]
     run_s = point["turns"] / f_path
     ramp_s = 0.5  # SpiralPath default, the same for every point
     t0 = 0.5 * (ramp_s + run_s) if run_s - ramp_s >= 0.4 else ramp_s
-    i0, i1 = int(t0 / dt_s), min(int(run_s / dt_s), force.shape[0])
-    seg = force[i0:i1, :3]
-    if seg.shape[0] < 64:
+    f_lo = max(2.5 * f_path, 2.0)
+    n = force.shape[0]
+    i_run = min(int(run_s / dt_s), n)
+    peaks = [p for p in (_band_peak(force[int(t0 / dt_s) : i_run, :3], dt_s, f_lo),
+                         _band_peak(force[i_run:, :3], dt_s, f_lo)) if p is not None]
+    if not peaks:
         return {"limit_cycle": False, "limit_cycle_freq_hz": None, "limit_cycle_amp_n": None}
-    w = np.hanning(seg.shape[0])[:, None]
-    amp = 2.0 * np.abs(np.fft.rfft((seg - seg.mean(axis=0)) * w, axis=0)) / w.sum()
-    freq = np.fft.rfftfreq(seg.shape[0], dt_s)
-    band = (freq >= max(2.5 * f_path, 2.0)) & (freq <= CHATTER_CUTOFF_HZ)
-    if not band.any():
-        return {"limit_cycle": False, "limit_cycle_freq_hz": None, "limit_cycle_amp_n": None}
-    a = amp[band]
-    k, ax = np.unravel_index(int(np.argmax(a)), a.shape)
-    peak = float(a[k, ax])
-    return {
-        "limit_cycle": peak >= LIMIT_CYCLE_AMPLITUDE_N,
-        "limit_cycle_freq_hz": float(freq[band][k]),
-        "limit_cycle_amp_n": peak,
-    }
+    f_hz, amp = max(peaks, key=lambda p: p[1])
+    return {"limit_cycle": amp >= LIMIT_CYCLE_AMPLITUDE_N, "limit_cycle_freq_hz": f_hz, "limit_cycle_amp_n": amp}
 
 
 def _felt(log) -> np.ndarray:
@@ -712,14 +724,16 @@ def run_point(point: dict) -> dict:
     """Run one point; return its journal record.
 
     Returns:
-        ``{"id", "params", "metrics", "error", "wall_s", "cpu_s", "pid"}``; ``metrics`` holds every name of
-        ``METRIC_NAMES`` (None where it does not apply, e.g. ``ratio_*`` without ``compare_pd``).
+        ``{"id", "version", "params", "metrics", "error", "wall_s", "cpu_s", "pid"}``; ``metrics``
+        holds every name of ``METRIC_NAMES`` (None where it does not apply, e.g. ``ratio_*``
+        without ``compare_pd``).
         An exception in the simulation (an unstable configuration, an unreachable path) is caught:
         ``error`` holds its type and message and ``metrics`` is None.
     """
     t0 = time.perf_counter()
     c0 = time.process_time()
-    rec: dict[str, Any] = {"id": point_id(point), "params": point, "metrics": None, "error": None}
+    rec: dict[str, Any] = {"id": point_id(point), "version": RECORD_VERSION, "params": point, "metrics": None,
+                           "error": None}
     try:
         traj = build_trajectory(point)
         axes = build_axes(point)
@@ -780,12 +794,18 @@ def run_batch(points: list[dict]) -> list[dict]:
 # Journal, engines, study
 
 JOURNAL = "runs.jsonl"
+#: Version of a record's metrics: bumped when a metric's definition changes, so resume recomputes
+#: records of an older version instead of mixing definitions (ids hash parameters only).
+RECORD_VERSION: int = 2
 #: ``--scaling-check``: the two worker counts alternate in this many blocks of points.
 SCALING_BLOCKS: int = 5
 
 
 def read_journal(out_dir: str | Path) -> dict[str, dict]:
-    """Finished records of ``out_dir/runs.jsonl`` by id (a torn last line is ignored)."""
+    """Finished records of ``out_dir/runs.jsonl`` by id (a torn last line is ignored).
+
+    Only records of this ``RECORD_VERSION`` count; for an id journalled twice the last one wins.
+    """
     path = Path(out_dir) / JOURNAL
     done: dict[str, dict] = {}
     if not path.exists():
@@ -798,7 +818,8 @@ def read_journal(out_dir: str | Path) -> dict[str, dict]:
                 rec = json.loads(line)
             except json.JSONDecodeError:
                 continue
-            done[rec["id"]] = rec
+            if rec.get("version") == RECORD_VERSION:
+                done[rec["id"]] = rec
     return done
 
 
@@ -1155,7 +1176,8 @@ def _maps(folder: Path, spec: StudySpec, rows: list[dict]) -> list[Path]:
                 ax.set_yticks(range(len(ys)), [_fmt(v) for v in ys])
                 ax.set_xlabel(m.x)
                 ax.set_ylabel(m.y)
-                ax.set_title(f"{m.facet} = {f}" if m.facet else (m.title or spec.name), fontsize=9)
+                if m.facet:
+                    ax.set_title(f"{m.facet} = {f}", fontsize=9)
             fig.colorbar(im, ax=axs[0].tolist(), label=label + " (median per cell)")
             fig.suptitle(f"{m.title or spec.name}\nred outline: cells with no failing run "
                          f"(felt max <= {spec.criterion.felt_max_n:g} N, no saturation, no limit cycle)", fontsize=9)

@@ -160,3 +160,14 @@ def test_nominal_point_is_the_table1_run():
     for i, a in enumerate("xyz"):
         assert rec["metrics"][f"felt_max_{a}_n"] == pytest.approx(met["max"][i], rel=1e-9, abs=1e-12)
         assert rec["metrics"][f"motor_peak_{a}_n"] == pytest.approx(met["motor_peak"][i], rel=1e-9, abs=1e-12)
+
+
+def test_records_of_an_older_metrics_version_are_recomputed(tmp_path):
+    spec = _spec(runs=1, grid={"friction_scale": [1.0]})
+    (point,) = sweep.expand_points(spec)
+    stale = {"id": sweep.point_id(point), "version": sweep.RECORD_VERSION - 1, "params": point, "metrics": {},
+             "error": None}
+    (tmp_path / "runs.jsonl").write_text(json.dumps(stale) + "\n")
+    assert sweep.read_journal(tmp_path) == {}
+    res = sweep.run_study(spec, tmp_path, workers=1, engine="serial", quiet=True, maps=False)
+    assert res["n_computed"] == 1 and res["runs"][0]["version"] == sweep.RECORD_VERSION
