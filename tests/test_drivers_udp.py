@@ -210,3 +210,57 @@ def test_estop_reaches_the_device_and_clear_releases_it():
         dev.close()
     finally:
         em.stop()
+
+
+def test_lockstep_estop_acknowledgement_does_not_shift_the_answers():
+    """The STATE acknowledging an ESTOP is extra in lockstep: the host must not take it as the answer
+    to its next COMMAND (it would then lag one period behind the device for ever)."""
+    em = DeviceEmulator(port=0, lockstep=True).start()
+    try:
+        be = UdpBackend("127.0.0.1", em.port)
+        dev = SafeDevice(be, SafetyLimits(ramp_in_s=0.0))
+        dev.open()
+        dev.enable()
+        for _ in range(3):
+            dev.command(np.array([0.5, 0, 0, 0, 0, 0]))
+            dev.tick()
+        dev.estop()
+        for _ in range(5):
+            dev.tick()
+            st = be._state
+            assert st.cmd_valid and st.cmd_seq == be._tx_seq - 1, "each read returns the answer to its command"
+        assert dev.clear_fault()
+        dev.enable()
+        for _ in range(3):
+            dev.tick()
+            assert be._state.cmd_seq == be._tx_seq - 1
+        dev.close()
+    finally:
+        em.stop()
+
+
+def test_lockstep_read_waits_for_the_answer_to_its_own_command():
+    """Deterministic version of the above: an acknowledgement STATE (cmd_seq of an older command) that
+    arrives before the step's answer is not returned as that answer."""
+    import socket
+
+    be = UdpBackend("127.0.0.1", 5555, link_timeout_s=0.05, read_timeout_s=0.01)
+    be._addr, be._session, be.lockstep = ADDR, SESSION, True
+    be._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    be._sock.bind(("127.0.0.1", 0))
+    be._link = type("NoLink", (), {"sendto": lambda *a: None, "pump": lambda *a: None})()
+    try:
+        def state(seq, cmd_seq):
+            return proto.encode_state(seq, 0, t_device_us=seq * 400, t_echo_us=0, echo_hold_us=0, status=0,
+                                      epoch=0, cmd_seq=cmd_seq, values=(0.0,) * 24, cmd_valid=True,
+                                      session=SESSION)
+
+        be._handle(state(10, 3), ADDR)
+        be._tx_seq = 5  # the host has just sent COMMAND seq 4
+        be._handle(state(11, 3), ADDR)  # e.g. the STATE acknowledging an ESTOP: still cmd_seq 3
+        assert not be._wait_state(10), "the acknowledgement is not the answer to COMMAND 4"
+        be._handle(state(12, 4), ADDR)
+        assert be._wait_state(10)
+    finally:
+        be._sock.close()
+        be._sock = None

@@ -73,8 +73,9 @@ class FakeDevice:
     def _send_state(self) -> None:
         if self.die_after is not None and self.k >= self.die_after:
             return
-        kw = dict(t_device_us=self.k * 1000, t_echo_us=0, echo_hold_us=0, status=0, epoch=0, cmd_seq=0,
-                  values=(0.0,) * 24, session=self.session, seq=self.k)
+        last = self.commands[-1][0] if self.commands else 0
+        kw = dict(t_device_us=self.k * 1000, t_echo_us=0, echo_hold_us=0, status=0, epoch=0, cmd_seq=last,
+                  cmd_valid=bool(self.commands), values=(0.0,) * 24, session=self.session, seq=self.k)
         kw.update(self.state_fn(self.k))
         seq = kw.pop("seq")
         if kw.pop("_absurd", False) and self.first_absurd_s is None:

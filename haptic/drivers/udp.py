@@ -491,14 +491,17 @@ class UdpBackend(DeviceBackend):
             self._win_t0, self._win_recv, self._win_lost, self._win_late = now, 0, 0, 0
 
     def _wait_state(self, after_seq: int) -> bool:
-        """Lockstep: wait for a STATE newer than ``after_seq``, retransmitting the command every
-        ``read_timeout_s``; give up (link dead) after ``link_timeout_s`` without an answer."""
+        """Lockstep: wait for the STATE answering the newest COMMAND (newer than ``after_seq`` and
+        naming that COMMAND's seq: a STATE acknowledging an ESTOP sent meanwhile is not the answer),
+        retransmitting the command every ``read_timeout_s``; give up (link dead) after
+        ``link_timeout_s`` without an answer."""
         give_up = time.monotonic() + self.link_timeout_s
+        want = self._tx_seq - 1
         while True:
             end = min(time.monotonic() + self.read_timeout_s, give_up)
             while True:
                 st = self._state
-                if st is not None and st.seq > after_seq:
+                if st is not None and st.seq > after_seq and (want < 0 or st.cmd_valid and st.cmd_seq == want):
                     return True
                 left = end - time.monotonic()
                 if left <= 0.0:
