@@ -305,6 +305,7 @@ class Slave:
         self._fr[:] = 0.0
         self._fr_raw[:] = 0.0
         self._fenv[:] = 0.0
+        self._fenv_held = False
         self._fr_idle = True
         self.f_r_l = [0.0] * 6
         self.clamped_position = self.clamped_force = False
@@ -369,7 +370,11 @@ class Slave:
             xref = self._slave_limiter.step(self.params.scaling.position.forward(np.array(dx_m)))
         self.clamped_position = self._slave_limiter.clamped
         self._sctrl[:] = xref
-        self._sfrc[:] = self._fenv
+        if self._fenv_held or not self._fr_idle:
+            # hold the environment force on the tool over the next period (ZOH); in free space it
+            # stays exactly zero and is not rewritten
+            self._sfrc[:] = self._fenv
+            self._fenv_held = bool(self._fenv.any())
         return self._slave_limiter.y_l
 
     def advance(self) -> None:

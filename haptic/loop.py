@@ -270,34 +270,58 @@ class ForceLaw:
         comp = [c if mode == "pd_sm" else c.replace(variant="relay", switching_gain_n=0.0) for c in compensator]
         self.compensators = [AxisModelFollowing(comp[i], reference[i], dt_s) for i in range(6)]
         self.none_output = [0.0] * 6 if none_output is None else [float(v) for v in none_output]
-        # per-axis outputs of the last step (plain floats; the loop publishes them)
-        self.f_e = [0.0] * 6
-        self.f_in = [0.0] * 6
-        self.f_mot = [0.0] * 6
+        # Proportional low-pass pole per axis (``PDParams.proportional_filter_tau_s``; 0: none).
+        self._pa = [math.exp(-dt_s / p.proportional_filter_tau_s) if p.proportional_filter_tau_s > 0 else 0.0
+                    for p in pd]
+        self._pfilt = any(a > 0.0 for a in self._pa)
+        if self._pfilt:
+            self._kp_only = False
         self.reset()
 
     def reset(self) -> None:
-        """PD derivative filters and compensators at rest."""
+        """PD filters and compensators at rest; per-axis outputs zero (NaN on axes it does not run)."""
         self._started = False
         self._ef = [0.0] * 6
         self._ef_prev = [0.0] * 6
         self._e_prev = [0.0] * 6
+        self._pf = [0.0] * 6
         for c in self.compensators:
             c.reset()
         self.f_mot = list(self.none_output) if self._mode == 0 else [0.0] * 6
+        nan = [0.0 if i in self.axes else math.nan for i in range(6)]
+        self.f_e = [0.0] * 6
+        """F_e = F_o - F_rm per axis [N, N m]."""
+        self.f_in = [0.0] * 6
+        """Reference-model input per axis [N, N m]."""
+        self.f_comp = [0.0] * 6
+        """Compensation force per axis (0 unless pd_sm) [N, N m]."""
+        self.f_sys = [0.0] * 6
+        """Mechanism input F_sys per axis [N, N m]."""
+        self.v_hat = list(nan)
+        """Reference-model velocity per axis [m/s, rad/s] (NaN on axes the law does not run)."""
+        self.s = list(nan)
+        """Sliding variable per axis [m/s, rad/s] (NaN on axes the law does not run)."""
+        self.sliding = [0.0] * 6
+        """1.0 where the compensator is in sliding mode (pd_sm), else 0.0."""
 
     def step(self, f_o: list, f_rm: list, f_ext: list, x_m: list) -> list:
         """One period: measured F_o, scaled slave force F_rm, input force F_ext and pose x_m -> F_mot.
 
-        All arguments and the result are plain lists of six floats (AXIS_NAMES order).
+        All arguments and the result are plain lists of six floats (AXIS_NAMES order). The PD is
+        the plain-float twin of ``controllers.PDForceController`` (tests check them sample by
+        sample); the per-axis results (``f_e``, ``f_in``, ``f_comp``, ``f_sys``, ``v_hat``, ``s``,
+        ``sliding``) stay readable until the next step.
         """
         mode = self._mode
         kp, kd, fe_l, fin_l, fmot = self.kp, self.kd, self.f_e, self.f_in, self.f_mot
+        fc_l, fs_l, vh_l, s_l, sl_l = self.f_comp, self.f_sys, self.v_hat, self.s, self.sliding
         comps = self.compensators
         first = not self._started
         self._started = True
         ef, efp, ep, da, db, dt = self._ef, self._ef_prev, self._e_prev, self._da, self._db, self.dt_s
+        pf, pa = self._pf, self._pa
         kp_only = self._kp_only
+        pfilt = self._pfilt
         none = self.none_output
         for i in self.axes:
             fo = f_o[i]
@@ -308,20 +332,34 @@ class ForceLaw:
                 if first:
                     ef[i] = e
                     ep[i] = e
+                    pf[i] = e
                 efp[i] = ef[i]
                 ef[i] = ef[i] * da[i] + db[i] * ep[i]
                 ep[i] = e
-                u = kp[i] * e + kd[i] * (ef[i] - efp[i]) / dt
+                if pfilt:
+                    pf[i] = pf[i] * pa[i] + (1.0 - pa[i]) * e
+                    u = kp[i] * pf[i] + kd[i] * (ef[i] - efp[i]) / dt
+                else:
+                    u = kp[i] * e + kd[i] * (ef[i] - efp[i]) / dt
             fin = u + e + f_ext[i]
             fe_l[i] = e
             fin_l[i] = fin
-            f_sys = comps[i].step(fin, x_m[i])
+            c = comps[i]
+            f_sys = c.step(fin, x_m[i])
+            vh_l[i] = c.v_ref
+            s_l[i] = c.s
             if mode == 2:
                 fmot[i] = f_sys - fo
+                fs_l[i] = f_sys
+                fc_l[i] = c.f_comp
+                sl_l[i] = 1.0 if c.sliding else 0.0
             elif mode == 1:
-                fmot[i] = u - f_rm[i] + f_ext[i]
+                fm = u - f_rm[i] + f_ext[i]
+                fmot[i] = fm
+                fs_l[i] = fo + fm
             else:
                 fmot[i] = none[i]
+                fs_l[i] = fo + none[i]
         return fmot
 
 
@@ -613,23 +651,7 @@ class ControlLoop:
         # 6. actuate and advance
         m.actuate(fmot, grip)
         # publish (before advancing: every signal belongs to sample k), one flat assignment
-        comps = law.compensators
-        fcomp = [0.0] * 6
-        vhat = list(_NAN6)
-        sv = list(_NAN6)
-        flags = [0.0] * 6
-        fsys = [fo[0] + fmot[0], fo[1] + fmot[1], fo[2] + fmot[2], fo[3] + fmot[3], fo[4] + fmot[4],
-                fo[5] + fmot[5]]
-        sm = law.compensating
-        for i in law.axes:
-            c = comps[i]
-            vhat[i] = c.v_ref
-            sv[i] = c.s
-            if sm:
-                fcomp[i] = c.f_comp
-                fsys[i] = c.f_sys
-                if c.sliding:
-                    flags[i] = FLAG_SLIDING
+        flags = law.sliding
         if slave is not None:
             xs, fr = slave.pos_l, slave.f_r_l
             if slave.clamped_position or slave.clamped_force:
@@ -642,10 +664,14 @@ class ControlLoop:
             xd = hand.intended_l()
         else:
             xd = grip = _NAN6
-        self._flat[:] = (fo + law.f_in + frm + law.f_e + fcomp + fsys + fmot + _NAN6 + v + vhat + sv + x + xd
-                         + xs + xref + fr + fext + grip + flags)
+        # A simulated master's applied effort is fixed at actuation; a device's safety layer decides
+        # it during the tick (read after advancing).
+        act = m.applied() if m.simulated else _NAN6
+        self._flat[:] = (fo + law.f_in + frm + law.f_e + law.f_comp + law.f_sys + fmot + act + v + law.v_hat
+                         + law.s + x + xd + xs + xref + fr + fext + grip + flags)
         m.advance()
-        row[_FACT] = m.applied()
+        if not m.simulated:
+            row[_FACT] = m.applied()
         if slave is not None:
             slave.advance()
         self.k = k + 1

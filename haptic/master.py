@@ -181,6 +181,7 @@ class MasterSim:
         self._qvel_index = [lo + int(i) for i in self._axis_to_dof]
         self._xfrc_grip = d.xfrc_applied[self._grip_id]
         self._site_xmat = d.site_xmat[site]
+        self._R_site = self._site_xmat.reshape(3, 3)  # a view: R_world_site, row-major
         fa = int(model.sensor_adr[f_sens])
         ta = int(model.sensor_adr[t_sens])
         self._ft_force = d.sensordata[fa : fa + 3]
@@ -216,6 +217,8 @@ class MasterSim:
         self._vs2 = per_dof([p.stribeck_velocity_m_per_s**2 for p in axes])
         self._fs_vs2 = self._stribeck_n * self._vs2
         self._neg_fs_vs2 = -self._fs_vs2
+        self._coulomb_l, self._fs_vs2_l, self._vs2_l = (self._coulomb_n.tolist(), self._fs_vs2.tolist(),
+                                                        self._vs2.tolist())
         model.dof_damping[lo : lo + 6] = per_dof([p.damping_n_s_per_m for p in axes])
         self._law = _LAW_CODE[friction]
         if self._law == _LAW_STICTION:
@@ -230,15 +233,13 @@ class MasterSim:
 
         # Grip weight in the world frame: the F/T sensor reads it even with gravcomp (notes sec. 9).
         self._grip_weight_n = float(model.body_mass[self._grip_id]) * model.opt.gravity.copy()
+        self._grip_weight_l = self._grip_weight_n.tolist()
 
         # Preallocated work and output arrays.
         self._tmp_a = np.empty(6)
         self._tmp_b = np.empty(6)
         self._cmd_n = np.zeros(6)
         self._motor_n = np.zeros(6)
-        self._rot = np.empty((3, 3))
-        self._f3 = np.empty(3)
-        self._wrench = np.empty(6)
         # The loop spine's MasterSide interface (haptic.loop): plain-float views of the state.
         self.dt_s = self.control_period_s
         self.use_grip_sensor = True
@@ -344,11 +345,14 @@ class MasterSim:
         if law == _LAW_STICTION:
             # Stribeck level from the velocity at the start of the period, held for its substeps
             # (once per control step; the notes' breakaway/creep numbers were measured this way).
-            b, v = self._tmp_b, self._qvel_block
-            np.multiply(v, v, out=b)
-            b += self._vs2
-            np.divide(self._fs_vs2, b, out=b)
-            np.add(b, self._coulomb_n, out=self._frictionloss_block)
+            # Plain floats, F_C + (F_S v_s^2) / (v^2 + v_s^2) in numpy's order (bit-identical).
+            w0, w1, w2, w3, w4, w5 = self._qvel_block.tolist()
+            fc, fsv, vs2 = self._coulomb_l, self._fs_vs2_l, self._vs2_l
+            self._frictionloss_block[:] = [
+                fc[0] + fsv[0] / (w0 * w0 + vs2[0]), fc[1] + fsv[1] / (w1 * w1 + vs2[1]),
+                fc[2] + fsv[2] / (w2 * w2 + vs2[2]), fc[3] + fsv[3] / (w3 * w3 + vs2[3]),
+                fc[4] + fsv[4] / (w4 * w4 + vs2[4]), fc[5] + fsv[5] / (w5 * w5 + vs2[5]),
+            ]
             mujoco.mj_step(m, d, self.n_substeps)
         elif law == _LAW_NONE:
             mujoco.mj_step(m, d, self.n_substeps)
@@ -423,7 +427,7 @@ class MasterSim:
         """Refresh ``pos_l``, ``vel_l`` and ``wrench_l`` (six floats each) from the current state."""
         self.pos_l = self._qpos_block[self._axis_to_qpos].tolist()
         self.vel_l = self._qvel_block[self._axis_to_dof].tolist()
-        self.wrench_l = self.handle_wrench().tolist() if self.use_grip_sensor else [0.0] * 6
+        self.wrench_l = self._wrench_l() if self.use_grip_sensor else [0.0] * 6
         return True
 
     def actuate(self, effort: list, hand_wrench: list | None) -> None:
@@ -444,7 +448,6 @@ class MasterSim:
             elif f < -li:
                 f = -li
             m[i] = f
-        self._motor_n[:] = m
         self._ctrl[:] = [m[0] * ig[0], m[1] * ig[1], m[2] * ig[2], m[3] * ig[3], m[4] * ig[4], m[5] * ig[5]]
         if hand_wrench is not None:
             t = sum(hand_wrench)
@@ -467,7 +470,7 @@ class MasterSim:
     # ------------------------------------------------------------------ outputs
     def motor_force(self) -> np.ndarray:
         """(6,) applied motor force per axis at the joint after offset and clipping [N, N m]."""
-        return self._motor_n.copy()
+        return np.array(self._motor_l)
 
     def handle_wrench(self) -> np.ndarray:
         """(6,) force and torque the operator exerts on the grip, world frame [N, N m].
@@ -481,15 +484,15 @@ class MasterSim:
         Returns:
             A new array ``[F_x, F_y, F_z, T_x, T_y, T_z]``.
         """
-        R = self._rot
-        R.flat[:] = self._site_xmat
-        w = self._wrench
-        np.dot(R, self._ft_force, out=self._f3)
-        np.negative(self._f3, out=w[:3])
-        w[:3] -= self._grip_weight_n
-        np.dot(R, self._ft_torque, out=self._f3)
-        np.negative(self._f3, out=w[3:])
-        return w.copy()
+        return np.array(self._wrench_l())
+
+    def _wrench_l(self) -> list:
+        """``handle_wrench()`` as six floats (two numpy calls; the rest in floats, same rounding)."""
+        R = self._R_site
+        f0, f1, f2 = R.dot(self._ft_force).tolist()
+        t0, t1, t2 = R.dot(self._ft_torque).tolist()
+        g = self._grip_weight_l
+        return [-f0 - g[0], -f1 - g[1], -f2 - g[2], -t0, -t1, -t2]
 
 
 def benchmark_step_us(n_steps: int = 5000, rounds: int = 3) -> dict[str, dict[str, float]]:

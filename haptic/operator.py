@@ -424,7 +424,7 @@ class Operator:
     """
 
     __slots__ = ("traj", "hand", "home", "dt_s", "m", "km", "bm", "kg", "bg", "x_h", "v_h",
-                 "force", "_k", "_drive_l", "_kg", "_bg", "_nkm", "_nbm", "_dtm", "_f_l", "_n")
+                 "force", "_k", "_drive_l", "_kg", "_bg", "_nkm", "_nbm", "_dtm", "_f_l", "_n", "_intended")
 
     def __init__(self, trajectory: Trajectory, hand: HandParams = HandParams(), home: np.ndarray | None = None) -> None:
         self.traj = trajectory
@@ -443,6 +443,7 @@ class Operator:
         tr = trajectory
         self._drive_l = (self.km * (tr.pos + self.home) + self.bm * tr.vel + self.m * tr.acc).tolist()
         self._n = tr.n_steps
+        self._intended = (tr.pos + self.home).tolist()
         self._kg, self._bg = self.kg.tolist(), self.bg.tolist()
         self._nkm, self._nbm = (-self.km).tolist(), (-self.bm).tolist()
         self._dtm = (self.dt_s / self.m).tolist()
@@ -467,8 +468,8 @@ class Operator:
         return self.traj.pos[min(self._k, self.traj.n_steps - 1)] + self.home
 
     def intended_l(self) -> list:
-        """``intended_pose()`` as six floats."""
-        return self.intended_pose().tolist()
+        """``intended_pose()`` as six floats (a shared list: do not modify)."""
+        return self._intended[self._k if self._k < self._n else self._n - 1]
 
     def step_l(self, pos: list, vel: list) -> list:
         """Advance one period: handle pose ``pos`` and velocity ``vel`` (six floats each) -> grip force.

@@ -303,7 +303,7 @@ class SafetyLimiter:
         Raises:
             ValueError: ``u`` contains NaN or an infinity.
         """
-        v = u.tolist() if isinstance(u, np.ndarray) else [float(x) for x in u]
+        v = u.tolist() if isinstance(u, np.ndarray) else (u if type(u) is list else [float(x) for x in u])
         if len(v) != 6:
             raise ValueError(f"safety limiter input must have 6 entries, got {len(v)}")
         s = sum(v)
