@@ -1,0 +1,245 @@
+"""What every ``haptic`` command shares at its edge: argument checks, outputs, progress, run configs.
+
+* **Argument types** for argparse (``finite_float``, ``positive_float``, ``port``, ...): a bad value
+  is one line naming the option, exit status 2, before any work (argparse's own error path).
+* **Output paths**: ``check_output_file`` / ``check_output_dir`` refuse a path whose parent is not
+  an existing directory (never create parents silently), a file where a directory is wanted and
+  the other way round, naming the option.
+* **JSON**: ``write_json(path, obj)``; ``-`` means standard output (progress and tables then go to
+  standard error: ``report_stream``).
+* **Progress** on standard error for anything longer than ~2 s (``Progress``; ``--quiet`` silences it).
+* **Run configs**: ``run_config_record(command, params)`` -- every parameter that shaped a run,
+  package versions and the git commit, for the ``config`` object of a JSON record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+__all__ = [
+    "finite_float",
+    "positive_float",
+    "nonnegative_float",
+    "positive_int",
+    "port",
+    "check_output_file",
+    "check_output_dir",
+    "write_json",
+    "report_stream",
+    "Progress",
+    "package_versions",
+    "git_commit",
+    "run_config_record",
+]
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite number."""
+    v = _float(text)
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    v = finite_float(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return v
+
+
+def nonnegative_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    v = finite_float(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return v
+
+
+def port(text: str) -> int:
+    """argparse type: a TCP/UDP port 0..65535 (0: any free port)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port in 0..65535, got {text!r}")
+    return v
+
+
+def check_output_file(option: str, path: str | os.PathLike | None) -> Path | None:
+    """Refuse an output file whose parent is not an existing directory, or that is a directory.
+
+    ``-`` and None pass through (``-`` is standard output where the option allows it).
+
+    Raises:
+        ValueError: naming ``option`` and the path.
+    """
+    if path is None or str(path) == "-":
+        return None if path is None else Path("-")
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{option} {str(path)!r} is a directory, not a file")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        what = "is a file" if parent.exists() else "does not exist"
+        raise ValueError(f"{option} {str(path)!r}: the directory {str(parent)!r} {what}")
+    return p
+
+
+def check_output_dir(option: str, path: str | os.PathLike | None) -> Path | None:
+    """An output directory: it may not exist yet (it is created), but its parent must.
+
+    Raises:
+        ValueError: naming ``option`` and the path.
+    """
+    if path is None:
+        return None
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{option} {str(path)!r} is a file, not a directory")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not p.exists() and not parent.is_dir():
+        what = "is a file" if parent.exists() else "does not exist"
+        raise ValueError(f"{option} {str(path)!r}: the directory {str(parent)!r} {what}")
+    return p
+
+
+def report_stream(json_path: str | None):
+    """Where tables and messages go: standard error when the JSON goes to standard output."""
+    return sys.stderr if json_path == "-" else sys.stdout
+
+
+def write_json(path: str | os.PathLike, obj, *, message: bool = True) -> None:
+    """Write ``obj`` as JSON to ``path`` (``-``: standard output); non-finite floats become null."""
+    text = json.dumps(_finite_json(obj), indent=2, default=_default)
+    if str(path) == "-":
+        sys.stdout.write(text + "\n")
+        sys.stdout.flush()
+        return
+    Path(path).write_text(text + "\n")
+    if message:
+        print(f"wrote {path}", file=sys.stderr)
+
+
+def _default(o):
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    if hasattr(o, "__dataclass_fields__"):
+        from dataclasses import asdict
+
+        return asdict(o)
+    return str(o)
+
+
+def _finite_json(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_json(v) for v in obj]
+    return obj
+
+
+class Progress:
+    """A one-line progress report on standard error (``done / total`` and the time left).
+
+    Silent when ``quiet``, and until ``delay_s`` has passed (short commands print nothing).
+    """
+
+    def __init__(self, total: int, what: str, *, quiet: bool = False, delay_s: float = 2.0) -> None:
+        self.total = max(int(total), 1)
+        self.what = what
+        self.quiet = quiet
+        self.delay_s = delay_s
+        self.done = 0
+        self._t0 = time.monotonic()
+        self._shown = False
+        self._last = 0.0
+
+    def advance(self, n: int = 1, label: str = "") -> None:
+        """Count ``n`` more units done; print at most every 0.5 s."""
+        self.done += n
+        if self.quiet:
+            return
+        now = time.monotonic()
+        if now - self._t0 < self.delay_s or (now - self._last < 0.5 and self.done < self.total):
+            return
+        self._last = now
+        el = now - self._t0
+        left = el / self.done * (self.total - self.done) if self.done else math.nan
+        sys.stderr.write(f"\r{self.what}: {self.done}/{self.total} ({el:.0f} s, ~{left:.0f} s left) {label[:40]:40s}")
+        sys.stderr.flush()
+        self._shown = True
+
+    def close(self) -> None:
+        """End the line (if anything was printed)."""
+        if self._shown and not self.quiet:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of Python and the packages a run depends on."""
+    import importlib.metadata as md
+
+    out = {"python": sys.version.split()[0]}
+    for name in ("haptic-smc", "mujoco", "numpy", "rerun-sdk", "viser", "scipy", "ray"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def git_commit() -> str | None:
+    """The git commit of the source tree (None outside a checkout), '+dirty' when modified."""
+    root = Path(__file__).resolve().parent.parent
+    if not (root / ".git").exists():
+        return None
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                             timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (sha + ("+dirty" if dirty else "")) or None
+
+
+def run_config_record(command: str, params: dict) -> dict:
+    """The ``config`` object of a JSON record: the command, every parameter, versions, commit."""
+    return {"command": command, "params": params, "versions": package_versions(), "git_commit": git_commit()}
