@@ -6,34 +6,27 @@ Every entry point that runs the hand-in-the-loop controller (``haptic table1``, 
 Appendix A settings from :func:`pulse_compensator`. Experiments only run, evaluate and plot: they
 never hold gain rules of their own (tests assert that each entry point's default is this design).
 
-The rules (each a function below, fed by ``haptic.params`` and the envelope):
+The rules are the pure maths of ``controllers.design`` (reasons and derivations there), fed here
+with each axis' own plant (``haptic.params.MASTER_AXES`` plus the masses ``haptic calibrate``
+fitted on Table 1's "no controller" row) and the declared envelope (:class:`DesignEnvelope`):
 
-* **PD gain** ``K_p`` (:func:`kp_from_grip_margin`): the largest gain with a gain margin of 2
-  (6 dB) on the sampled grip mode. With PD + SM the handle renders the reference mass
-  ``m_hat/(1 + K_p)`` against the grip damper ``b_g``; a damper on a mass sampled at Ts is stable
-  only for ``(1 + K_p) b_g Ts / m_hat < 2`` (notes section 10, the limit-cycle mechanism), so
-  ``1 + K_p = m_hat / (b_g Ts)``: 11.5 for m_hat = 50 g, b_g = 10 N s/m, Ts = 0.4 ms; the rotations
-  (1e-4 kg m^2, 0.02 N m s/rad) give 11.5 as well. The rule uses the *rendered* (reference) mass of
-  each axis, which is what the grip sees once the compensator makes the axis follow the reference
-  model; it is applied to the PD row too (one gain per axis for both configurations).
-* **PD derivative gain** ``K_d = (1 + K_p) / w_r`` (:func:`kd_from_grip_mode`): the zero of
-  ``(1 + K_p) + K_d s`` on the rendered grip mode ``w_r = sqrt((1 + K_p) k_g / m_hat)`` (56 Hz),
-  45 deg of phase lead there, 4 deg at the operator's 1-8 Hz; derivative filter 1 ms.
-* **Sliding mode**, variant ``boundary`` (eqest with a boundary layer), per axis
-  ``Gamma = max(1.2 (F_C + F_S), T_f D)``: the relay can always break the axis free (Eq. 43 with a
-  20 % margin), and the integrator slope ``Gamma / T_f`` keeps up with the rate of change D of
-  the equivalent control over the envelope (Sect. 4.2: Gamma must exceed its change between
-  switches), ``D = (m - m_hat) |jerk|max + (nu - nu_hat) |a|max`` on each axis;
-  ``T_f = 20 ms`` (the paper's 1 ms integrator hunts with true stiction and limit-cycles through
-  the grip; 20 ms puts its corner, 8 Hz, below the hand-grip mode); ``phi = 2 v_s`` (the boundary
-  layer spans the Stribeck region).
-* **Equivalent masses**: ``haptic.params.MASTER_AXES`` plus the offsets fitted on Table 1's
-  "no controller" row by ``haptic calibrate`` (``haptic.calibration_data``).
+* **Sliding mode** (``controllers.design.compensator_for_axis``), variant ``boundary`` with
+  friction and offset feed-forward, the velocity measured through one 0.1 ms stage with direct
+  feedthrough: inside its layer the law is the PI ``K_v (1 + 1/(T_f s))`` with ``K_v = m w_c``
+  (each axis' own mass; ``w_c`` the bandwidth the loop's delay allows at 60 deg of phase margin)
+  and ``T_f = 5 / w_c``; ``Gamma`` is the paper's Eq. 36 bound over the envelope
+  (``1.2 (F_C + F_S) + (m - m_hat) a_max + (nu - nu_hat) v_max``), ``phi = Gamma / K_v``.
+* **PD** (``controllers.design.pd_params_for_axis``): ``K_p`` from the grip margin of the
+  rendered reference mass (with PD + SM the grip sees the reference model, the same on every
+  translation; 11.5), ``K_d = m_hat / (2 b_g)``, and a low-pass on the proportional term that
+  keeps the cascade of the grip loop a factor 4 below ``w_c``.
+* **Envelope**: spirals 0.6-1.6 Hz, radius <= 250 mm, any axis direction, freehand, |a| <= 16 m/s^2
+  per axis (``controllers.design.TRANSLATION_ENVELOPE``); the wrist +-30 deg up to 1 Hz on each
+  rotation (``ROTATION_ENVELOPE``); the hand of ``haptic.operator.HandParams``.
 
-The envelope (:class:`OperatingEnvelope`) is declared here; today its kinematic bound is the
-Table 1 spiral at up to ``speed_scale_max`` times its 1.2 Hz, whose jerk and acceleration the
-sliding-mode rule reads (see ``docs/notes-for-the-team.md``: the compensator issue replaces this
-path-based bound by analytic envelope bounds).
+:func:`legacy_design` keeps the v0.1 rules (Gamma from the Table 1 spiral's jerk at 1.2x speed,
+T_f 20 ms, K_d on the grip mode): the spine's regression test pins its numbers, and the compensator
+comparison shows what the new rules changed (docs/paper-errata.md, "Compensator design").
 """
 
 from __future__ import annotations
@@ -45,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import CompensatorParams, PDParams
+from controllers import design as rules
 from haptic.operator import HandParams, SpiralPath
 from haptic.params import (
     AXIS_NAMES,
@@ -56,73 +50,55 @@ from haptic.params import (
 )
 
 __all__ = [
-    "OperatingEnvelope",
+    "DesignEnvelope",
     "DEFAULT_ENVELOPE",
     "Design",
     "default_design",
+    "legacy_design",
     "calibrated_mass_offsets",
     "kp_from_grip_margin",
     "kd_from_grip_mode",
-    "equivalent_control_rate",
+    "pd_for_axis",
     "compensator_rule",
     "pulse_compensator",
-    "RELAY_FILTER_TAU_S",
     "PULSE_PLANT_DEFAULTS",
+    "LEGACY_RELAY_FILTER_TAU_S",
 ]
-
-#: Relay-filter (integrator) time constant of every axis of the hand design [s] (module docstring).
-RELAY_FILTER_TAU_S: float = 20e-3
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class OperatingEnvelope:
+class DesignEnvelope:
     """The operating conditions the default design must hold in (the gains are derived from it)."""
 
-    speed_scale_max: float = 1.2
-    """Fastest hand path: the Table 1 spiral (1.2 Hz) times this factor."""
+    translation: rules.OperatingEnvelope = rules.TRANSLATION_ENVELOPE
+    """Kinematic bounds of the hand's motion per translational axis."""
+    rotation: rules.OperatingEnvelope = rules.ROTATION_ENVELOPE
+    """Kinematic bounds of the wrist per rotational axis."""
     hand: HandParams = HandParams()
-    """The hand the grip-mode rules assume (stiffness and damping of the grip)."""
-    grip_gain_margin: float = 2.0
-    """Gain margin kept on the sampled grip mode (2 = 6 dB)."""
-    breakaway_margin: float = 1.2
-    """Gamma >= this times the breakaway force F_C + F_S (Eq. 43 with margin)."""
+    """The hand the grip-loop rules assume (stiffness and damping of the grip)."""
 
-    def __post_init__(self) -> None:
-        for name in ("speed_scale_max", "grip_gain_margin", "breakaway_margin"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"OperatingEnvelope.{name} must be finite and > 0, got {v!r}")
-        if self.grip_gain_margin < 1.0:
-            raise ValueError(f"OperatingEnvelope.grip_gain_margin must be >= 1, got {self.grip_gain_margin!r}")
+    def describe(self) -> str:
+        """One line per part (what ``haptic table1 --envelope`` prints)."""
+        t, r = self.translation, self.rotation
+        return (f"translations: {t.description} (v <= {t.max_velocity_m_per_s:.2f} m/s, a <= "
+                f"{t.max_acceleration_m_per_s2:.1f} m/s^2, jerk <= {t.max_jerk_m_per_s3:.0f} m/s^3)\n"
+                f"rotations: {r.description} (w <= {r.max_velocity_m_per_s:.2f} rad/s, alpha <= "
+                f"{r.max_acceleration_m_per_s2:.1f} rad/s^2)\n"
+                f"hand: grip {self.hand.grip_stiffness_n_per_m:g} N/m, {self.hand.grip_damping_n_s_per_m:g} N s/m, "
+                f"mass {self.hand.mass_kg:g} kg")
 
 
-DEFAULT_ENVELOPE = OperatingEnvelope()
+DEFAULT_ENVELOPE = DesignEnvelope()
 
 
-def kp_from_grip_margin(
-    reference_mass_kg: float, grip_damping_n_s_per_m: float, dt_s: float = CONTROL_PERIOD_S, margin: float = 2.0
-) -> float:
-    """Largest PD force gain with a gain margin ``margin`` on the sampled grip mode.
-
-    ``(1 + K_p) b_g Ts / m_hat < 2 / margin`` (module docstring), so ``1 + K_p = 2 m_hat / (margin b_g Ts)``.
-
-    Args:
-        reference_mass_kg: rendered (reference-model) mass m_hat [kg] (or inertia [kg m^2]).
-        grip_damping_n_s_per_m: grip damping b_g [N s/m] (or [N m s/rad]).
-        dt_s: control period [s].
-        margin: gain margin (>= 1).
-    """
-    return 2.0 * reference_mass_kg / (margin * grip_damping_n_s_per_m * dt_s) - 1.0
+def kp_from_grip_margin(reference_mass_kg: float, grip_damping_n_s_per_m: float, dt_s: float = CONTROL_PERIOD_S,
+                        margin: float = 2.0) -> float:
+    """Largest PD force gain with gain margin ``margin`` on the sampled grip mode (``controllers.design``)."""
+    return rules.kp_from_grip_margin(reference_mass_kg, grip_damping_n_s_per_m, dt_s, margin)
 
 
 def kd_from_grip_mode(kp: float, reference_mass_kg: float, grip_stiffness_n_per_m: float) -> float:
-    """Derivative force gain ``K_d = (1 + K_p)/w_r`` with ``w_r = sqrt((1 + K_p) k_g / m_hat)`` [s].
-
-    Args:
-        kp: proportional force gain K_p.
-        reference_mass_kg: rendered mass m_hat [kg] (or inertia [kg m^2]).
-        grip_stiffness_n_per_m: grip stiffness k_g [N/m] (or [N m/rad]).
-    """
+    """The legacy K_d rule: the PD zero on the rendered grip mode, ``sqrt((1 + K_p) m_hat / k_g)`` [s]."""
     return math.sqrt((1.0 + kp) * reference_mass_kg / grip_stiffness_n_per_m)
 
 
@@ -135,47 +111,34 @@ def calibrated_mass_offsets() -> tuple[float, ...]:
     return tuple(float(v) for v in AXIS_MASS_OFFSETS_KG)
 
 
-@functools.lru_cache(maxsize=8)
-def equivalent_control_rate(speed_scale: float = DEFAULT_ENVELOPE.speed_scale_max,
-                            mass_offsets_kg: tuple[float, ...] | None = None) -> tuple[float, ...]:
-    """Largest rate of change of the equivalent control per translational axis [N/s] over the envelope.
-
-    With the master on its reference model the compensator must supply
-    ``gamma_eq = (m - m_hat) a + (nu - nu_hat) v + F_f(v)``; away from the friction reversals (which
-    the relay covers) it changes at ``D = (m - m_hat) |jerk|max + (nu - nu_hat) |a|max``, from each
-    axis' mass (calibrated), damping and the envelope's fastest path (the spiral at ``speed_scale``).
-    """
-    offs = calibrated_mass_offsets() if mass_offsets_kg is None else mass_offsets_kg
-    tr = SpiralPath(frequency_hz=1.2 * speed_scale).sample(CONTROL_PERIOD_S)
-    jerk = np.abs(np.gradient(tr.acc, tr.dt_s, axis=0)).max(axis=0)
-    acc = np.abs(tr.acc).max(axis=0)
-    ref = REFERENCE_AXES[0]
-    out = []
-    for i in range(3):
-        p = MASTER_AXES[i]
-        m = p.mass_kg + offs[i]
-        out.append((m - ref.mass_kg) * jerk[i] + (p.damping_n_s_per_m - ref.damping_n_s_per_m) * acc[i])
-    return tuple(out)
+def _grip_damping(hand: HandParams, i: int) -> float:
+    return hand.grip_damping_n_s_per_m if i < 3 else hand.grip_damping_n_m_s_per_rad
 
 
-def compensator_rule(switching_scale: float = 1.0, *, envelope: OperatingEnvelope = DEFAULT_ENVELOPE,
-                     mass_offsets_kg: tuple[float, ...] | None = None) -> tuple[CompensatorParams, ...]:
-    """Per-axis sliding-mode settings (module docstring), Gamma times ``switching_scale``.
+def pd_for_axis(i: int, *, kp: float | None = None, hand: HandParams = HandParams()) -> PDParams:
+    """The PD rule of axis ``i`` (AXIS_NAMES index), with an optional K_p override."""
+    return rules.pd_params_for_axis(reference_mass_kg=REFERENCE_AXES[i].mass_kg,
+                                    grip_damping_n_s_per_m=_grip_damping(hand, i), dt_s=CONTROL_PERIOD_S, kp=kp)
 
-    Rotations: the envelope's paths do not rotate the wrist, so only the breakaway term applies.
-    """
+
+def compensator_rule(switching_scale: float = 1.0, *, envelope: DesignEnvelope = DEFAULT_ENVELOPE,
+                     mass_offsets_kg: tuple[float, ...] | None = None, variant: str = "boundary"
+                     ) -> tuple[CompensatorParams, ...]:
+    """Per-axis sliding-mode settings (module docstring), Gamma times ``switching_scale``."""
     if not (isinstance(switching_scale, (int, float)) and switching_scale > 0 and math.isfinite(switching_scale)):
         raise ValueError(f"switching-gain scale must be > 0 and finite, got {switching_scale!r}")
-    rate = equivalent_control_rate(envelope.speed_scale_max, mass_offsets_kg) + (0.0, 0.0, 0.0)
+    offs = calibrated_mass_offsets() if mass_offsets_kg is None else tuple(mass_offsets_kg)
     out = []
     for i, p in enumerate(MASTER_AXES):
-        gamma = max(envelope.breakaway_margin * p.breakaway_n, RELAY_FILTER_TAU_S * rate[i])
-        out.append(CompensatorParams(
-            variant="boundary",
-            switching_gain_n=gamma * switching_scale,
-            relay_filter_tau_s=RELAY_FILTER_TAU_S,
-            boundary_layer_m_per_s=2.0 * p.stribeck_velocity_m_per_s,
-        ))
+        ref = REFERENCE_AXES[i]
+        c = rules.compensator_for_axis(
+            mass_kg=p.mass_kg + offs[i], damping_n_s_per_m=p.damping_n_s_per_m, coulomb_n=p.coulomb_n,
+            stribeck_n=p.stribeck_n, stribeck_velocity_m_per_s=p.stribeck_velocity_m_per_s, offset_n=p.offset_n,
+            reference_mass_kg=ref.mass_kg, reference_damping_n_s_per_m=ref.damping_n_s_per_m, dt_s=CONTROL_PERIOD_S,
+            envelope=envelope.translation if i < 3 else envelope.rotation, variant=variant)
+        if switching_scale != 1.0:
+            c = c.replace(switching_gain_n=c.switching_gain_n * switching_scale)
+        out.append(c)
     return tuple(out)
 
 
@@ -192,10 +155,10 @@ class Design:
     hand: HandParams = HandParams()
     """The hand the design assumes (also the simulated operator of the experiments)."""
     mass_offsets_kg: tuple[float, ...] = (0.0,) * 6
-    """Calibrated equivalent-mass offsets of the simulated master [kg, kg m^2] (not a controller
-    gain: the plant the design was made for)."""
-    envelope: OperatingEnvelope = DEFAULT_ENVELOPE
-    """The envelope the gains were derived from."""
+    """Calibrated equivalent-mass offsets of the simulated master [kg, kg m^2] (the plant the design
+    was made for, not a controller gain)."""
+    name: str = "default"
+    """``default`` or ``legacy``."""
 
     def __post_init__(self) -> None:
         for name in ("pd", "compensator", "reference", "mass_offsets_kg"):
@@ -207,16 +170,17 @@ class Design:
     def summary(self) -> dict:
         """JSON-ready description (gains per axis)."""
         return {
-            ax: {"kp": p.kp, "kd_s": p.kd_s, "variant": c.variant, "gamma_n": c.switching_gain_n,
-                 "relay_filter_tau_s": c.relay_filter_tau_s, "phi_m_per_s": c.boundary_layer_m_per_s}
+            ax: {"kp": p.kp, "kd_s": p.kd_s, "kp_filter_tau_s": p.proportional_filter_tau_s, "variant": c.variant,
+                 "gamma_n": c.switching_gain_n, "relay_filter_tau_s": c.relay_filter_tau_s,
+                 "phi_m_per_s": c.boundary_layer_m_per_s}
             for ax, p, c in zip(AXIS_NAMES, self.pd, self.compensator)
         }
 
 
 def default_design(*, switching_scale: float = 1.0, hand: HandParams | None = None,
-                   envelope: OperatingEnvelope = DEFAULT_ENVELOPE,
-                   mass_offsets_kg: tuple[float, ...] | None = None,
-                   kp: tuple[float, ...] | None = None, kd_s: tuple[float, ...] | None = None) -> Design:
+                   envelope: DesignEnvelope = DEFAULT_ENVELOPE, mass_offsets_kg: tuple[float, ...] | None = None,
+                   kp: tuple[float, ...] | None = None, kd_s: tuple[float, ...] | None = None,
+                   variant: str = "boundary") -> Design:
     """The default design from the plant (``haptic.params``, calibration) and ``envelope``.
 
     Args:
@@ -224,35 +188,65 @@ def default_design(*, switching_scale: float = 1.0, hand: HandParams | None = No
         hand: the hand the grip rules assume (default: the envelope's).
         envelope: operating envelope.
         mass_offsets_kg: equivalent-mass offsets (default: ``haptic calibrate``'s fit).
-        kp, kd_s: override the PD rules (six values each).
+        kp: override the K_p rule (six values; K_d and the K_p low-pass follow their rules).
+        kd_s: override K_d (six values).
+        variant: compensator variant under the same rule set (``controllers.design``).
     """
     hand = envelope.hand if hand is None else hand
     offs = calibrated_mass_offsets() if mass_offsets_kg is None else tuple(mass_offsets_kg)
-    ref = REFERENCE_AXES
-    if kp is None:
-        kt = kp_from_grip_margin(ref[0].mass_kg, hand.grip_damping_n_s_per_m, margin=envelope.grip_gain_margin)
-        kr = kp_from_grip_margin(ref[3].mass_kg, hand.grip_damping_n_m_s_per_rad, margin=envelope.grip_gain_margin)
-        kp = (kt,) * 3 + (kr,) * 3
-    kp = tuple(kp)
-    if kd_s is None:
-        kd_s = tuple(
-            kd_from_grip_mode(k, ref[i].mass_kg, hand.grip_stiffness_n_per_m if i < 3 else hand.grip_stiffness_n_m_per_rad)
-            for i, k in enumerate(kp)
-        )
-    return Design(
-        pd=tuple(PDParams(kp=g, kd_s=d) for g, d in zip(kp, kd_s)),
-        compensator=compensator_rule(switching_scale, envelope=envelope, mass_offsets_kg=offs),
-        reference=ref,
-        hand=hand,
-        mass_offsets_kg=offs,
-        envelope=envelope,
-    )
+    pd = [pd_for_axis(i, kp=None if kp is None else kp[i], hand=hand) for i in range(6)]
+    if kd_s is not None:
+        pd = [p.__class__(kp=p.kp, kd_s=kd_s[i], derivative_tau_s=p.derivative_tau_s,
+                          proportional_filter_tau_s=p.proportional_filter_tau_s) for i, p in enumerate(pd)]
+    return Design(pd=tuple(pd), compensator=compensator_rule(switching_scale, envelope=envelope, mass_offsets_kg=offs,
+                                                             variant=variant),
+                  reference=REFERENCE_AXES, hand=hand, mass_offsets_kg=offs)
 
 
+# ------------------------------------------------------------------------------ legacy (v0.1) rules
+#: Relay-filter time constant of the legacy design [s].
+LEGACY_RELAY_FILTER_TAU_S: float = 20e-3
+
+
+@functools.lru_cache(maxsize=8)
+def _legacy_equivalent_control_rate(speed_scale: float, mass_offsets_kg: tuple[float, ...]) -> tuple[float, ...]:
+    """Legacy: the equivalent control's rate of change on the Table 1 spiral at ``speed_scale``."""
+    tr = SpiralPath(frequency_hz=1.2 * speed_scale).sample(CONTROL_PERIOD_S)
+    jerk = np.abs(np.gradient(tr.acc, tr.dt_s, axis=0)).max(axis=0)
+    acc = np.abs(tr.acc).max(axis=0)
+    ref = REFERENCE_AXES[0]
+    return tuple((MASTER_AXES[i].mass_kg + mass_offsets_kg[i] - ref.mass_kg) * jerk[i]
+                 + (MASTER_AXES[i].damping_n_s_per_m - ref.damping_n_s_per_m) * acc[i] for i in range(3))
+
+
+def legacy_design(*, switching_scale: float = 1.0, hand: HandParams = HandParams()) -> Design:
+    """The v0.1 design: K_p 11.5, K_d on the grip mode, ``Gamma = max(1.2 (F_C + F_S), T_f D)`` with D
+    from the Table 1 spiral at 1.2x speed, T_f 20 ms, phi = 2 v_s. Kept for the regression test and
+    the comparison; it limit-cycles at ~150 Hz (``controllers.design`` linearised check)."""
+    offs = calibrated_mass_offsets()
+    kt = kp_from_grip_margin(REFERENCE_AXES[0].mass_kg, hand.grip_damping_n_s_per_m)
+    kr = kp_from_grip_margin(REFERENCE_AXES[3].mass_kg, hand.grip_damping_n_m_s_per_rad)
+    kp = (kt,) * 3 + (kr,) * 3
+    kd = [kd_from_grip_mode(k, REFERENCE_AXES[i].mass_kg,
+                            hand.grip_stiffness_n_per_m if i < 3 else hand.grip_stiffness_n_m_per_rad)
+          for i, k in enumerate(kp)]
+    rate = _legacy_equivalent_control_rate(1.2, offs) + (0.0, 0.0, 0.0)
+    comp = tuple(CompensatorParams(
+        variant="boundary",
+        switching_gain_n=max(1.2 * p.breakaway_n, LEGACY_RELAY_FILTER_TAU_S * rate[i]) * switching_scale,
+        relay_filter_tau_s=LEGACY_RELAY_FILTER_TAU_S,
+        boundary_layer_m_per_s=2.0 * p.stribeck_velocity_m_per_s,
+    ) for i, p in enumerate(MASTER_AXES))
+    return Design(pd=tuple(PDParams(kp=g, kd_s=d) for g, d in zip(kp, kd)), compensator=comp,
+                  reference=REFERENCE_AXES, hand=hand, mass_offsets_kg=offs, name="legacy")
+
+
+# ------------------------------------------------------------------------------ pulses
 #: Pulse experiments (Figs. 10-23): plant -> (friction law, compensator preset) and why.
 PULSE_PLANT_DEFAULTS: dict[str, tuple[str, str]] = {
-    # The paper's own simulation law and its Appendix A settings: reproduces Figs. 10-15.
-    "1dof": ("smooth", "paper"),
+    # The paper's own simulation law and its Appendix A settings with its three velocity filters,
+    # discretised with direct feedthrough (erratum 13): reproduces Figs. 10-15.
+    "1dof": ("smooth", "paper_feedthrough"),
     # True stiction (MuJoCo frictionloss): with T_f = 1 ms the eqest integrator hunts in stick-slip
     # on true stiction (docs/paper-errata.md), 5 ms does not.
     "mujoco": ("stiction", "robust"),

@@ -234,7 +234,7 @@ class ForceLaw:
 
     Args:
         mode: ``"none"``, ``"pd"`` or ``"pd_sm"``.
-        pd: six ``PDParams``.
+        pd: six ``PDParams`` (their proportional low-pass acts in ``pd_sm`` only, see ``__init__``).
         compensator: six ``CompensatorParams`` (used in ``pd_sm``; their velocity filter also gives
             ``s`` in the other modes).
         reference: six ``ReferenceModelParams``.
@@ -270,9 +270,13 @@ class ForceLaw:
         comp = [c if mode == "pd_sm" else c.replace(variant="relay", switching_gain_n=0.0) for c in compensator]
         self.compensators = [AxisModelFollowing(comp[i], reference[i], dt_s) for i in range(6)]
         self.none_output = [0.0] * 6 if none_output is None else [float(v) for v in none_output]
-        # Proportional low-pass pole per axis (``PDParams.proportional_filter_tau_s``; 0: none).
-        self._pa = [math.exp(-dt_s / p.proportional_filter_tau_s) if p.proportional_filter_tau_s > 0 else 0.0
-                    for p in pd]
+        # Proportional low-pass pole per axis (``PDParams.proportional_filter_tau_s``; 0: none). It
+        # separates the grip loop from the compensator's velocity loop (controllers.design), so it
+        # acts in pd_sm only: without the compensator there is no velocity loop, and filtering the
+        # force error lags the environment's force in contact (PD with it limit-cycles against the
+        # 1 kN/m wall of ``haptic contact``, 27 N felt; without it 968 N/m, limit-cycle free).
+        self._pa = [math.exp(-dt_s / p.proportional_filter_tau_s)
+                    if p.proportional_filter_tau_s > 0 and mode == "pd_sm" else 0.0 for p in pd]
         self._pfilt = any(a > 0.0 for a in self._pa)
         if self._pfilt:
             self._kp_only = False

@@ -179,8 +179,6 @@ def _design_params(mode):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="needs the force law to apply PDParams.proportional_filter_tau_s (haptic.loop.ForceLaw "
-                          "on the spine does not yet); without it the design is unstable through the grip", strict=False)
 def test_design_beats_table1_without_chatter_on_the_default_spiral():
     from haptic.experiments.table1 import PAPER_TABLE1_N, run_config, spiral_trajectory
     from haptic.metrics import high_frequency_rms

@@ -26,12 +26,12 @@ def _close(a, b) -> bool:
 # ------------------------------------------------------------------------------ same numbers
 def test_pulses_reproduce_the_pre_spine_numbers():
     """Pinned to 1e-6 relative: metrics captured from the per-experiment loops before the spine."""
-    from haptic.experiments.pulses import PLANT_DEFAULTS, make_plant, run_pulse
+    from haptic.experiments.pulses import make_plant, run_pulse
     from haptic.params import COMPENSATOR_PRESETS
 
     it = iter(GOLDEN["pulses"])
-    for kind in ("1dof", "mujoco"):
-        law, preset = PLANT_DEFAULTS[kind]
+    # the settings the golden numbers were made with (the 1-DOF default is now paper_feedthrough)
+    for kind, law, preset in (("1dof", "smooth", "paper"), ("mujoco", "stiction", "robust")):
         plant = make_plant(kind, friction=law)
         for a in (0.1, 0.005):
             for comp in (None, COMPENSATOR_PRESETS[preset]):
@@ -45,11 +45,14 @@ def test_pulses_reproduce_the_pre_spine_numbers():
 
 
 def test_table1_reproduces_the_pre_spine_numbers_in_free_space():
+    from haptic.bilateral import BilateralParams
+    from haptic.design import legacy_design
     from haptic.experiments.table1 import CONFIGS, run_config, spiral_trajectory
 
     traj = spiral_trajectory()
+    legacy = legacy_design()  # the gains the golden numbers were made with
     for mode in CONFIGS:
-        met, rec = run_config(mode, traj)
+        met, rec = run_config(mode, traj, BilateralParams.from_design(mode, legacy))
         for k, v in GOLDEN["table1_free_space"][mode].items():
             assert _close(met[k], v), (mode, k, met[k], v)
         assert isinstance(rec, RunRecord) and rec.n_ticks == traj.n_steps
@@ -59,10 +62,12 @@ def test_table1_reproduces_the_pre_spine_numbers_in_free_space():
 
 @pytest.mark.slow
 def test_contact_reproduces_the_pre_spine_numbers():
+    from haptic.bilateral import BilateralParams
+    from haptic.design import legacy_design
     from haptic.experiments.contact import run_contact
 
     for g in GOLDEN["contact"]:
-        r = run_contact(g["mode"], g["environment"])
+        r = run_contact(g["mode"], g["environment"], params=BilateralParams.from_design(g["mode"], legacy_design()))
         for k, v in g.items():
             if k not in ("mode", "environment"):
                 assert _close(r[k], v), (g["mode"], g["environment"], k, r[k], v)

@@ -28,9 +28,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from controllers import PDParams
 from haptic.bilateral import BilateralLoop, BilateralParams, Slave, SlaveEnvironment, force_law
-from haptic.design import default_design, kd_from_grip_mode
+from haptic.design import default_design, pd_for_axis
 from haptic.inputs import LiveHand, SquareWave
 from haptic.loop import MODES, SIGNALS, ControlLoop
 from haptic.operator import Operator, SpiralPath, Trajectory
@@ -172,8 +171,7 @@ class SessionConfig:
         comp = list(d.compensator)
         for i in range(3):
             if self.kp[i] != round(d.pd[i].kp, 3):
-                kd = kd_from_grip_mode(self.kp[i], d.reference[i].mass_kg, d.hand.grip_stiffness_n_per_m)
-                pd[i] = PDParams(kp=self.kp[i], kd_s=kd)
+                pd[i] = pd_for_axis(i, kp=self.kp[i], hand=d.hand)  # K_d and the K_p low-pass follow their rules
             comp[i] = comp[i].replace(variant=self.variant, switching_gain_n=float(self.switching_gain_n[i]),
                                       relay_filter_tau_s=float(self.relay_filter_tau_s[i]))
             if self.switching_gain_n[i] == round(d.compensator[i].switching_gain_n, 3):

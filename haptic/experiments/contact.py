@@ -75,12 +75,17 @@ def _scaling(alpha_f: float) -> BilateralScaling:
     )
 
 
-def run_contact(mode: str, env: str, *, depth_m: float = 0.03) -> dict:
-    """One configuration against one environment; return the metrics (module docstring)."""
+def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None) -> dict:
+    """One configuration against one environment; return the metrics (module docstring).
+
+    ``params`` (a ``BilateralParams``, default ``default_params(mode)``) gives the gains; the
+    environment's force scaling replaces its scaling.
+    """
     if env not in ENVIRONMENTS:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENVIRONMENTS)}")
     axis, sign, alpha_f = ENVIRONMENTS[env]
-    params = default_params(mode).replace(scaling=_scaling(alpha_f))
+    base = default_params(mode) if params is None else params.replace(mode=mode)
+    params = base.replace(scaling=_scaling(alpha_f))
     from haptic.assets import load_model
 
     e = SlaveEnvironment.from_model(load_model("scene.xml"))
