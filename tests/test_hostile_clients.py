@@ -377,3 +377,44 @@ def test_random_hostile_clients_never_make_the_device_push_beyond_its_limits(em)
     finally:
         owner.close()
         other.close()
+
+
+def test_a_silent_session_is_taken_over_only_after_its_watchdog_zeroed_the_force():
+    """The host goes silent with 2 N powered: a new client gets the device only after
+    ``session_timeout_s`` (0.5 s > every TTL), inherits the latched watchdog (zero force until its own
+    CLEAR), and the old host is told, in words, that its session is gone."""
+    em = DeviceEmulator(port=0, lockstep=True).start()
+    old = UdpBackend("127.0.0.1", em.port, link_timeout_s=2.0)
+    b = Client(em.port)
+    try:
+        dev = SafeDevice(old, SafetyLimits(ramp_in_s=0.0))
+        dev.open()
+        dev.enable()
+        for _ in range(3):
+            dev.command(np.array([2.0, 0, 0, 0, 0, 0]))
+            dev.tick()
+        assert _force(em) == pytest.approx(2.0)
+        r = b.hello(nonce=7)
+        assert isinstance(r, proto.Refuse) and r.code is proto.RefuseCode.BUSY, "live: refused"
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < em.session_timeout_s + 0.1:  # the old host is silent
+            time.sleep(0.05)
+        info = b.hello(nonce=8)
+        assert isinstance(info, proto.Info), "expired: taken over"
+        assert em.counters["sessions_expired"] == 1
+        st = b.command((4.0, 0, 0, 0, 0, 0))
+        assert st.status & FaultCause.DEVICE_WATCHDOG and _force(em) == 0.0, "inherited latch: no force"
+        dev.command(np.array([2.0, 0, 0, 0, 0, 0]))
+        dev.tick()  # the old host's COMMAND is refused (NO_SESSION) ...
+        t0 = time.monotonic()
+        while dev.state is not DeviceState.FAULT and time.monotonic() - t0 < 2.0:
+            dev.tick()
+        st_old = dev.status()
+        assert st_old.cause & FaultCause.DISCONNECT and "ended our session" in st_old.message, st_old
+        assert _force(em) == 0.0
+        st = b.control(Op.CLEAR, nonce=9)
+        assert st.ack_nonce == 9 and not st.status
+        dev.close()
+    finally:
+        b.close()
+        em.stop()

@@ -238,9 +238,9 @@ class DeviceEmulator:
         self._current_effort(now_s, check_ttl=True)  # latches the watchdog if a powered command expired
         return True
 
-    def _end_session(self) -> None:
-        if self._session:
-            self._ended.append(self._session)
+    def _end_session(self, quiet: bool = True) -> None:
+        if self._session and quiet:
+            self._ended.append(self._session)  # a client that said BYE is not answered any more
         self._client = None
         self._session = 0
         self._cmd = None
@@ -259,7 +259,8 @@ class DeviceEmulator:
             return
         if self._session:
             c["sessions_expired"] += 1
-        self._end_session()
+        # an expired session's client is still told (REFUSE NO_SESSION) that its session is gone
+        self._end_session(quiet=False)
         c["sessions"] += 1
         self._client = addr
         self._session = secrets.randbits(32) or 1

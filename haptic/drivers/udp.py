@@ -503,6 +503,8 @@ class UdpBackend(DeviceBackend):
                 st = self._state
                 if st is not None and st.seq > after_seq and (want < 0 or st.cmd_valid and st.cmd_seq == want):
                     return True
+                if self._latched is not None:
+                    return False  # refused / protocol fault: no answer is coming, fault() says why
                 left = end - time.monotonic()
                 if left <= 0.0:
                     break
