@@ -259,7 +259,16 @@ class ViewerServer:
         self._thread: threading.Thread | None = None
         self._paused_label = False
 
-        self.server = viser.ViserServer(host=host, port=port, label="haptic serve", verbose=False)
+        if self.token is None:
+            self.server = viser.ViserServer(host=host, port=port, label="haptic serve", verbose=False)
+        else:
+            # viser prints a panel with a tokenless http://localhost URL even with verbose=False: beyond
+            # loopback that is the wrong address and does not work; haptic serve prints the real one
+            import contextlib
+            import io
+
+            with contextlib.redirect_stdout(io.StringIO()):
+                self.server = viser.ViserServer(host=host, port=port, label="haptic serve", verbose=False)
         self.port = self.server.get_port()
         self.host = host
         shown = host
