@@ -418,3 +418,14 @@ def test_a_silent_session_is_taken_over_only_after_its_watchdog_zeroed_the_force
     finally:
         b.close()
         em.stop()
+
+
+def test_the_emulator_cli_refuses_the_network_without_a_key(tmp_path, capsys):
+    from haptic.cli import main
+
+    assert main(["device-emulator", "--host", "0.0.0.0", "--port", "0", "--duration-s", "0.1"]) == 2
+    assert "without --key-file" in capsys.readouterr().err
+    short = tmp_path / "short.key"
+    short.write_text("tooshort")
+    assert main(["device-emulator", "--port", "0", "--duration-s", "0.1", "--key-file", str(short)]) == 2
+    assert "at least 16" in capsys.readouterr().err
