@@ -83,6 +83,8 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None) -> d
     """
     if env not in ENVIRONMENTS:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENVIRONMENTS)}")
+    from haptic.metrics import high_frequency_rms as _hf_rms
+
     axis, sign, alpha_f = ENVIRONMENTS[env]
     base = default_params(mode) if params is None else params.replace(mode=mode)
     params = base.replace(scaling=_scaling(alpha_f))
@@ -133,6 +135,9 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None) -> d
         "contact_fraction": float(inside.mean()),
         "slave_clamps": log.slave_clamps,
         "force_clamps": log.force_clamps,
+        # Chatter (issue 9): RMS above 50 Hz per axis (AXIS_NAMES order) of the felt and motor force.
+        "chatter_felt_rms_n": _hf_rms(log.operator_force, log.dt_s).tolist(),
+        "chatter_motor_rms_n": _hf_rms(log.motor_force, log.dt_s).tolist(),
     }
 
 
