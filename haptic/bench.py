@@ -1,18 +1,21 @@
-"""``haptic bench``: per-step costs measured in one run, as ratios (the machines are noisy).
+"""``haptic bench``: per-tick costs of the control spine, measured in one run, as ratios.
 
-Figures (microseconds per 0.4 ms control step, medians over ``--rounds`` interleaved rounds):
+Every figure times ``haptic.loop.ControlLoop.tick`` -- the one tick of every entry point -- in
+one of its configurations, against bare ``mj_step`` of the same scene for one control period
+(all substeps), **interleaved**: chunks of 250 ticks alternate with chunks of 250 bare physics
+steps continuing from the same state, and the ratio is the median of the per-chunk ratios, so
+both see the same states and the same machine load (this machine is shared and noisy).
 
-* ``physics_us_per_step``: bare ``mj_step`` of the master scene for one control period, at the
-  timestep the pulse runs use (``MUJOCO_IMPLICIT_TIMESTEP_S``, one step), constant controls, the
-  ``stiction`` law's frictionloss in the model;
-* ``controller_us_per_step``: the 6-axis ``ModelFollowingCompensator`` (numpy) step;
-  ``axis_controller_us_per_step``: the single-axis plain-float twin;
-* ``loop_us_per_step``: the full pulse loop on the X axis of the MuJoCo master (square F_in,
-  compensator, MasterSim with its Stribeck schedule, logging into preallocated arrays);
-* ``loop_over_physics`` and ``realtime_factor`` = Ts / loop time (targets: <= 3 and >= 20).
+* ``loop_*``: the pulse configuration (``haptic pulses`` on the MuJoCo master: F_ext a square
+  wave on x, no hand, no slave; one 0.4 ms physics step per tick, as the pulse runs use);
+* ``master_loop_*``: the master alone with the simulated hand on the Table 1 spiral (the
+  ``serve --backend master`` configuration; 4 substeps of 0.1 ms);
+* ``bilateral_*``: master + slave on ``scene.xml`` with the hand (``haptic table1``, ``serve``);
+* ``controller_us_per_step`` / ``axis_controller_us_per_step``: the 6-axis numpy compensator and
+  its single-axis float twin alone; ``table1_wall_s``: a whole ``haptic table1`` (three runs).
 
-When the bilateral loop exists: ``bilateral_us_per_step`` and ``bilateral_over_physics`` on the
-combined master + slave scene, and ``table1_wall_s`` for a full ``haptic table1``.
+Targets (issue "one control spine"): ``*_over_physics`` <= 2.0, i.e. the loop's Python overhead no
+more than the physics it drives. ``realtime_factor`` = Ts / pulse-loop tick.
 """
 
 from __future__ import annotations
@@ -27,23 +30,75 @@ import numpy as np
 
 from haptic.params import CONTROL_PERIOD_S, PAPER_COMPENSATOR, REFERENCE_AXES, ROBUST_COMPENSATOR
 
-__all__ = ["run_bench", "register"]
+__all__ = ["interleaved", "run_bench", "register"]
+
+CHUNK = 250
 
 
-def _time_physics(n: int) -> float:
+def interleaved(tick, model, data, n_substeps: int, n_steps: int, *, chunk: int = CHUNK) -> dict:
+    """Alternate chunks of ``tick()`` and of bare ``mj_step(model, data, n_substeps)``; medians.
+
+    Returns:
+        ``{"tick_us", "physics_us", "ratio", "n_steps"}`` (medians over the chunks; ``ratio`` is
+        the median of the per-chunk ratios).
+    """
     import mujoco
 
+    ticks, phys, ratio = [], [], []
+    done = 0
+    n = max(chunk, int(n_steps))
+    while done + chunk <= n:
+        t0 = time.perf_counter()
+        for _ in range(chunk):
+            tick()
+        tb = (time.perf_counter() - t0) / chunk
+        t0 = time.perf_counter()
+        for _ in range(chunk):
+            mujoco.mj_step(model, data, n_substeps)
+        tp = (time.perf_counter() - t0) / chunk
+        ticks.append(tb)
+        phys.append(tp)
+        ratio.append(tb / tp)
+        done += chunk
+    return {"tick_us": statistics.median(ticks) * 1e6, "physics_us": statistics.median(phys) * 1e6,
+            "ratio": statistics.median(ratio), "n_steps": done}
+
+
+def _pulse_config(n_steps: int) -> dict:
+    from haptic.experiments.pulses import make_plant, pulse_loop
+
+    sim = make_plant("mujoco", friction="stiction")
+    # long enough that the handle never reaches the workspace limit: a 0.01 N square wave
+    loop = pulse_loop(sim, 0.01, compensator=ROBUST_COMPENSATOR, period_s=2.0)
+    loop.reset()
+    return interleaved(loop.tick, sim.model, sim.data, sim.n_substeps, n_steps)
+
+
+def _master_config(n_steps: int) -> dict:
+    from haptic.bilateral import default_params, force_law
+    from haptic.loop import ControlLoop
     from haptic.master import MasterSim
+    from haptic.operator import Operator, SpiralPath
 
-    from haptic.experiments.pulses import MUJOCO_IMPLICIT_TIMESTEP_S
+    p = default_params("pd_sm")
+    sim = MasterSim(friction="stiction", scene="scene_master.xml")
+    sim.set_mass_offsets(p.axis_mass_offsets_kg)
+    traj = SpiralPath().sample(CONTROL_PERIOD_S)
+    loop = ControlLoop(sim, force_law(p, none_output=[-a.offset_n for a in sim.axes]), hand=Operator(traj, p.hand))
+    loop.reset()
+    return interleaved(loop.tick, sim.model, sim.data, sim.n_substeps, min(n_steps, traj.n_steps - 1))
 
-    sim = MasterSim(friction="stiction", physics_timestep_s=MUJOCO_IMPLICIT_TIMESTEP_S)
-    m, d, k = sim.model, sim.data, sim.n_substeps
-    d.ctrl[:] = 0.0
-    t0 = time.perf_counter()
-    for _ in range(n):
-        mujoco.mj_step(m, d, k)
-    return (time.perf_counter() - t0) / n
+
+def _bilateral_config(n_steps: int) -> dict:
+    from haptic.bilateral import FREE_SPACE, BilateralLoop, default_params
+    from haptic.operator import SpiralPath
+
+    traj = SpiralPath().sample(CONTROL_PERIOD_S)
+    loop = BilateralLoop(default_params("pd_sm"), traj, environment=FREE_SPACE)
+    loop.reset()
+    out = interleaved(loop.tick, loop.model, loop.data, loop.sim.n_substeps, min(n_steps, traj.n_steps - 1))
+    out["n_substeps"] = loop.sim.n_substeps
+    return out
 
 
 def _time_controller(n: int) -> tuple[float, float]:
@@ -53,102 +108,119 @@ def _time_controller(n: int) -> tuple[float, float]:
     f = np.full(6, 0.01)
     x = np.zeros(6)
     t0 = time.perf_counter()
-    for k in range(n):
+    for _ in range(n):
         x += 1e-6
         vec.step(f, x)
     t_vec = (time.perf_counter() - t0) / n
     sca = AxisModelFollowing(PAPER_COMPENSATOR, REFERENCE_AXES[0], CONTROL_PERIOD_S)
     xs = 0.0
     t0 = time.perf_counter()
-    for k in range(n):
+    for _ in range(n):
         xs += 1e-6
         sca.step(0.01, xs)
     return t_vec, (time.perf_counter() - t0) / n
 
 
-def _time_loop(n: int) -> float:
-    from haptic.experiments.pulses import make_plant, run_pulse
-
-    plant = make_plant("mujoco", friction="stiction")
-    period = 2.0
-    n_periods = max(2, int(round(n * CONTROL_PERIOD_S / period)))
-    r = run_pulse(plant, 0.01, compensator=ROBUST_COMPENSATOR, period_s=period, n_periods=n_periods,
-                  keep_signals=False)
-    return r.wall_s / int(round(n_periods * period / CONTROL_PERIOD_S))
-
-
 def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = True, with_table1: bool = True) -> dict:
-    """Measure the figures above; returns a dict with the JSON keys."""
-    phys, ctrl, actrl, loop = [], [], [], []
+    """Measure the figures of the module docstring; returns a dict with the JSON keys."""
+    med = statistics.median
+    ctrl, actrl, pulse, master, bil = [], [], [], [], []
     for _ in range(rounds):
-        phys.append(_time_physics(n_steps))
         c, a = _time_controller(n_steps)
         ctrl.append(c)
         actrl.append(a)
-        loop.append(_time_loop(n_steps))
-    med = statistics.median
+        pulse.append(_pulse_config(n_steps))
+        master.append(_master_config(n_steps))
+        if with_bilateral:
+            bil.append(_bilateral_config(n_steps))
+
+    def pick(rs, key):
+        return med(r[key] for r in rs)
+
     out = {
         "control_period_s": CONTROL_PERIOD_S,
         "n_steps": n_steps,
         "rounds": rounds,
-        "physics_us_per_step": med(phys) * 1e6,
+        "physics_us_per_step": pick(pulse, "physics_us"),
+        "loop_us_per_step": pick(pulse, "tick_us"),
+        "loop_over_physics": pick(pulse, "ratio"),
+        "master_physics_us_per_step": pick(master, "physics_us"),
+        "master_loop_us_per_step": pick(master, "tick_us"),
+        "master_loop_over_physics": pick(master, "ratio"),
         "controller_us_per_step": med(ctrl) * 1e6,
         "axis_controller_us_per_step": med(actrl) * 1e6,
-        "loop_us_per_step": med(loop) * 1e6,
     }
-    out["loop_over_physics"] = out["loop_us_per_step"] / out["physics_us_per_step"]
     out["realtime_factor"] = CONTROL_PERIOD_S * 1e6 / out["loop_us_per_step"]
     if with_bilateral:
-        try:
-            from haptic.bilateral import bench_bilateral
-        except ImportError:
-            out["bilateral"] = "not available in this checkout"
-        else:
-            b = bench_bilateral(n_steps)
-            # Its own step count and substeps are reported under bilateral_* names.
-            out.update({(k if k.startswith(("bilateral", "physics_us_per_step_combined")) else f"bilateral_{k}"): v
-                        for k, v in b.items()})
+        out.update({
+            "physics_us_per_step_combined": pick(bil, "physics_us"),
+            "bilateral_us_per_step": pick(bil, "tick_us"),
+            "bilateral_over_physics": pick(bil, "ratio"),
+            "bilateral_n_substeps": bil[0]["n_substeps"],
+        })
     if with_table1:
-        try:
-            from haptic.experiments.table1 import run_table1
-        except ImportError:
-            out["table1_wall_s"] = None
-        else:
-            t0 = time.perf_counter()
-            run_table1()
-            out["table1_wall_s"] = time.perf_counter() - t0
+        from haptic.experiments.table1 import run_table1
+
+        t0 = time.perf_counter()
+        run_table1()
+        out["table1_wall_s"] = time.perf_counter() - t0
     return out
 
 
 def _cmd(args) -> int:
-    if args.steps < 100 or args.rounds < 1:
-        raise ValueError(f"--steps must be >= 100 and --rounds >= 1, got {args.steps!r} / {args.rounds!r}")
+    if args.steps < 300 or args.rounds < 1:
+        raise ValueError(f"--steps must be >= 300 and --rounds >= 1, got {args.steps!r} / {args.rounds!r}")
+    out_stream = None
+    if args.json and args.json != "-":
+        from haptic.cliutil import check_output_file
+
+        check_output_file("--json", args.json)
     r = run_bench(args.steps, args.rounds, with_bilateral=not args.no_bilateral, with_table1=not args.no_table1)
-    print(f"per 0.4 ms control step, median of {r['rounds']} interleaved rounds of {r['n_steps']} steps:")
-    print(f"  bare mj_step of the master scene     {r['physics_us_per_step']:8.2f} us")
-    print(f"  6-axis controller step (numpy)       {r['controller_us_per_step']:8.2f} us")
-    print(f"  1-axis controller step (floats)      {r['axis_controller_us_per_step']:8.2f} us")
-    print(f"  full pulse-loop step (MuJoCo X)      {r['loop_us_per_step']:8.2f} us")
-    print(f"  loop / bare physics                  {r['loop_over_physics']:8.2f}   (target <= 3)")
-    print(f"  real-time factor of the pulse loop   {r['realtime_factor']:8.1f} x (target >= 20)")
+    import sys
+
+    out_stream = sys.stderr if args.json == "-" else sys.stdout
+
+    def say(text: str) -> None:
+        print(text, file=out_stream)
+
+    def verdict(x: float) -> str:
+        return "meets <= 2" if x <= 2.0 else "MISSES <= 2"
+
+    say(f"per 0.4 ms control tick, median of {r['rounds']} rounds of {r['n_steps']} ticks (chunks of {CHUNK} ticks "
+        "interleaved with bare physics):")
+    say(f"  pulse loop (MuJoCo X, 1 physics step)   {r['loop_us_per_step']:8.2f} us, bare mj_step "
+        f"{r['physics_us_per_step']:6.2f} us, ratio {r['loop_over_physics']:5.2f}  ({verdict(r['loop_over_physics'])})")
+    say(f"  master + hand (4 substeps)              {r['master_loop_us_per_step']:8.2f} us, bare mj_step "
+        f"{r['master_physics_us_per_step']:6.2f} us, ratio {r['master_loop_over_physics']:5.2f}  "
+        f"({verdict(r['master_loop_over_physics'])})")
     if "bilateral_us_per_step" in r:
-        print(f"  bare mj_step, master + slave scene   {r['physics_us_per_step_combined']:8.2f} us")
-        print(f"  bilateral step (master + slave)      {r['bilateral_us_per_step']:8.2f} us")
-        print(f"  bilateral / bare physics (combined)  {r['bilateral_over_physics']:8.2f}   (target <= 3)")
+        say(f"  bilateral, master + slave + hand         {r['bilateral_us_per_step']:8.2f} us, bare mj_step "
+            f"{r['physics_us_per_step_combined']:6.2f} us, ratio {r['bilateral_over_physics']:5.2f}  "
+            f"({verdict(r['bilateral_over_physics'])})")
+    say(f"  6-axis compensator (numpy)              {r['controller_us_per_step']:8.2f} us")
+    say(f"  1-axis compensator (floats)             {r['axis_controller_us_per_step']:8.2f} us")
+    say(f"  real-time factor of the pulse loop      {r['realtime_factor']:8.1f} x")
     if r.get("table1_wall_s") is not None:
-        print(f"  full haptic table1 wall time         {r['table1_wall_s']:8.1f} s (target < 30)")
+        say(f"  full haptic table1 wall time            {r['table1_wall_s']:8.1f} s")
     if args.json:
-        Path(args.json).write_text(json.dumps(r, indent=2, default=str))
-        print(f"wrote {args.json}")
+        from haptic.cliutil import run_config_record, write_json
+
+        r["config"] = run_config_record("bench", {"steps": args.steps, "rounds": args.rounds,
+                                                  "bilateral": not args.no_bilateral, "table1": not args.no_table1})
+        if args.json == "-":
+            write_json("-", r)
+        else:
+            Path(args.json).write_text(json.dumps(r, indent=2, default=str))
+            say(f"wrote {args.json}")
     return 0
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bench", help="per-step cost of physics, controller and loops",
+    p = sub.add_parser("bench", help="per-tick cost of the control spine against the physics it drives",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--steps", type=int, default=10000, help="control steps per measurement")
-    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds (median reported)")
-    p.add_argument("--no-bilateral", action="store_true", help="skip the bilateral-step figures")
-    p.add_argument("--no-table1", action="store_true", help="skip timing a full table1")
-    p.add_argument("--json", default=None, metavar="PATH")
+    p.add_argument("--steps", type=int, default=10000, help="control ticks per measurement (default 10000, >= 300)")
+    p.add_argument("--rounds", type=int, default=3, help="rounds, median reported (default 3)")
+    p.add_argument("--no-bilateral", action="store_true", help="skip the bilateral configuration")
+    p.add_argument("--no-table1", action="store_true", help="skip timing a full haptic table1")
+    p.add_argument("--json", default=None, metavar="PATH", help="write the figures as JSON ('-': standard output)")
     p.set_defaults(func=_cmd)

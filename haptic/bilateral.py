@@ -26,8 +26,6 @@ scene (``scene_slave.xml``, the slave of ``haptic bilateral --device``, whose ma
 from __future__ import annotations
 
 import math
-import statistics
-import time
 from dataclasses import dataclass
 
 import mujoco
@@ -448,43 +446,14 @@ class BilateralLoop(ControlLoop):
 
 
 def bench_bilateral(n_steps: int = 5000) -> dict:
-    """Cost of one bilateral tick vs bare ``mj_step`` of the same combined scene, in one run.
+    """Cost of one bilateral tick vs bare ``mj_step`` of the same combined scene (``haptic.bench``).
 
-    Both on ``scene.xml`` (master + slave, 12 dof), PD + SM mode, the operator on the Table 1
-    spiral. The run alternates chunks of 250 control steps: a chunk of full ``BilateralLoop.tick``
-    (``bilateral_us_per_step``, which includes the physics substeps) and a chunk of bare
-    ``mj_step`` for one control period each (all substeps) continuing from the same state with the
-    controls held (``physics_us_per_step_combined``). Medians over the chunks, so both see the same
-    states and the same machine load; ``bilateral_over_physics`` is the median of the per-chunk ratios.
+    Returns:
+        ``{"bilateral_us_per_step", "physics_us_per_step_combined", "bilateral_over_physics",
+        "n_steps", "n_substeps"}``.
     """
-    from haptic.operator import SpiralPath
+    from haptic.bench import _bilateral_config
 
-    traj = SpiralPath().sample(CONTROL_PERIOD_S)
-    loop = BilateralLoop(default_params("pd_sm"), traj, environment=FREE_SPACE)
-    m, d, nsub = loop.model, loop.data, loop.sim.n_substeps
-    chunk = 250
-    n = max(chunk, min(int(n_steps), traj.n_steps - 1))
-    loop.reset()
-    tick = loop.tick
-    phys, bil, ratio = [], [], []
-    done = 0
-    while done + chunk <= n:
-        t0 = time.perf_counter()
-        for _ in range(chunk):
-            tick()
-        tb = (time.perf_counter() - t0) / chunk
-        t0 = time.perf_counter()
-        for _ in range(chunk):
-            mujoco.mj_step(m, d, nsub)
-        tp = (time.perf_counter() - t0) / chunk
-        bil.append(tb)
-        phys.append(tp)
-        ratio.append(tb / tp)
-        done += chunk
-    return {
-        "bilateral_us_per_step": statistics.median(bil) * 1e6,
-        "physics_us_per_step_combined": statistics.median(phys) * 1e6,
-        "bilateral_over_physics": statistics.median(ratio),
-        "n_steps": done,
-        "n_substeps": nsub,
-    }
+    r = _bilateral_config(n_steps)
+    return {"bilateral_us_per_step": r["tick_us"], "physics_us_per_step_combined": r["physics_us"],
+            "bilateral_over_physics": r["ratio"], "n_steps": r["n_steps"], "n_substeps": r["n_substeps"]}

@@ -240,8 +240,7 @@ def _run_device(args) -> int:
         print(f"steady velocity {v:.5g} {unit} (reference {vr:.5g} {unit}, ideal {ideal:.5g})")
     else:
         print(f"steady velocity: n/a (the run ended before the second pulse period; ideal {ideal:.5g} {unit})")
-    print(f"device: state {status.state.value}, link {status.link.value}"
-          + (f", FAULT: {fault}" if fault else ""))
+    print(f"device: state {status.state.value}, link {status.link.value}" + (f"; {fault}" if fault else ""))
     print("device statistics:", json.dumps(dstats, default=float))
     if args.record:
         p = recorder.save(args.record)

@@ -165,7 +165,7 @@ def _print(rec: RunRecord, met: dict) -> None:
     print(f"slave tracking error max [um] x/y/z: {e[0] * 1e6:.3f}/{e[1] * 1e6:.3f}/{e[2] * 1e6:.3f}, "
           f"slave clamps {met['slave_clamps']}, invalid samples {met['invalid_samples']}")
     print(f"{met['n_ticks']} ticks ({met['duration_s']:.3f} s) in {met['wall_s']:.2f} s wall; "
-          f"device state at the end of the run {met['device_state']}" + (f"; FAULT {met['fault']}" if met["fault"] else ""))
+          f"device state at the end of the run {met['device_state']}" + (f"; {met['fault']}" if met["fault"] else ""))
     stats = rec.info.get("device_stats", {})
     print(f"safety layer: slew-limited {stats.get('slew_ticks', 0)} of {stats.get('ticks', 0)} ticks, "
           f"clamped {stats.get('clamp_ticks', 0)}")
