@@ -477,24 +477,37 @@ class AxisModelFollowing:
         if not self._started:
             self._x_prev = pos
             self._started = True
-        u = (pos - self._x_prev) / self.dt_s
+        dt = self.dt_s
+        u = (pos - self._x_prev) / dt
         self._x_prev = pos
         va, vb, vy, vu = self.va, self.vb, self._vy, self._vu
         vb_now = self.vb_now
-        for i in range(self.stages):
-            y = va * vy[i] + vb * vu[i]
+        if self.stages == 1:  # the common case, unrolled (same arithmetic as the loop below)
+            y = va * vy[0] + vb * vu[0]
             if vb_now != 0.0:
                 y += vb_now * u
-            vy[i] = y
-            vu[i] = u
+            vy[0] = y
+            vu[0] = u
             u = y
+        else:
+            for i in range(self.stages):
+                y = va * vy[i] + vb * vu[i]
+                if vb_now != 0.0:
+                    y += vb_now * u
+                vy[i] = y
+                vu[i] = u
+                u = y
         v = u
         vr = self.ra * self.v_ref + self.rb * self._fin_prev
         self._fin_prev = force_in_n
         s = v - vr
         sg = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
         code = self.code
-        if code == 0:
+        if code == 3:  # boundary, the default design's law: tested first
+            self._y = self.a * self._y + self.b * self._fsm
+            r = s / self.phi
+            f = self._y - self.gamma * (1.0 if r > 1.0 else (-1.0 if r < -1.0 else r))
+        elif code == 0:
             f = -self.gamma * sg
         elif code == 1:
             self._y = self.a * self._y - self.b * self.gamma * self._last_sign
@@ -502,10 +515,6 @@ class AxisModelFollowing:
         elif code == 2:
             self._y = self.a * self._y + self.b * self._fsm
             f = self._y - self.gamma * sg
-        elif code == 3:
-            self._y = self.a * self._y + self.b * self._fsm
-            r = s / self.phi
-            f = self._y - self.gamma * (1.0 if r > 1.0 else (-1.0 if r < -1.0 else r))
         elif code == 4:
             self._w -= self.alpha * self.dt_s * sg
             f = self._w - self.lam * math.sqrt(abs(s)) * sg
@@ -533,10 +542,10 @@ class AxisModelFollowing:
                 self._v_prev = v
                 f += self._d
         if sg != 0.0 and sg != self._last_sign:
-            self._since = 0
+            self._since = since = 0
         else:
-            self._since += 1
-        self.sliding = self._since < SLIDING_WINDOW_STEPS or ((code == 3 or code == 6) and abs(s) <= self.phi)
+            self._since = since = self._since + 1
+        self.sliding = since < SLIDING_WINDOW_STEPS or ((code == 3 or code == 6) and abs(s) <= self.phi)
         self._last_sign = sg
         self.v_meas = v
         self.v_ref = vr
