@@ -50,12 +50,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from haptic import cliutil
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
     try:
+        if getattr(args, "config", None):
+            # ``--config FILE``: the record's parameters become the defaults, the command line wins.
+            args = cliutil.apply_config(parser, argv, args)
+        if getattr(args, "json", None) == "-":
+            # Standard output holds the JSON document alone; everything else goes to standard error.
+            with cliutil.json_to_stdout():
+                return int(args.func(args) or 0)
         return int(args.func(args) or 0)
     except (CliError, ValueError, FileNotFoundError) as exc:
         print(f"haptic: error: {exc}", file=sys.stderr)

@@ -37,7 +37,23 @@ __all__ = [
     "package_versions",
     "git_commit",
     "run_config_record",
+    "record_params",
+    "load_config_params",
+    "json_to_stdout",
+    "add_json_option",
+    "add_quiet_option",
+    "add_config_option",
+    "apply_config",
+    "user_config_dir",
+    "RST_LITERAL",
+    "help_text",
+    "ArgumentDefaultsRawFormatter",
 ]
+
+#: ``args`` entries that say where outputs go or how loud the run is, not how it runs: they are
+#: left out of a record's ``config.params`` and never taken from ``--config``.
+OUTPUT_OPTIONS: frozenset[str] = frozenset(
+    {"func", "command", "json", "save", "plot_dir", "export", "config", "quiet", "record", "write"})
 
 
 def _float(text: str) -> float:
@@ -136,12 +152,37 @@ def report_stream(json_path: str | None):
     return sys.stderr if json_path == "-" else sys.stdout
 
 
+#: The real standard output while :func:`json_to_stdout` sends everything else to standard error.
+_JSON_STDOUT = None
+
+
+class json_to_stdout:
+    """Context: ``print`` goes to standard error, :func:`write_json` ``-`` to the real standard output.
+
+    ``haptic.cli.main`` wraps a command given ``--json -`` in it, so that standard output holds the
+    JSON document alone (tables, progress and "wrote" lines on standard error) for every command.
+    """
+
+    def __enter__(self):
+        global _JSON_STDOUT
+        self._prev = (_JSON_STDOUT, sys.stdout)
+        _JSON_STDOUT = sys.stdout
+        sys.stdout = sys.stderr
+        return self
+
+    def __exit__(self, *exc):
+        global _JSON_STDOUT
+        _JSON_STDOUT, sys.stdout = self._prev
+        return False
+
+
 def write_json(path: str | os.PathLike, obj, *, message: bool = True) -> None:
     """Write ``obj`` as JSON to ``path`` (``-``: standard output); non-finite floats become null."""
     text = json.dumps(_finite_json(obj), indent=2, default=_default)
     if str(path) == "-":
-        sys.stdout.write(text + "\n")
-        sys.stdout.flush()
+        out = _JSON_STDOUT if _JSON_STDOUT is not None else sys.stdout
+        out.write(text + "\n")
+        out.flush()
         return
     Path(path).write_text(text + "\n")
     if message:
@@ -243,3 +284,108 @@ def git_commit() -> str | None:
 def run_config_record(command: str, params: dict) -> dict:
     """The ``config`` object of a JSON record: the command, every parameter, versions, commit."""
     return {"command": command, "params": params, "versions": package_versions(), "git_commit": git_commit()}
+
+
+def record_params(args, *, exclude: tuple[str, ...] = ()) -> dict:
+    """The run-shaping entries of an argparse namespace (outputs and private entries left out).
+
+    This is what ``--config`` gives back to the parser: the values as the command parsed them.
+    """
+    out = {}
+    for k, v in sorted(vars(args).items()):
+        if k in OUTPUT_OPTIONS or k in exclude or k.startswith("_") or callable(v):
+            continue
+        out[k] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def load_config_params(path: str | os.PathLike, command: str) -> dict:
+    """``config.params`` of a JSON record written by ``haptic <command> --json``.
+
+    Raises:
+        ValueError: naming ``--config``: no such file, not JSON, no ``config`` object, or the
+            record of another command.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"--config {str(path)!r}: no such file")
+    try:
+        rec = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--config {str(path)!r} is not a JSON record: {exc}") from None
+    cfg = rec.get("config") if isinstance(rec, dict) else None
+    if not isinstance(cfg, dict) or not isinstance(cfg.get("params"), dict):
+        raise ValueError(f"--config {str(path)!r} has no config.params object (write one with "
+                         f"haptic {command} --json FILE)")
+    if cfg.get("command") != command:
+        raise ValueError(f"--config {str(path)!r} is a record of 'haptic {cfg.get('command')}', not of "
+                         f"'haptic {command}'")
+    return dict(cfg["params"])
+
+
+def apply_config(parser: argparse.ArgumentParser, argv: list[str] | None, args: argparse.Namespace):
+    """Re-parse ``argv`` with the ``--config`` record's parameters as the sub-command's defaults.
+
+    Options given on the command line win over the record; outputs (``--json``, ``--save``, ...)
+    are never taken from it. Returns the new namespace.
+    """
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))  # noqa: SLF001
+    sp = sub.choices[args.command]
+    params = load_config_params(args.config, args.command)
+    known = {a.dest for a in sp._actions}  # noqa: SLF001
+    unknown = sorted(k for k in params if k not in known or k in OUTPUT_OPTIONS)
+    if unknown:
+        print(f"haptic {args.command}: --config: ignoring {', '.join(unknown)} (not options of this version)",
+              file=sys.stderr)
+    sp.set_defaults(**{k: v for k, v in params.items() if k in known and k not in OUTPUT_OPTIONS})
+    return parser.parse_args(argv)
+
+
+def add_json_option(p: argparse.ArgumentParser, what: str) -> None:
+    """``--json PATH`` (``-``: standard output)."""
+    p.add_argument("--json", default=None, metavar="PATH",
+                   help=f"write {what} as JSON, with a config object (every parameter, versions, git commit); "
+                        "'-' writes it to standard output and the tables to standard error")
+
+
+def add_quiet_option(p: argparse.ArgumentParser) -> None:
+    """``--quiet``: no progress line on standard error."""
+    p.add_argument("--quiet", action="store_true", help="no progress report on standard error")
+
+
+def add_config_option(p: argparse.ArgumentParser, command: str) -> None:
+    """``--config FILE``: rerun a JSON record of this command."""
+    p.add_argument("--config", default=None, metavar="FILE.json",
+                   help=f"rerun the run a 'haptic {command} --json' record describes (its config.params); "
+                        "options given here override the record's")
+
+
+def user_config_dir() -> Path:
+    """``$XDG_CONFIG_HOME/haptic`` (default ``~/.config/haptic``): where user files of haptic live."""
+    base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(os.path.expanduser("~"), ".config")
+    return Path(base) / "haptic"
+
+
+#: reST inline literals (````x````) as they read in a terminal.
+RST_LITERAL = ("``", "'")
+
+
+def help_text(doc: str | None) -> str:
+    """A module docstring for ``--help``: reST double backticks shown as plain quotes."""
+    return (doc or "").replace("``", "'")
+
+
+class ArgumentDefaultsRawFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the description's line breaks and appends '(default: X)' to options with a default."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        if "default" in h.lower() or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+            return h
+        d = action.default
+        if isinstance(d, (list, tuple)):
+            d = " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in d)
+        elif isinstance(d, float):
+            d = f"{d:g}"
+        d = str(d).replace("%", "%%")
+        return f"{h} (default: {d})" if h else f"(default: {d})"

@@ -345,16 +345,30 @@ def _annotate(runs: list[PulseRun]) -> None:
 
 
 def format_table(runs: list[PulseRun]) -> str:
-    hdr = (f"{'plant':<10} {'friction':<8} {'comp':<7} {'Ts ms':>5} {'F_in N':>7} {'v_ss m/s':>10} {'v_ref m/s':>10} "
+    """The runs as a table; the notes follow it, numbered, wrapped at word boundaries."""
+    import textwrap
+
+    w = max([10] + [len(r.plant) for r in runs])  # a device URL is the plant's name
+    hdr = (f"{'plant':<{w}} {'friction':<8} {'comp':<7} {'Ts ms':>5} {'F_in N':>7} {'v_ss m/s':>10} {'v_ref m/s':>10} "
            f"{'rel.err':>8} {'F_sys pk N':>10} {'F_sys/F_in':>10} {'sliding':>7} {'moved':>5}  note")
     lines = [hdr, "-" * len(hdr)]
+    notes: list[str] = []
     for r in runs:
+        mark = ""
+        if r.note:
+            if r.note not in notes:
+                notes.append(r.note)
+            mark = f"[{notes.index(r.note) + 1}]"
+        if r.interrupted:
+            mark = (mark + " interrupted").strip()
         lines.append(
-            f"{r.plant:<10} {r.friction:<8} {r.compensator:<7} {r.control_period_s * 1e3:5.2f} {r.amplitude_n:7.3f} "
+            f"{r.plant:<{w}} {r.friction:<8} {r.compensator:<7} {r.control_period_s * 1e3:5.2f} {r.amplitude_n:7.3f} "
             f"{r.steady_velocity_m_per_s:10.5f} {r.reference_velocity_m_per_s:10.5f} "
             f"{r.tracking_error_rms_rel * 100:7.1f}% {r.f_sys_peak_n:10.3f} {r.f_sys_over_f_in:10.1f} "
-            f"{r.sliding_fraction * 100:6.1f}% {'yes' if r.moved else 'no':>5}  {r.note}"
+            f"{r.sliding_fraction * 100:6.1f}% {'yes' if r.moved else 'no':>5}  {mark}"
         )
+    for i, n in enumerate(notes, 1):
+        lines.extend(textwrap.wrap(n, width=100, initial_indent=f"[{i}] ", subsequent_indent=" " * (len(str(i)) + 3)))
     return "\n".join(lines)
 
 
@@ -413,21 +427,111 @@ def _compensator_from_args(args) -> CompensatorParams | None:
         changes["relay_filter_tau_s"] = args.relay_tau_s
     if args.velocity_stages is not None:
         changes["velocity_filter_stages"] = args.velocity_stages
-    return base.replace(**changes)
+    try:
+        return base.replace(**changes)
+    except ValueError as exc:  # name the option as well as the parameter
+        opts = {"variant": "--variant", "switching_gain_n": "--gamma-n", "relay_filter_tau_s": "--relay-tau-s",
+                "velocity_filter_stages": "--velocity-stages"}
+        names = [o for k, o in opts.items() if k in changes and (k in str(exc) or str(changes[k]) in str(exc))]
+        raise ValueError(f"{'/'.join(names) or 'compensator option'}: {exc}") from None
 
 
-def _cmd(args) -> int:
+def _n_runs(plants: list[str], amplitudes, compare_dt_s: float, compare_below_n: float = 0.0075) -> int:
+    """How many runs ``run_pulse_suite`` makes (for the progress report)."""
+    n = 0
+    for kind in plants:
+        n += 2 * len(amplitudes)
+        if compare_dt_s and kind != "device":
+            n += sum(a < compare_below_n for a in amplitudes)
+    return n
+
+
+def _resolved(plants: list[str], args, comp: CompensatorParams | None) -> dict:
+    """What each plant ran with after the defaults were applied (friction, compensator, timesteps)."""
+    out = {}
+    for kind in plants:
+        law = args.friction or PLANT_DEFAULTS[kind][0]
+        preset = None if comp is not None else PLANT_DEFAULTS[kind][1]
+        c = comp or COMPENSATOR_PRESETS[preset]
+        phys = args.physics_dt_s
+        if phys is None and kind == "mujoco" and law != "smooth":
+            phys = args.ts_s if args.ts_s <= MUJOCO_IMPLICIT_TIMESTEP_S else "MasterSim default"
+        elif phys is None and kind == "1dof":
+            phys = 1.0e-5
+        out[kind] = {"friction": law, "compensator_preset": preset or "(from options)",
+                     "compensator": asdict(c), "control_period_s": args.ts_s, "physics_dt_s": phys,
+                     "compare_control_period_s": args.compare_ts_s, "offset_n": args.offset_n,
+                     "reference_model": asdict(REFERENCE_TRANSLATION)}
+    return out
+
+
+def _check_args(args) -> None:
+    """Every input check of ``haptic pulses``, before any work (one line naming the option)."""
+    from haptic.cliutil import check_output_dir, check_output_file
+
     for a in args.amplitudes:
         if not (math.isfinite(a) and a > 0):
             raise ValueError(f"--amplitudes must be positive and finite, got {a!r}")
     check_positive("--period-s", args.period_s)
     if args.periods < 2:
         raise ValueError(f"--periods must be >= 2 (the first period is skipped), got {args.periods!r}")
+    check_positive("--ts-s", args.ts_s)
+    if not (math.isfinite(args.compare_ts_s) and args.compare_ts_s >= 0):
+        raise ValueError(f"--compare-ts-s must be >= 0 (0 disables), got {args.compare_ts_s!r}")
+    for opt, v in (("--offset-n", args.offset_n), ("--physics-dt-s", args.physics_dt_s)):
+        if v is not None and not math.isfinite(v):
+            raise ValueError(f"{opt} must be finite, got {v!r}")
+    if args.physics_dt_s is not None:
+        check_positive("--physics-dt-s", args.physics_dt_s)
+    if args.velocity_stages is not None and args.velocity_stages < 1:
+        raise ValueError(f"--velocity-stages must be >= 1, got {args.velocity_stages!r}")
+    check_output_file("--json", args.json)
+    check_output_file("--save", args.save)
+    check_output_dir("--plot-dir", args.plot_dir)
+    check_output_dir("--export", args.export)
+
+
+def export_runs(runs: list[PulseRun], out_dir: Path) -> list[Path]:
+    """``--export DIR``: every run's full-rate signals as ``.npz`` and ``.csv`` (one pair per run).
+
+    File names: ``pulses_<plant>_<A>N_<compensator>_Ts<ms>ms`` (dots as ``p``); the CSV has one
+    column per signal with its unit in the name, the npz the same arrays plus the run's metrics.
+    """
+    out_dir.mkdir(exist_ok=True)
+    out: list[Path] = []
+    seen: dict[str, int] = {}
+    for r in runs:
+        if not r.signals:
+            continue
+        stem = f"pulses_{_rrd_prefix(r)}_Ts{r.control_period_s * 1e3:g}ms".replace(".", "p")
+        seen[stem] = seen.get(stem, 0) + 1
+        if seen[stem] > 1:
+            stem = f"{stem}_{seen[stem]}"
+        names = list(r.signals)
+        npz = out_dir / f"{stem}.npz"
+        np.savez_compressed(npz, **r.signals, metrics_json=np.array(json.dumps(_json_safe(r.summary()))))
+        csv = out_dir / f"{stem}.csv"
+        cols = np.column_stack([np.asarray(r.signals[k], dtype=np.float64) for k in names])
+        np.savetxt(csv, cols, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+        out += [npz, csv]
+    return out
+
+
+def _json_safe(d: dict) -> dict:
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+def _cmd(args) -> int:
+    _check_args(args)
     import contextlib
     import signal
 
+    from haptic.cliutil import Progress, record_params, run_config_record, write_json
+
     comp = _compensator_from_args(args)
     plants = ["1dof", "mujoco"] if args.plant == "both" else [args.plant]
+    if args.device:
+        plants = ["device"]
     guard = None
     if args.save:
         from viewer.recording import InterruptGuard  # composition root: see docs/architecture.md
@@ -439,12 +543,15 @@ def _cmd(args) -> int:
     completed: list[PulseRun] = []
     runs: list[PulseRun] = []
     interrupted = False
+    progress = Progress(_n_runs(plants, args.amplitudes, args.compare_ts_s), "haptic pulses: runs",
+                        quiet=args.quiet, delay_s=0.0)
 
     def on_run(r: PulseRun) -> None:
         with guard.deferred() if guard is not None else contextlib.nullcontext():
             completed.append(r)
             if recording is not None:
                 recording.add(r)
+        progress.advance(1, f"{r.plant} {r.amplitude_n:g} N {r.compensator}")
 
     with guard if guard is not None else contextlib.nullcontext():
         try:
@@ -452,7 +559,6 @@ def _cmd(args) -> int:
                 from haptic.drivers import pulse_plant_from_url
 
                 device_plant = pulse_plant_from_url(args.device, axis=0)
-                plants = ["device"]
             if args.save:
                 with guard.deferred():  # a signal here is raised once ``recording`` is set (and closed)
                     recording = PulseRecording(args.save, guard=guard, announce=True)
@@ -461,7 +567,7 @@ def _cmd(args) -> int:
             runs = run_pulse_suite(
                 plants, list(args.amplitudes), friction=args.friction, compensator=comp,
                 period_s=args.period_s, n_periods=args.periods, dt_s=args.ts_s, compare_dt_s=args.compare_ts_s,
-                keep_signals=bool(args.plot_dir or args.save), device_plant=device_plant,
+                keep_signals=bool(args.plot_dir or args.save or args.export), device_plant=device_plant,
                 offset_n=args.offset_n, physics_dt_s=args.physics_dt_s, on_run=on_run,
             )
             interrupted = any(r.interrupted for r in runs)
@@ -475,6 +581,7 @@ def _cmd(args) -> int:
             interrupted = True
             runs = list(completed)
         finally:
+            progress.close()
             if guard is not None:
                 guard.hold()
             if args.save and recording is None and interrupted:
@@ -490,11 +597,14 @@ def _cmd(args) -> int:
             print(f"wrote {p}")
         print(format_table(runs))
         if args.json:
-            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.json).write_text(json.dumps({"runs": [r.summary() for r in runs]}, indent=2))
-            print(f"wrote {args.json}")
+            cfg = run_config_record("pulses", record_params(args))
+            cfg["resolved"] = _resolved(plants, args, comp)
+            write_json(args.json, {"config": cfg, "runs": [r.summary() for r in runs]})
         if args.plot_dir:
             for p in plot_runs(runs, Path(args.plot_dir)):
+                print(f"wrote {p}")
+        if args.export:
+            for p in export_runs(runs, Path(args.export)):
                 print(f"wrote {p}")
         signum = guard.signum if guard is not None else None
         if not interrupted and signum is None:
@@ -634,31 +744,47 @@ def save_rrd(path: str | Path, runs: list[PulseRun]) -> list[Path]:
 
 
 def register(sub) -> None:
+    from haptic.cliutil import (
+        ArgumentDefaultsRawFormatter,
+        add_config_option,
+        add_json_option,
+        add_quiet_option,
+        finite_float,
+        help_text,
+        nonnegative_float,
+        positive_float,
+        positive_int,
+    )
+
     p = sub.add_parser("pulses", help="square-pulse experiments (Figs. 10-23)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=help_text(__doc__), formatter_class=ArgumentDefaultsRawFormatter)
     p.add_argument("--plant", choices=["1dof", "mujoco", "both"], default="both",
-                   help="the paper's 1-DOF model, the X axis of the MuJoCo master, or both (default)")
-    p.add_argument("--amplitudes", type=float, nargs="+", default=list(PULSE_AMPLITUDES_N), metavar="N",
-                   help="pulse amplitudes [N] (default 0.1 0.01 0.005 0.001)")
-    p.add_argument("--period-s", type=float, default=2.0, help="square-wave period [s]")
-    p.add_argument("--periods", type=int, default=3, help="number of periods (first one skipped by metrics)")
-    p.add_argument("--ts-s", type=float, default=CONTROL_PERIOD_S, help="control period [s] (paper 4e-4)")
-    p.add_argument("--compare-ts-s", type=float, default=1.0e-4,
-                   help="rerun amplitudes < 7.5 mN at this control period (0 disables)")
+                   help="the paper's 1-DOF model, the X axis of the MuJoCo master, or both")
+    p.add_argument("--amplitudes", type=positive_float, nargs="+", default=list(PULSE_AMPLITUDES_N), metavar="N",
+                   help="pulse amplitudes [N]")
+    p.add_argument("--period-s", type=positive_float, default=2.0, help="square-wave period [s]")
+    p.add_argument("--periods", type=int, default=3, help="number of periods, >= 2 (the first one is skipped by the metrics)")
+    p.add_argument("--ts-s", type=positive_float, default=CONTROL_PERIOD_S, help="control period [s] (paper 4e-4)")
+    p.add_argument("--compare-ts-s", type=nonnegative_float, default=1.0e-4,
+                   help="rerun amplitudes < 7.5 mN at this control period [s] (0 disables)")
     p.add_argument("--friction", choices=list(FRICTION_LAWS), default=None,
                    help="friction law (default: smooth on 1dof, stiction on mujoco)")
     p.add_argument("--preset", choices=sorted(COMPENSATOR_PRESETS), default=None,
-                   help="compensator preset (default: paper on 1dof, robust on mujoco)")
+                   help="compensator preset (default: per plant, haptic.design.PULSE_PLANT_DEFAULTS)")
     p.add_argument("--variant", default=None, help="compensator variant: relay, plain, eqest, boundary, super_twisting")
-    p.add_argument("--gamma-n", type=float, default=None, help="switching gain Gamma [N]")
-    p.add_argument("--relay-tau-s", type=float, default=None, help="relay filter time constant [s]")
-    p.add_argument("--velocity-stages", type=int, default=None,
-                   help="identical velocity filters in series (Sect. 4.2 says three; default one)")
-    p.add_argument("--offset-n", type=float, default=None, help="override F_off of the X axis [N] (Table 2: 0.03)")
-    p.add_argument("--physics-dt-s", type=float, default=None,
+    p.add_argument("--gamma-n", type=float, default=None, help="switching gain Gamma [N] (default: the preset's)")
+    p.add_argument("--relay-tau-s", type=float, default=None, help="relay filter time constant T_f [s] (default: the preset's)")
+    p.add_argument("--velocity-stages", type=positive_int, default=None,
+                   help="identical velocity filters in series (Sect. 4.2 says three; default: the preset's)")
+    p.add_argument("--offset-n", type=finite_float, default=None, help="override F_off of the X axis [N] (Table 2: 0.03)")
+    p.add_argument("--physics-dt-s", type=positive_float, default=None,
                    help="MuJoCo timestep or 1-DOF integration substep [s] (default: per friction law)")
     p.add_argument("--device", default=None, help="run on a driver instead, e.g. udp://127.0.0.1:7700 or sim://")
-    p.add_argument("--json", default=None, metavar="PATH", help="write the runs as JSON")
-    p.add_argument("--plot-dir", default=None, metavar="DIR", help="write paper-style PNG figures")
+    add_json_option(p, "the runs (metrics per run)")
+    p.add_argument("--plot-dir", default=None, metavar="DIR", help="write paper-style PNG figures into DIR")
     p.add_argument("--save", default=None, metavar="FILE.rrd", help="record every signal to a rerun file")
+    p.add_argument("--export", default=None, metavar="DIR",
+                   help="write every run's time series into DIR as .npz and .csv (one pair per run)")
+    add_config_option(p, "pulses")
+    add_quiet_option(p)
     p.set_defaults(func=_cmd)
