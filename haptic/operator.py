@@ -423,7 +423,7 @@ class Operator:
         home: (6,) master pose the path is relative to (default zeros) [m, rad].
     """
 
-    __slots__ = ("traj", "hand", "home", "dt_s", "m", "km", "bm", "kg", "bg", "x_h", "v_h",
+    __slots__ = ("traj", "hand", "home", "dt_s", "m", "km", "bm", "kg", "bg", "_xh", "_vh",
                  "force", "_k", "_drive_l", "_kg", "_bg", "_nkm", "_nbm", "_dtm", "_f_l", "_n", "_intended")
 
     def __init__(self, trajectory: Trajectory, hand: HandParams = HandParams(), home: np.ndarray | None = None) -> None:
@@ -432,10 +432,8 @@ class Operator:
         self.home = np.zeros(6) if home is None else np.asarray(home, dtype=np.float64).copy()
         self.dt_s = trajectory.dt_s
         self.m, self.km, self.bm, self.kg, self.bg = hand.per_axis()
-        self.x_h = np.zeros(6)
-        """(6,) hand pose [m, rad]."""
-        self.v_h = np.zeros(6)
-        """(6,) hand velocity [m/s, rad/s]."""
+        self._xh = [0.0] * 6
+        self._vh = [0.0] * 6
         self.force = np.zeros(6)
         """(6,) the last grip force/torque on the handle [N, N m], world frame: the felt force."""
         # Intent-dependent part of the muscle force, precomputed for the whole path (plain floats,
@@ -452,11 +450,35 @@ class Operator:
 
     def reset(self) -> None:
         """Hand at the path's first point, at rest."""
-        self.x_h[:] = self.traj.pos[0] + self.home
-        self.v_h[:] = self.traj.vel[0]
+        self._xh = (self.traj.pos[0] + self.home).tolist()
+        self._vh = self.traj.vel[0].tolist()
         self.force[:] = 0.0
         self._f_l = [0.0] * 6
         self._k = 0
+
+    @property
+    def x_h(self) -> np.ndarray:
+        """(6,) hand pose [m, rad] (a copy; :meth:`set_hand` sets it)."""
+        return np.array(self._xh)
+
+    @property
+    def x_h_l(self) -> list:
+        """The hand pose as six floats (the live state: do not modify)."""
+        return self._xh
+
+    @property
+    def v_h(self) -> np.ndarray:
+        """(6,) hand velocity [m/s, rad/s] (a copy)."""
+        return np.array(self._vh)
+
+    def set_hand(self, pos, vel=None) -> None:
+        """Put the hand at ``pos`` (6,) [m, rad] with velocity ``vel`` (default at rest)."""
+        p = np.asarray(pos, dtype=np.float64)
+        v = np.zeros(6) if vel is None else np.asarray(vel, dtype=np.float64)
+        if p.shape != (6,) or v.shape != (6,) or not (np.isfinite(p).all() and np.isfinite(v).all()):
+            raise ValueError(f"hand pose and velocity must be six finite values, got {pos!r}, {vel!r}")
+        self._xh = p.tolist()
+        self._vh = v.tolist()
 
     @property
     def step_index(self) -> int:
@@ -481,8 +503,7 @@ class Operator:
         """
         k = self._k if self._k < self._n else self._n - 1
         d = self._drive_l[k]
-        xh = self.x_h.tolist()
-        vh = self.v_h.tolist()
+        xh, vh = self._xh, self._vh
         f = self._f_l
         kg, bg, nkm, nbm, dtm, dt = self._kg, self._bg, self._nkm, self._nbm, self._dtm, self.dt_s
         for i in range(6):
@@ -493,8 +514,6 @@ class Operator:
             vhi = vh[i] + (nkm[i] * xh[i] + nbm[i] * vh[i] + d[i] - fi) * dtm[i]
             vh[i] = vhi
             xh[i] = xh[i] + vhi * dt
-        self.x_h[:] = xh
-        self.v_h[:] = vh
         self._k += 1
         return f
 

@@ -85,11 +85,11 @@ def test_hand_tracks_a_free_handle_and_feels_a_fixed_one():
     assert fmax_free < 1e-9
     # Handle clamped at home: the grip force balances the muscles, F = K_m k_g/(K_m + k_g) * x_d (static).
     op = Operator(hold_still(1.0, DT))
-    op.x_h[:] = 0.0
+    op.set_hand(np.zeros(6))
     z = np.zeros(6)
     traj = Trajectory.from_positions(np.tile([0.01, 0, 0, 0, 0, 0], (3000, 1)), DT)
     op = Operator(traj)
-    op.x_h[:] = 0.0  # hand starts at the handle, intent 1 cm away
+    op.set_hand(np.zeros(6))  # hand starts at the handle, intent 1 cm away
     for _ in range(3000):
         f = op.step(z, z)
     h = HandParams()

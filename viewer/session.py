@@ -264,7 +264,7 @@ class SessionHand:
                 op.reset()
                 self._op = op
             f = op.step_l(pos, vel)
-            self._intended = op.x_h.tolist()
+            self._intended = list(op.x_h_l)
             return f
         f = self.live.step_l(pos, vel)
         self._intended = list(self.live.intended_l()) if self.live.active else list(pos)
