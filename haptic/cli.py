@@ -53,14 +53,20 @@ def main(argv: list[str] | None = None) -> int:
     from haptic import cliutil
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse's usage error (2) or --help (0): a status, for in-process callers too
+        return exc.code if isinstance(exc.code, int) else 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
     try:
         if getattr(args, "config", None):
             # ``--config FILE``: the record's parameters become the defaults, the command line wins.
-            args = cliutil.apply_config(parser, argv, args)
+            try:
+                args = cliutil.apply_config(parser, argv, args)
+            except SystemExit as exc:
+                return exc.code if isinstance(exc.code, int) else 2
         if getattr(args, "json", None) == "-":
             # Standard output holds the JSON document alone; everything else goes to standard error.
             with cliutil.json_to_stdout():

@@ -242,9 +242,12 @@ class Progress:
         self._last = now
         el = now - self._t0
         left = el / self.done * (self.total - self.done) if self.done else math.nan
-        sys.stderr.write(f"\r{self.what}: {self.done}/{self.total} ({el:.0f} s, ~{left:.0f} s left) {label[:40]:40s}")
+        text = f"{self.what}: {self.done}/{self.total} ({el:.0f} s, ~{left:.0f} s left) {label[:40]}"
+        tty = getattr(sys.stderr, "isatty", lambda: False)()
+        # A terminal gets one line rewritten in place; a file or pipe gets whole lines.
+        sys.stderr.write(f"\r{text:<{len(self.what) + 70}}" if tty else text + "\n")
         sys.stderr.flush()
-        self._shown = True
+        self._shown = tty
 
     def close(self) -> None:
         """End the line (if anything was printed)."""

@@ -18,7 +18,6 @@ k = 100 N/m at -20 um on z with alpha_f = 1e5; alpha_p = 1e-4) it reports
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
@@ -75,11 +74,12 @@ def _scaling(alpha_f: float) -> BilateralScaling:
     )
 
 
-def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None) -> dict:
+def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_log=None) -> dict:
     """One configuration against one environment; return the metrics (module docstring).
 
     ``params`` (a ``BilateralParams``, default ``default_params(mode)``) gives the gains; the
-    environment's force scaling replaces its scaling.
+    environment's force scaling replaces its scaling. ``on_log(log)`` (optional) gets the run's
+    full-rate log (``haptic contact --export``).
     """
     if env not in ENVIRONMENTS:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENVIRONMENTS)}")
@@ -97,6 +97,8 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None) -> d
     traj, ph = contact_trajectory(axis, contact_m, depth_m)
     loop = BilateralLoop(params, traj, environment=e)
     log = loop.run()
+    if on_log is not None:
+        on_log(log)
     xm = log.master_pos[:, axis]
     fo = log.operator_force[:, axis]
     fr_scaled = alpha_f * log.slave_force[:, axis]
@@ -141,31 +143,120 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None) -> d
     }
 
 
+#: What the table's columns are, printed under it.
+_LEGEND = """\
+k_felt: slope of the felt force F_o against the master position over the contact samples [N/m]; ideal
+  alpha_f alpha_p k_env. e_x: slave tracking error x_s - alpha_p x_m (RMS); e_f: force error F_o - alpha_f F_r
+  in contact (RMS, and relative to alpha_f F_r); hold p-p: peak-to-peak F_o over the last 0.5 s of the hold.
+none: no controller, so no force is reflected to the operator: F_o is the master's own inertia, damping and
+  friction, which does not grow with penetration -- its k_felt (near zero, of either sign) and e_f rel
+  (~100 %: nothing of the environment is felt) say the contact is not felt at all, not a negative stiffness."""
+
+
+def _check_args(args) -> None:
+    """Every input check of ``haptic contact``, before any work."""
+    from haptic.cliutil import check_output_dir, check_output_file
+
+    if not (math.isfinite(args.depth_mm) and args.depth_mm > 0):
+        raise ValueError(f"--depth-mm must be finite and > 0, got {args.depth_mm!r}")
+    e = SlaveEnvironment()
+    for env in _envs(args):
+        axis, _, _ = ENVIRONMENTS[env]
+        contact_m = (e.wall_pos_x_m if env == "wall" else e.sample_surface_z_m) / ALPHA_P
+        try:
+            contact_trajectory(axis, contact_m, args.depth_mm * 1e-3)
+        except ValueError as exc:
+            raise ValueError(f"--depth-mm {args.depth_mm:g}: {exc}") from None
+    check_output_file("--json", args.json)
+    check_output_dir("--export", args.export)
+
+
+def _envs(args) -> tuple[str, ...]:
+    return tuple(ENVIRONMENTS) if args.env == "all" else (args.env,)
+
+
+def _export(out_dir: Path, env: str, mode: str, log) -> list[Path]:
+    """One run's log as ``contact_<env>_<mode>.npz`` (every array) and ``.csv`` (the contact axis)."""
+    out_dir.mkdir(exist_ok=True)
+    axis = ENVIRONMENTS[env][0]
+    n = len(log.master_pos)
+    cols = {"time_s": np.arange(n) * log.dt_s}
+    arrays = {}
+    for name in ("master_pos", "slave_pos", "operator_force", "slave_force", "motor_force"):
+        a = getattr(log, name, None)
+        if a is None:
+            continue
+        arrays[name] = np.asarray(a)
+        unit = "m" if name.endswith("pos") else "n"
+        cols[f"{name}_{unit}"] = np.asarray(a)[:, axis]
+    stem = out_dir / f"contact_{env}_{mode}"
+    np.savez_compressed(stem.with_suffix(".npz"), time_s=cols["time_s"], axis=axis, **arrays)
+    np.savetxt(stem.with_suffix(".csv"), np.column_stack(list(cols.values())), delimiter=",",
+               header=",".join(cols), comments="", fmt="%.9g")
+    return [stem.with_suffix(".npz"), stem.with_suffix(".csv")]
+
+
 def _cmd(args: argparse.Namespace) -> int:
+    from haptic.cliutil import Progress, record_params, run_config_record, write_json
+
+    _check_args(args)
     rows = []
     modes = CONFIGS if args.mode == "all" else (args.mode,)
-    envs = tuple(ENVIRONMENTS) if args.env == "all" else (args.env,)
-    print(f"{'env':7s} {'config':6s} {'k_felt':>9s} {'ideal':>7s} {'e_x rms':>10s} {'e_f rms':>8s} {'e_f rel':>8s} "
-          f"{'max F_o':>8s} {'max F_r':>10s} {'hold p-p':>9s} limit-cycle-free")
+    envs = _envs(args)
+    progress = Progress(len(modes) * len(envs), "haptic contact: runs", quiet=args.quiet, delay_s=0.0)
+    written: list[Path] = []
+    hdr = (f"{'env':7s} {'config':6s} {'k_felt':>9s} {'ideal':>7s} {'e_x rms':>10s} {'e_f rms':>8s} {'e_f rel':>8s} "
+           f"{'max F_o':>8s} {'max F_r':>10s} {'hold p-p':>9s} limit-cycle-free")
+    lines = []
     for env in envs:
         for mode in modes:
-            r = run_contact(mode, env, depth_m=args.depth_mm * 1e-3)
+            logs = []
+            r = run_contact(mode, env, depth_m=args.depth_mm * 1e-3, on_log=logs.append if args.export else None)
+            if args.export:
+                written += _export(Path(args.export), env, mode, logs[0])
             rows.append(r)
-            print(f"{env:7s} {mode:6s} {r['k_felt_n_per_m']:7.0f} N/m {r['k_ideal_n_per_m']:5.0f} "
-                  f"{r['slave_tracking_rms_m'] * 1e9:7.2f} nm {r['force_error_rms_n']:6.3f} N {r['force_error_rel'] * 100:6.1f} % "
-                  f"{r['max_operator_force_n']:6.2f} N {r['max_slave_force_n'] * 1e3:7.4f} mN {r['hold_force_p2p_n']:7.3f} N "
-                  f"{'yes' if r['limit_cycle_free'] else 'NO'}")
+            progress.advance(1, f"{env} {mode}")
+            lines.append(
+                f"{env:7s} {mode:6s} {r['k_felt_n_per_m']:7.0f} N/m {r['k_ideal_n_per_m']:5.0f} "
+                f"{r['slave_tracking_rms_m'] * 1e9:7.2f} nm {r['force_error_rms_n']:6.3f} N {r['force_error_rel'] * 100:6.1f} % "
+                f"{r['max_operator_force_n']:6.2f} N {r['max_slave_force_n'] * 1e3:7.4f} mN {r['hold_force_p2p_n']:7.3f} N "
+                f"{'yes' if r['limit_cycle_free'] else 'NO'}")
+    progress.close()
+    print("\n".join([hdr] + lines))
+    print(_LEGEND)
+    for p in written:
+        print(f"wrote {p}")
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2))
-        print(f"wrote {args.json}")
+        cfg = run_config_record("contact", record_params(args))
+        cfg["resolved"] = {"alpha_p": ALPHA_P, "environments": {e: dict(zip(("axis", "push_sign", "alpha_f"),
+                                                                          ENVIRONMENTS[e])) for e in envs},
+                           "control_period_s": CONTROL_PERIOD_S, "depth_m": args.depth_mm * 1e-3}
+        write_json(args.json, {"config": cfg, "rows": rows})
     return 0
 
 
 def register(subparsers) -> None:
     """Add ``haptic contact``."""
-    p = subparsers.add_parser("contact", help="contact transparency: wall and soft sample, per configuration")
-    p.add_argument("--mode", choices=("all",) + CONFIGS, default="all")
-    p.add_argument("--env", choices=("all",) + tuple(ENVIRONMENTS), default="all")
-    p.add_argument("--depth-mm", type=float, default=30.0, help="intended push past the contact, master side [mm]")
-    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    from haptic.cliutil import (
+        ArgumentDefaultsRawFormatter,
+        add_config_option,
+        add_json_option,
+        add_quiet_option,
+        help_text,
+        positive_float,
+    )
+
+    p = subparsers.add_parser("contact", help="contact transparency: wall and soft sample, per configuration",
+                              description=help_text(__doc__), formatter_class=ArgumentDefaultsRawFormatter)
+    p.add_argument("--mode", choices=("all",) + CONFIGS, default="all",
+                   help="controller configuration: none (no force feedback), pd, pd_sm, or all")
+    p.add_argument("--env", choices=("all",) + tuple(ENVIRONMENTS), default="all",
+                   help="environment: wall (stiff, on x), sample (soft, on z), or all")
+    p.add_argument("--depth-mm", type=positive_float, default=30.0,
+                   help="intended push past the contact, master side [mm]")
+    add_json_option(p, "the rows (one per environment and configuration)")
+    p.add_argument("--export", default=None, metavar="DIR",
+                   help="write every run's time series into DIR as .npz (all axes) and .csv (the contact axis)")
+    add_config_option(p, "contact")
+    add_quiet_option(p)
     p.set_defaults(func=_cmd)
