@@ -98,14 +98,7 @@ def _emulator(args) -> int:
     rec = None
     if args.save:
         rec = SessionRecorder(em.backend.spec)
-        step = em._step
-
-        def recording_step(lockstep_cmd=None):
-            step(lockstep_cmd)
-            s = em.backend.read()
-            rec.append(s, s.wrench_applied)
-
-        em._step = recording_step
+        em.on_tick = lambda s: rec.append(s, s.wrench_applied)
     mode = "lockstep (one period per COMMAND)" if args.lockstep else f"real time, {em.backend.spec.nominal_rate_hz:g} Hz"
     print(f"haptic device-emulator: serving the MuJoCo master on udp://{em.host}:{port} ({mode}); Ctrl-C stops",
           flush=True)
@@ -120,10 +113,10 @@ def _emulator(args) -> int:
         print(stats.format())
     print("emulator statistics:", json.dumps(em.stats()))
     if rec is not None and rec.n:
-        d = rec._cols
-        t = d["t_device_s"][: rec.n] - d["t_device_s"][0]
-        _save_rrd(args.save, {"pos_m": d["joint_pos"][: rec.n], "v_m_per_s": d["joint_vel"][: rec.n],
-                              "f_sys_n": d["wrench_applied"][: rec.n]}, t,
+        d = rec.arrays()
+        t = d["t_device_s"] - d["t_device_s"][0]
+        _save_rrd(args.save, {"pos_m": d["joint_pos"], "v_m_per_s": d["joint_vel"],
+                              "f_sys_n": d["wrench_applied"]}, t,
                   {"command": "device-emulator", "friction": args.friction, "lockstep": args.lockstep})
     return 0
 

@@ -139,6 +139,8 @@ class DeviceEmulator:
         self._refuse_tokens = refusals_per_s
         self._refuse_t = time.monotonic()
         self._last_state: bytes | None = None
+        self.on_tick = None
+        """Optional ``callable(Sample)`` run after every servo tick with the new sample (recording)."""
         self.counters = {
             "ticks": 0, "rx_commands": 0, "corrupt": 0, "duplicated": 0, "out_of_order": 0, "lost": 0,
             "watchdog_trips": 0, "sessions": 0, "resets": 0, "tx_states": 0, "foreign": 0, "refused_hellos": 0,
@@ -416,6 +418,8 @@ class DeviceEmulator:
         if tn > self.max_torque_n_m:
             self.max_torque_n_m = tn
         self.counters["ticks"] += 1
+        if self.on_tick is not None:
+            self.on_tick(self.backend.read())
         self._send_state()
 
     def _send_state(self) -> None:

@@ -112,11 +112,16 @@ class SessionRecorder:
         c["wrench_command"][i] = command
         self.n += 1
 
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The recorded columns (views of the ``n`` filled rows): seq, t_device_s, t_host_s, valid,
+        joint_pos, joint_vel, wrench_measured, wrench_applied, wrench_command."""
+        return {k: v[: self.n] for k, v in self._cols.items()}
+
     def save(self, path: str | Path) -> Path:
         """Write the recording (``.npz``); returns the path."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {k: v[: self.n] for k, v in self._cols.items()}
+        arrays = self.arrays()
         np.savez_compressed(path, format=np.array(RECORDING_FORMAT), spec_json=np.array(spec_to_json(self.spec)),
                             **arrays)
         return path
