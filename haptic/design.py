@@ -103,7 +103,30 @@ def kd_from_grip_mode(kp: float, reference_mass_kg: float, grip_stiffness_n_per_
 
 
 def calibrated_mass_offsets() -> tuple[float, ...]:
-    """Per-axis equivalent-mass offsets fitted by ``haptic calibrate`` (zeros without a fit) [kg, kg m^2]."""
+    """Per-axis equivalent-mass offsets fitted by ``haptic calibrate`` (zeros without a fit) [kg, kg m^2].
+
+    The first that exists: the JSON file ``$HAPTIC_CALIBRATION`` names, the user's
+    ``$XDG_CONFIG_HOME/haptic/calibration.json`` (``haptic calibrate --write``), the packaged
+    default ``haptic/calibration_data.py``. A named file that is missing or malformed is an error
+    (a ValueError naming it), never silently replaced by the default.
+    """
+    import json
+    import os
+    from pathlib import Path
+
+    named = os.environ.get("HAPTIC_CALIBRATION")
+    base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(os.path.expanduser("~"), ".config")
+    user = Path(base) / "haptic" / "calibration.json"
+    path = Path(named) if named else (user if user.is_file() else None)
+    if path is not None:
+        try:
+            offs = json.loads(path.read_text())["axis_mass_offsets_kg"]
+            out = tuple(float(v) for v in offs)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"calibration file {str(path)!r} (haptic calibrate --write) is unreadable: {exc}") from None
+        if len(out) != 6:
+            raise ValueError(f"calibration file {str(path)!r}: axis_mass_offsets_kg has {len(out)} values, not 6")
+        return out
     try:
         from haptic.calibration_data import AXIS_MASS_OFFSETS_KG
     except ImportError:
