@@ -10,7 +10,6 @@ device limits or keep pushing past the TTL.
 
 from __future__ import annotations
 
-import math
 import socket
 import struct
 import time

@@ -186,6 +186,12 @@ class UdpBackend(DeviceBackend):
         self._sock = sock
         self._addr = (addr[0], addr[1])
         self._link = FaultyLink(sock, self.faults)
+        # a reopened backend starts a new session: nothing of the previous one carries over
+        self._info = self._state = self._refusal = self._other_version = self._latched = None
+        self._session = self._tx_seq = self._ctl_seq = 0
+        self._returned_seq = -1
+        self._unanswered = False
+        self._queue.clear()
         self._hello_nonce = secrets.randbits(32) or 1
         deadline = time.monotonic() + self.connect_timeout_s
         next_hello = 0.0
@@ -210,7 +216,8 @@ class UdpBackend(DeviceBackend):
         if self._info is None:
             why = self._refusal_reason(final=True) or (
                 f"no INFO answer within {self.connect_timeout_s:g} s "
-                f"(is `haptic device-emulator --port {self.port}` running?)")
+                f"(is `haptic device-emulator --port {self.port}` running, speaking protocol version "
+                f"{proto.PROTOCOL_VERSION}?)")
             self._abort_open(why)
         info = self._info
         bad = proto.check_info(info, self.info_bounds)
