@@ -16,15 +16,20 @@ nothing in the paper constrains them and they stay as assumed.
 
 The PD and PD + SM rows are never used: they are predictions.
 
-``--write`` stores the result in ``haptic/calibration_data.py`` (``AXIS_MASS_OFFSETS_KG``, added to
-the MJCF's equivalent mass through the dof armature by ``haptic.bilateral``), which
-``haptic table1`` then uses. ``haptic/params.py`` is not edited.
+``--write`` stores the result as JSON in the user's configuration directory
+(``$XDG_CONFIG_HOME/haptic/calibration.json``, default ``~/.config/haptic/calibration.json``),
+``--write PATH`` in a file you name (use it with ``HAPTIC_CALIBRATION=PATH``).
+``haptic.design.calibrated_mass_offsets`` reads ``$HAPTIC_CALIBRATION``, else the user file, else
+the packaged default ``haptic/calibration_data.py`` (never rewritten); the offsets are added to the
+MJCF's equivalent mass through the dof armature by ``haptic.bilateral`` and ``haptic table1`` then
+uses them. ``haptic/params.py`` is not edited.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -80,30 +85,45 @@ def calibrate(*, tol: float = 0.005, max_iter: int = 8, verbose: bool = True) ->
     }
 
 
-def _write_module(res: dict, path: Path) -> None:
-    offs = ", ".join(f"{v:.6g}" for v in res["mass_offsets_kg"])
-    m = res["mass_kg"]
-    text = f'''"""Calibrated equivalent masses, written by ``haptic calibrate --write`` (do not edit by hand).
+def write_calibration(res: dict, path: Path, config: dict | None = None) -> None:
+    """The fit as the JSON file ``haptic.design.calibrated_mass_offsets`` reads."""
+    from haptic.cliutil import write_json
 
-Fitted on Table 1's "no controller" row only (32 N on Y, 14 N on Z); X is identified (Appendix A)
-and the rotations are not constrained by Table 1, so their offsets are zero. The offsets are
-added to the MJCF's equivalent mass (bodies + armature * gear^2) by ``haptic.bilateral``.
+    doc = {
+        "axis_mass_offsets_kg": res["mass_offsets_kg"],
+        "about": "haptic calibrate: equivalent-mass offsets per axis (x, y, z, roll, pitch, yaw) [kg, kg m^2], "
+                 "fitted on Table 1's 'no controller' row (32 N on Y, 14 N on Z); X and the rotations are not fitted",
+        "fit": res,
+    }
+    if config is not None:
+        doc["config"] = config
+    write_json(path, doc, message=False)
 
-Fitted masses: x {m["x"]:.6g} kg (not fitted), y {m["y"]:.6g} kg, z {m["z"]:.6g} kg
-(haptic.params.MASTER_AXES: y {res["params_mass_kg"]["y"]:.6g} kg, z {res["params_mass_kg"]["z"]:.6g} kg).
-Simulated "none" maxima after the fit: {"/".join(f"{v:.3f}" for v in res["none_max_n"])} N (X/Y/Z).
-"""
 
-#: Added equivalent mass per axis [kg or kg m^2], AXIS_NAMES order (x, y, z, roll, pitch, yaw).
-AXIS_MASS_OFFSETS_KG: tuple[float, ...] = ({offs})
-'''
-    path.write_text(text)
+def _write_target(args) -> Path | None:
+    """Where ``--write`` goes: the named file, or the user's config directory."""
+    from haptic.cliutil import check_output_file, user_config_dir
+
+    if args.write is None:
+        return None
+    if args.write == "":
+        d = user_config_dir()
+        return d / "calibration.json"
+    if args.write == "-":
+        raise ValueError("--write needs a file (it is read back by haptic table1), not '-'")
+    return check_output_file("--write", args.write)
 
 
 def _cmd(args: argparse.Namespace) -> int:
+    from haptic.cliutil import check_output_file, record_params, run_config_record, write_json
+
+    if not (math.isfinite(args.tol) and 0 < args.tol < 1):
+        raise ValueError(f"--tol must be a relative tolerance in (0, 1), got {args.tol!r}")
+    check_output_file("--json", args.json)
+    target = _write_target(args)
     # calibrate() starts from the MJCF/params masses (zero offsets), never from a previous fit:
     # every run passes its offsets explicitly, and "none" does not use the gain rules.
-    res = calibrate(tol=args.tol)
+    res = calibrate(tol=args.tol, max_iter=args.max_iter, verbose=not args.quiet)
     print("\naxis   params.MASTER_AXES   calibrated   (Table 1 'no controller' target)")
     for i, ax in enumerate(AXIS_NAMES):
         tgt = {1: "32 N", 2: "14 N"}.get(i, "identified" if i == 0 else "not in Table 1: kept")
@@ -113,20 +133,37 @@ def _cmd(args: argparse.Namespace) -> int:
           f"(paper 10/32/14), converged: {res['converged']} in {res['iterations']} iterations")
     if any(abs(v) > 1e-9 for v in res["mass_offsets_kg"]):
         print("the calibrated masses differ from haptic/params.py MASTER_AXES (params.py is not edited)")
-    if args.write:
-        path = Path(__file__).resolve().parent.parent / "calibration_data.py"
-        _write_module(res, path)
-        print(f"wrote {path}")
+    cfg = run_config_record("calibrate", record_params(args))
+    if target is not None:
+        if not res["converged"]:
+            print(f"haptic calibrate: not converged within --tol {args.tol:g} in {res['iterations']} iterations; "
+                  f"{target} not written", file=sys.stderr)
+        else:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            write_calibration(res, target, cfg)
+            use = "" if args.write == "" else f" (haptic table1 uses it with HAPTIC_CALIBRATION={target})"
+            print(f"wrote {target}{use}")
     if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2))
-        print(f"wrote {args.json}")
-    return 0 if res["converged"] else 1
+        write_json(args.json, {"config": cfg, **res})
+    if not res["converged"]:
+        print(f"haptic calibrate: the fit did not converge within --tol {args.tol:g} in {res['iterations']} "
+              "iterations", file=sys.stderr)
+        return 1
+    return 0
 
 
 def register(subparsers) -> None:
     """Add ``haptic calibrate``."""
-    p = subparsers.add_parser("calibrate", help="fit Y/Z equivalent masses on Table 1's 'no controller' row")
-    p.add_argument("--tol", type=float, default=0.005, help="relative tolerance on the fitted maxima (default 0.5%%)")
-    p.add_argument("--write", action="store_true", help="write haptic/calibration_data.py (used by haptic table1)")
-    p.add_argument("--json", metavar="PATH", help="write the result as JSON")
+    from haptic.cliutil import ArgumentDefaultsRawFormatter, add_json_option, add_quiet_option, help_text, positive_int
+
+    p = subparsers.add_parser("calibrate", help="fit Y/Z equivalent masses on Table 1's 'no controller' row",
+                              description=help_text(__doc__), formatter_class=ArgumentDefaultsRawFormatter)
+    p.add_argument("--tol", type=float, default=0.005,
+                   help="relative tolerance on the fitted maxima, in (0, 1) (default 0.005 = 0.5%%)")
+    p.add_argument("--max-iter", type=positive_int, default=8, help="most fixed-point iterations")
+    p.add_argument("--write", nargs="?", const="", default=None, metavar="PATH",
+                   help="store the fit as JSON: in PATH, or without PATH in $XDG_CONFIG_HOME/haptic/calibration.json "
+                        "(read by haptic table1; the installed package is never written)")
+    add_json_option(p, "the fit")
+    add_quiet_option(p)
     p.set_defaults(func=_cmd)
