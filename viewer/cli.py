@@ -44,6 +44,9 @@ def register(subparsers) -> None:
                    help="record the session (every physics step) to this rerun file from the start")
     p.add_argument("--bench-s", type=float, default=None, metavar="SECONDS",
                    help="run the spiral for this long, print real-time statistics as JSON, exit")
+    p.add_argument("--bench-script", choices=("auto", "none", "spiral", "pulses"), default="auto",
+                   help="with --bench-s: what runs during the bench (auto: the spiral on the simulation, the "
+                        "pulses on a device; none: only the device's own hand, e.g. device-emulator --operator spiral)")
     p.add_argument("--bench-browser", action="store_true",
                    help="with --bench-s: connect a headless chromium client (needs playwright + chromium)")
     p.add_argument("--deadline-ms", type=float, default=2.0,
@@ -180,7 +183,12 @@ def serve(args) -> int:
             while not srv.client_roles() and time.time() < t_wait:
                 time.sleep(0.2)
         time.sleep(0.5)
-        session.run_script("pulses" if device is not None else "spiral")
+        script = getattr(args, "bench_script", "auto")
+        if script == "auto":
+            script = "pulses" if device is not None else "spiral"
+        if script != "none":
+            session.run_script(script)
+        i0 = session.ring.count
         st = session.stats
         s0, m0, k0, w0 = st.steps, st.missed, st.skipped, time.perf_counter()
         h0 = list(st.late_hist)
@@ -207,6 +215,15 @@ def serve(args) -> int:
             "viewer_frames": srv.frames,
             "viewer_ms_per_frame_last": round(1e3 * srv.frame_cost_s, 2),
         }
+        # The force felt over the bench window (the ring's f_felt_n: the grip F/T sensor on a device).
+        n_new = min(session.ring.count - i0, session.ring.capacity)
+        if n_new > 0:
+            import numpy as np
+
+            felt_cols = (session.ring.latest(n_new)[1][:, _felt_slice(device)])
+            ok = np.isfinite(felt_cols).all(axis=1)
+            report["felt_max_n"] = [round(float(v), 4) for v in np.abs(felt_cols[ok]).max(axis=0)] if ok.any() else None
+            report["mode"] = session.config.mode
         if device is not None:
             info = session.status()
             report["device"] = {k: info.get(k) for k in ("url", "pacing", "state", "cause", "link", "rtt_ms")}
@@ -223,6 +240,17 @@ def serve(args) -> int:
         srv.close()
         if srv.save_path is not None:
             print(f"haptic serve: recording closed: {srv.save_path}", file=sys.stderr)
+
+
+def _felt_slice(device) -> slice:
+    """Ring columns of the force felt (x, y, z) of the simulated or the device page."""
+    if device is None:
+        from viewer.session import col
+
+        return col("f_felt_n")
+    from viewer.device_session import dcol
+
+    return dcol("f_felt_n")
 
 
 def _cmd(args) -> int:
