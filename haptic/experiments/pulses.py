@@ -544,7 +544,7 @@ def _cmd(args) -> int:
     runs: list[PulseRun] = []
     interrupted = False
     progress = Progress(_n_runs(plants, args.amplitudes, args.compare_ts_s), "haptic pulses: runs",
-                        quiet=args.quiet, delay_s=0.0)
+                        quiet=args.quiet or bool(args.save), delay_s=0.0)  # --save reports each run itself
 
     def on_run(r: PulseRun) -> None:
         with guard.deferred() if guard is not None else contextlib.nullcontext():
