@@ -24,9 +24,8 @@ its change between two switches (Sect. 4.2), which is far smaller.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-from pathlib import Path
+from dataclasses import asdict
 
 import numpy as np
 
@@ -137,6 +136,9 @@ def pulse_envelope_demand(amplitude_n: float, *, plant: AxisPlantParams = X_AXIS
 
 
 def _cmd(args) -> int:
+    from haptic.cliutil import check_output_file
+
+    check_output_file("--json", args.json)
     plant = X_AXIS_IDENTIFIED
     gammas = {"Appendix A (0.5 N)": 0.5, "Table 2 (0.7 N)": 0.7}
     report = {"plant": plant.name, "envelopes": [], "pulses": [], "paper_gammas": gammas}
@@ -171,15 +173,21 @@ def _cmd(args) -> int:
           f"{'above' if g > rev_max else 'below'} the largest change at a reversal ({rev_max:.2f} N): "
           f"{'sliding is lost only in the reaching phase after reversals' if g < rev_max else 'sliding holds throughout'}.")
     if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=2))
-        print(f"wrote {args.json}")
+        from haptic.cliutil import record_params, run_config_record, write_json
+
+        cfg = run_config_record("analyze", record_params(args))
+        cfg["resolved"] = {"plant": asdict(plant), "reference": asdict(REFERENCE_TRANSLATION),
+                           "paper_compensator": asdict(PAPER_COMPENSATOR), "control_period_s": CONTROL_PERIOD_S}
+        write_json(args.json, {"config": cfg, **report})
     return 0
 
 
 def register(sub) -> None:
+    from haptic.cliutil import ArgumentDefaultsRawFormatter, add_json_option, help_text, positive_float
+
     p = sub.add_parser("analyze", help="Filippov analysis: smallest Gamma satisfying Eq. 36",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--f-in-max-n", type=float, nargs="+", default=[0.1, 0.01], metavar="N",
+                       description=help_text(__doc__), formatter_class=ArgumentDefaultsRawFormatter)
+    p.add_argument("--f-in-max-n", type=positive_float, nargs="+", default=[0.1, 0.01], metavar="N",
                    help="operating envelopes |F_in| <= N (velocity up to 2.5 m/s per N)")
-    p.add_argument("--json", default=None, metavar="PATH")
+    add_json_option(p, "the envelopes (Gamma_min per envelope and friction law) and the pulse demands")
     p.set_defaults(func=_cmd)
