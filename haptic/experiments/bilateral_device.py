@@ -164,17 +164,23 @@ def _print(rec: RunRecord, met: dict) -> None:
     e = met["slave_tracking_error_max_m"]
     print(f"slave tracking error max [um] x/y/z: {e[0] * 1e6:.3f}/{e[1] * 1e6:.3f}/{e[2] * 1e6:.3f}, "
           f"slave clamps {met['slave_clamps']}, invalid samples {met['invalid_samples']}")
-    print(f"{met['n_ticks']} ticks ({met['duration_s']:.3f} s) in {met['wall_s']:.2f} s wall; "
-          f"device state at the end of the run {met['device_state']}" + (f"; {met['fault']}" if met["fault"] else ""))
     stats = rec.info.get("device_stats", {})
+    after = stats.get("state")
+    state = (f"device {met['device_state']} through the last tick" +
+             (f", then {after} by haptic on exit" if after and after != met["device_state"] else ""))
+    print(f"{met['n_ticks']} ticks ({met['duration_s']:.3f} s) in {met['wall_s']:.2f} s wall; {state}"
+          + (f"; {met['fault']}" if met["fault"] else ""))
     print(f"safety layer: slew-limited {stats.get('slew_ticks', 0)} of {stats.get('ticks', 0)} ticks, "
           f"clamped {stats.get('clamp_ticks', 0)}")
     print("link/device stats():", json.dumps(stats, default=float))
 
 
 def _cmd(args: argparse.Namespace) -> int:
+    from haptic.cliutil import check_output_file, record_params, run_config_record, write_json
     from haptic.drivers.types import DeviceError
 
+    check_output_file("--json", args.json)
+    check_output_file("--save", args.save)
     try:
         rec = run_bilateral_device(args.device, args.mode, args.duration_s, operator=args.operator,
                                    spiral_freq_hz=args.spiral_freq_hz, start_delay_s=args.start_delay_s,
@@ -186,9 +192,8 @@ def _cmd(args: argparse.Namespace) -> int:
     print(f"haptic bilateral: {args.device}, mode {args.mode}, {args.duration_s:g} s")
     _print(rec, met)
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"metrics": met, "device": rec.info.get("device_stats", {})}, fh, indent=2, default=float)
-        print(f"wrote {args.json}")
+        cfg = run_config_record("bilateral", record_params(args))
+        write_json(args.json, {"config": cfg, "metrics": met, "device": rec.info.get("device_stats", {})})
     if args.save:
         from haptic.drivers.cli import _save_rrd
 
@@ -203,20 +208,28 @@ def _cmd(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add ``haptic bilateral`` to the sub-commands."""
+    from haptic.cliutil import (
+        ArgumentDefaultsRawFormatter,
+        add_json_option,
+        help_text,
+        nonnegative_float,
+        positive_float,
+    )
+
     p = subparsers.add_parser("bilateral", help="run the bilateral loop with the master behind a device driver",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=help_text(__doc__), formatter_class=ArgumentDefaultsRawFormatter)
     p.add_argument("--device", default="sim://",
                    help="sim:// (in-process, the hand options below apply) or udp://host:port "
                         "(e.g. haptic device-emulator --lockstep --operator spiral)")
-    p.add_argument("--mode", choices=MODES, default="pd_sm", help="master force control (default pd_sm)")
-    p.add_argument("--duration-s", type=float, default=5.0, help="run length [s] (default 5)")
+    p.add_argument("--mode", choices=MODES, default="pd_sm", help="master force control")
+    p.add_argument("--duration-s", type=positive_float, default=5.0, help="run length [s]")
     p.add_argument("--operator", choices=["none", "spiral", "freehand"], default="spiral",
-                   help="hand on a sim:// device (default spiral); a udp:// device brings its own")
-    p.add_argument("--spiral-freq-hz", type=float, default=1.2, help="sim:// hand: spiral frequency [Hz]")
-    p.add_argument("--start-delay-s", type=float, default=1.0, help="sim:// hand: rest before the spiral [s]")
+                   help="hand on a sim:// device; a udp:// device brings its own")
+    p.add_argument("--spiral-freq-hz", type=positive_float, default=1.2, help="sim:// hand: spiral frequency [Hz]")
+    p.add_argument("--start-delay-s", type=nonnegative_float, default=1.0, help="sim:// hand: rest before the spiral [s]")
     p.add_argument("--operator-seed", type=int, default=0, help="sim:// hand: freehand seed")
-    p.add_argument("--max-force-rate-n-per-s", type=float, default=None, metavar="N_PER_S",
+    p.add_argument("--max-force-rate-n-per-s", type=positive_float, default=None, metavar="N_PER_S",
                    help="safety layer's force-rate limit [N/s] (default 1e4; see above)")
-    p.add_argument("--json", default=None, metavar="PATH", help="write the metrics and link stats as JSON")
+    add_json_option(p, "the metrics and link stats")
     p.add_argument("--save", default=None, metavar="FILE.rrd", help="record the run to a rerun file")
     p.set_defaults(func=_cmd)
