@@ -32,11 +32,13 @@ class CliError(Exception):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from haptic.cliutil import OneLineErrorParser
+
+    parser = OneLineErrorParser(
         prog="haptic",
         description="Simulated 6-DOF haptic master with sliding-mode friction compensation.",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineErrorParser)
     for name in COMMAND_MODULES:
         try:
             module = importlib.import_module(name)

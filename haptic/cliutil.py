@@ -48,6 +48,7 @@ __all__ = [
     "RST_LITERAL",
     "help_text",
     "ArgumentDefaultsRawFormatter",
+    "OneLineErrorParser",
 ]
 
 #: ``args`` entries that say where outputs go or how loud the run is, not how it runs: they are
@@ -392,3 +393,10 @@ class ArgumentDefaultsRawFormatter(argparse.RawDescriptionHelpFormatter):
             d = f"{d:g}"
         d = str(d).replace("%", "%%")
         return f"{h} (default: {d})" if h else f"(default: {d})"
+
+
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line naming the option (exit status 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")

@@ -34,9 +34,11 @@ def _faults(args):
 
 
 def _add_fault_flags(p) -> None:
-    p.add_argument("--inject-loss", type=float, default=0.0, metavar="PCT",
+    from haptic.cliutil import finite_float, nonnegative_float
+
+    p.add_argument("--inject-loss", type=finite_float, default=0.0, metavar="PCT",
                    help="drop this percentage of outgoing datagrams (fault injection)")
-    p.add_argument("--inject-delay-ms", type=float, default=0.0, metavar="MS",
+    p.add_argument("--inject-delay-ms", type=nonnegative_float, default=0.0, metavar="MS",
                    help="delay every outgoing datagram by this much (fault injection)")
     p.add_argument("--seed", type=int, default=0, help="fault-injection RNG seed")
 
@@ -57,6 +59,11 @@ def _emulator(args) -> int:
     from haptic.drivers.emulator import is_loopback
     from haptic.drivers.protocol import load_key
 
+    from haptic.cliutil import check_output_file
+
+    check_output_file("--save", args.save)
+    if args.duration_s is not None and not (math.isfinite(args.duration_s) and args.duration_s > 0):
+        raise ValueError(f"--duration-s must be finite and > 0, got {args.duration_s!r}")
     key = None
     if args.key_file:
         try:
@@ -157,6 +164,10 @@ def _run_device(args) -> int:
     from haptic.pacing import RealtimeLoop, run_lockstep
     from haptic.params import AXIS_NAMES, COMPENSATOR_PRESETS, REFERENCE_AXES
 
+    from haptic.cliutil import check_output_file, record_params, run_config_record, write_json
+
+    for opt in ("json", "save", "record"):
+        check_output_file(f"--{opt}", getattr(args, opt))
     if not (math.isfinite(args.duration_s) and args.duration_s > 0):
         raise ValueError(f"--duration-s must be > 0, got {args.duration_s!r}")
     if args.axis not in AXIS_NAMES:
@@ -239,10 +250,9 @@ def _run_device(args) -> int:
         p = recorder.save(args.record)
         print(f"wrote {p} (replay with --device replay://{p})")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"loop": stats.as_dict(), "device": dstats, "steady_velocity_m_per_s": v,
-                       "reference_velocity_m_per_s": vr, "fault": fault}, fh, indent=2, default=float)
-        print(f"wrote {args.json}")
+        write_json(args.json, {"config": run_config_record("run", record_params(args)), "loop": stats.as_dict(),
+                               "device": dstats, "steady_velocity_m_per_s": v,
+                               "reference_velocity_m_per_s": vr, "fault": fault})
     if args.save:
         _save_rrd(args.save, {"f_in_n": rec.f_in[:, 0], "f_sys_n": rec.f_sys[:, 0], "pos_m": rec.x_m[:, 0],
                               "v_m_per_s": rec.v[:, 0], "v_ref_m_per_s": rec.v_hat[:, 0]}, rec.t_s,
@@ -253,26 +263,54 @@ def _run_device(args) -> int:
     return 0
 
 
+EMULATOR_DESCRIPTION = """Serve the MuJoCo master over UDP (docs/protocol.md) as if it were hardware.
+
+It binds 127.0.0.1 unless --host says otherwise (beyond loopback it needs --key-file: every
+datagram then carries an HMAC). --lockstep steps one control period per COMMAND (deterministic);
+without it the device free-runs at 2.5 kHz. --operator puts a simulated hand on the grip.
+
+Example:  haptic device-emulator --lockstep --operator spiral   then   haptic bilateral --device udp://127.0.0.1:7700
+"""
+
+RUN_DESCRIPTION = """Drive a device with the paper's loop on one axis.
+
+Square F_in pulses into the reference model, the sliding-mode compensator producing F_sys
+(Fig. 7), through the safety layer; --device URL (default the in-process simulator), either paced
+in real time (--realtime: prints the achieved rate, deadline misses and jitter) or in lockstep
+(default: deterministic, as fast as the CPU allows). Exits 1 when the run ends on a device fault.
+"""
+
+
 def register(sub) -> None:
     """Add ``device-emulator`` and ``run`` to the ``haptic`` sub-commands."""
+    from haptic.cliutil import (
+        ArgumentDefaultsRawFormatter,
+        add_json_option,
+        nonnegative_float,
+        port,
+        positive_float,
+        positive_int,
+    )
+
     p = sub.add_parser("device-emulator", help="serve the MuJoCo master over UDP as if it were hardware",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=EMULATOR_DESCRIPTION, formatter_class=ArgumentDefaultsRawFormatter)
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind (default 127.0.0.1; anything else exposes the device to the network)")
-    p.add_argument("--port", type=int, default=7700, help="UDP port (default 7700; 0 picks a free one)")
+    p.add_argument("--port", type=port, default=7700, help="UDP port, 0..65535 (default 7700; 0 picks a free one)")
     p.add_argument("--lockstep", action="store_true",
                    help="step one control period per COMMAND (deterministic) instead of free-running")
     p.add_argument("--friction", choices=["stiction", "smooth", "none"], default="stiction", help="friction law")
-    p.add_argument("--duration-s", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
-    p.add_argument("--batch-ticks", type=int, default=4, help="real-time loop batch size")
-    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+    p.add_argument("--duration-s", type=positive_float, default=None, help="stop after this long (default: until Ctrl-C)")
+    p.add_argument("--batch-ticks", type=positive_int, default=4, help="real-time loop batch size")
+    p.add_argument("--rt-priority", type=positive_int, default=None, metavar="N",
                    help="serve under SCHED_FIFO priority N (Linux, root/CAP_SYS_NICE; default off)")
     p.add_argument("--save", default=None, metavar="FILE.rrd", help="record the served session to a rerun file")
-    p.add_argument("--spin-ms", type=float, default=1.0, help="spin instead of sleeping for the last MS of a wait")
+    p.add_argument("--spin-ms", type=nonnegative_float, default=1.0,
+                   help="spin instead of sleeping for the last MS of a wait")
     p.add_argument("--operator", choices=["none", "spiral", "freehand"], default="none",
                    help="a simulated hand on the grip drawing the Table 1 spiral (default none: a free handle)")
-    p.add_argument("--spiral-freq-hz", type=float, default=1.2, help="operator spiral frequency [Hz] (default 1.2)")
-    p.add_argument("--start-delay-s", type=float, default=1.0,
+    p.add_argument("--spiral-freq-hz", type=positive_float, default=1.2, help="operator spiral frequency [Hz] (default 1.2)")
+    p.add_argument("--start-delay-s", type=nonnegative_float, default=1.0,
                    help="the operator holds the grip at home this long before the spiral [s] (default 1)")
     p.add_argument("--operator-seed", type=int, default=0, help="freehand spiral seed (default 0)")
     p.add_argument("--key-file", default=None, metavar="PATH",
@@ -282,24 +320,25 @@ def register(sub) -> None:
     p.set_defaults(func=_emulator)
 
     r = sub.add_parser("run", help="run the compensated pulse loop on a device (real time or lockstep)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=RUN_DESCRIPTION, formatter_class=ArgumentDefaultsRawFormatter)
     r.add_argument("--device", default="sim://", help="sim:// (default), udp://host:port or replay://FILE.npz")
     mode = r.add_mutually_exclusive_group()
     mode.add_argument("--realtime", action="store_true", help="pace against the wall clock and print timing stats")
     mode.add_argument("--lockstep", action="store_true", help="run as fast as possible, deterministic (default)")
-    r.add_argument("--duration-s", type=float, default=10.0, help="run length [s] (default 10)")
-    r.add_argument("--rate-hz", type=float, default=None, help="servo rate (default: the device's, 2500 Hz)")
-    r.add_argument("--batch-ticks", type=int, default=8, help="ticks per real-time batch (default 8 = 3.2 ms)")
-    r.add_argument("--spin-ms", type=float, default=1.0, help="spin instead of sleeping for the last MS of a wait")
-    r.add_argument("--rt-priority", type=int, default=None, metavar="N",
+    r.add_argument("--duration-s", type=positive_float, default=10.0, help="run length [s] (default 10)")
+    r.add_argument("--rate-hz", type=positive_float, default=None, help="servo rate (default: the device's, 2500 Hz)")
+    r.add_argument("--batch-ticks", type=positive_int, default=8, help="ticks per real-time batch (default 8 = 3.2 ms)")
+    r.add_argument("--spin-ms", type=nonnegative_float, default=1.0,
+                   help="spin instead of sleeping for the last MS of a wait")
+    r.add_argument("--rt-priority", type=positive_int, default=None, metavar="N",
                    help="run the servo loop under SCHED_FIFO priority N (Linux, root/CAP_SYS_NICE; default off)")
-    r.add_argument("--axis", default="x", help="axis the pulses drive (default x)")
-    r.add_argument("--amplitude-n", type=float, default=0.1, help="F_in pulse amplitude [N] (default 0.1)")
-    r.add_argument("--period-s", type=float, default=2.0, help="pulse period [s] (default 2)")
+    r.add_argument("--axis", default="x", help="axis the pulses drive: x, y, z, roll, pitch or yaw (default x)")
+    r.add_argument("--amplitude-n", type=positive_float, default=0.1, help="F_in pulse amplitude [N] (default 0.1)")
+    r.add_argument("--period-s", type=positive_float, default=2.0, help="pulse period [s] (default 2)")
     r.add_argument("--compensator", choices=["robust", "paper", "none"], default="robust",
                    help="sliding-mode preset (default robust: MuJoCo's true stiction)")
     r.add_argument("--record", default=None, metavar="FILE.npz", help="record the session for replay://")
-    r.add_argument("--json", default=None, metavar="PATH", help="write loop and device statistics as JSON")
+    add_json_option(r, "loop and device statistics")
     r.add_argument("--save", default=None, metavar="FILE.rrd", help="record the run to a rerun file")
     _add_fault_flags(r)
     r.set_defaults(func=_run)
