@@ -32,8 +32,11 @@ def register(subparsers) -> None:
     )
     p.add_argument("--host", default=None,
                    help="bind address (default 127.0.0.1); anything but loopback must be given here explicitly")
-    p.add_argument("--port", type=int, default=8080, help="TCP port (0: any free port; default 8080)")
-    p.add_argument("--fps", type=float, default=30.0, help="viewer update rate [Hz] (default 30, max 60)")
+    from haptic.cliutil import port, positive_float
+
+    p.add_argument("--port", type=port, default=8080,
+                   help="TCP port (0: any free port; default 8080); a busy port is an error, not moved")
+    p.add_argument("--fps", type=positive_float, default=30.0, help="viewer update rate [Hz] (default 30, max 60)")
     p.add_argument("--mode", choices=("none", "pd", "pd_sm"), default="pd_sm", help="initial controller")
     p.add_argument("--backend", choices=("bilateral", "master"), default="bilateral",
                    help="bilateral: haptic.bilateral master + slave loop (default); master: the master alone "
@@ -42,14 +45,14 @@ def register(subparsers) -> None:
                    help="master friction law (default stiction)")
     p.add_argument("--save", metavar="FILE.rrd", default=None,
                    help="record the session (every physics step) to this rerun file from the start")
-    p.add_argument("--bench-s", type=float, default=None, metavar="SECONDS",
+    p.add_argument("--bench-s", type=positive_float, default=None, metavar="SECONDS",
                    help="run the spiral for this long, print real-time statistics as JSON, exit")
     p.add_argument("--bench-script", choices=("auto", "none", "spiral", "pulses"), default="auto",
                    help="with --bench-s: what runs during the bench (auto: the spiral on the simulation, the "
                         "pulses on a device; none: only the device's own hand, e.g. device-emulator --operator spiral)")
     p.add_argument("--bench-browser", action="store_true",
                    help="with --bench-s: connect a headless chromium client (needs playwright + chromium)")
-    p.add_argument("--deadline-ms", type=float, default=2.0,
+    p.add_argument("--deadline-ms", type=positive_float, default=2.0,
                    help="a step is a missed deadline when it finishes this late [ms] (default 2 = one batch)")
     p.add_argument("--device", default=None, metavar="URL",
                    help="show a device instead of the simulation: sim://, udp://host:port or replay://FILE.npz; "
@@ -146,9 +149,43 @@ def _make_device_server(url: str, *, host, port, fps, mode, save, in_process, de
     return session, srv
 
 
+def _check_port_free(host: str, port: int) -> None:
+    """Refuse a busy TCP port (viser would silently move to the next free one)."""
+    import socket
+
+    if port == 0:
+        return
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise ValueError(f"--host {host!r}: cannot resolve it ({exc})") from None
+    for family, kind, proto, _, addr in infos:
+        with socket.socket(family, kind, proto) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server binds it
+            try:
+                s.bind(addr)
+            except OSError as exc:
+                raise ValueError(f"--port {port}: {host}:{port} is busy ({exc.strerror}); stop what uses it or "
+                                 "pick another port (0: any free one)") from None
+
+
+def _check_args(args) -> None:
+    """The argument checks of ``haptic serve``, before anything starts (one line naming the option)."""
+    from haptic.cliutil import check_output_file
+
+    if not 0 < args.fps <= 60:
+        raise ValueError(f"--fps must be in (0, 60] Hz, got {args.fps!r}")
+    if args.bench_browser and args.bench_s is None:
+        raise ValueError("--bench-browser needs --bench-s SECONDS")
+    check_output_file("--save", args.save)
+    _check_port_free(args.host or "127.0.0.1", args.port)
+
+
 def serve(args) -> int:
     """Run the server until Ctrl-C (or for ``--bench-s``)."""
     from haptic.drivers.types import DeviceError
+
+    _check_args(args)
 
     device = getattr(args, "device", None)
     try:
