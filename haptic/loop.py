@@ -134,12 +134,19 @@ class TickSignals:
         return {n: self.array[i].copy() for i, n in enumerate(SIGNALS)}
 
 
+#: Names of the earlier record type (``RunLog``) -> the signal they read, kept for the reader.
+_RECORD_ALIASES = {"operator_force": "f_o", "master_pos": "x_m", "intended_pos": "x_d", "motor_force": "f_act",
+                   "slave_pos": "x_s", "slave_ref": "x_s_ref", "slave_force": "f_r", "scaled_force": "f_rm"}
+
+
 @dataclass
 class RunRecord:
     """Every tick of a run: ``data`` (n, K, len(axes)) with one slice per signal, plus the run's facts.
 
     ``record.f_o`` is an (n, len(axes)) view of signal ``f_o`` for the recorded axes (all six by
-    default; the pulse runs keep only x).
+    default; the pulse runs keep only x); the earlier record's names (``operator_force``,
+    ``master_pos``, ``intended_pos``, ``motor_force``, ``slave_pos``, ``slave_ref``,
+    ``slave_force``, ``scaled_force``) read the same views.
     """
 
     dt_s: float
@@ -171,7 +178,7 @@ class RunRecord:
         return RunRecord(dt_s, np.full((int(n_ticks), N_SIGNALS, len(axes)), np.nan), tuple(axes))
 
     def __getattr__(self, name: str) -> np.ndarray:
-        i = _IDX.get(name)
+        i = _IDX.get(_RECORD_ALIASES.get(name, name))
         if i is None:
             raise AttributeError(f"RunRecord has no attribute or signal {name!r}")
         return self.data[: self.n_ticks, i]
@@ -190,39 +197,6 @@ class RunRecord:
         out = np.full((self.n_ticks, 6), np.nan)
         out[:, list(self.axes)] = self.signal(name)
         return out
-
-    # Names of the earlier record types (``RunLog``), kept for the reader's convenience.
-    @property
-    def operator_force(self) -> np.ndarray:
-        return self.signal("f_o")
-
-    @property
-    def master_pos(self) -> np.ndarray:
-        return self.signal("x_m")
-
-    @property
-    def intended_pos(self) -> np.ndarray:
-        return self.signal("x_d")
-
-    @property
-    def motor_force(self) -> np.ndarray:
-        return self.signal("f_act")
-
-    @property
-    def slave_pos(self) -> np.ndarray:
-        return self.signal("x_s")
-
-    @property
-    def slave_ref(self) -> np.ndarray:
-        return self.signal("x_s_ref")
-
-    @property
-    def slave_force(self) -> np.ndarray:
-        return self.signal("f_r")
-
-    @property
-    def scaled_force(self) -> np.ndarray:
-        return self.signal("f_rm")
 
     @property
     def n_steps(self) -> int:

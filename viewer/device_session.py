@@ -31,7 +31,7 @@ import json
 import math
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -276,15 +276,6 @@ class DeviceSession(_DisplayMixin, _LoopThread):
         return self.master.commands_sent
 
     # ------------------------------------------------------------------ inputs
-    def set_config(self, config: DeviceConfig) -> None:
-        """Apply new settings at the next batch."""
-        self._pending_config = config
-
-    def update_config(self, **changes) -> DeviceConfig:
-        new = replace(self._pending_config or self.config, **changes)
-        self.set_config(new)
-        return new
-
     def run_script(self, name: str | None) -> None:
         """``"pulses"`` starts the square pulses (from their positive half); None stops them."""
         if name not in (None, "pulses"):

@@ -306,6 +306,16 @@ class _LoopThread:
         """Run the loop in the calling thread until :meth:`stop` (used by the worker process)."""
         self._run()
 
+    def set_config(self, config) -> None:
+        """Apply new settings at the next batch."""
+        self._pending_config = config
+
+    def update_config(self, **changes):
+        """``set_config(replace(current, **changes))``; returns the new config (validated)."""
+        new = replace(self._pending_config or self.config, **changes)
+        self.set_config(new)
+        return new
+
     @property
     def stats(self) -> LiveStats:
         """Live statistics of the physics loop."""
@@ -390,16 +400,6 @@ class Session(_LoopThread):
     @hand_target_m.setter
     def hand_target_m(self, value) -> None:
         self.hand.target_m = None if value is None else np.asarray(value, dtype=float).copy()
-
-    def set_config(self, config: SessionConfig) -> None:
-        """Apply new settings at the next batch (the controllers restart from rest, the devices stay)."""
-        self._pending_config = config
-
-    def update_config(self, **changes) -> SessionConfig:
-        """``set_config(replace(current, **changes))``; returns the new config (validated)."""
-        new = replace(self._pending_config or self.config, **changes)
-        self.set_config(new)
-        return new
 
     def reset(self) -> None:
         """Return the master to home, stop scripts, release the hand (applied at the next batch)."""
