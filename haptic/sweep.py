@@ -1048,20 +1048,30 @@ def statistics(runs: list[dict], criterion: Criterion) -> dict:
     return res
 
 
-def _git_commit() -> str | None:
+def _git(*args: str) -> str | None:
     try:
-        r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-                           text=True, timeout=5)
+        r = subprocess.run(["git", *args], cwd=Path(__file__).resolve().parent, capture_output=True, text=True,
+                           timeout=5)
     except (OSError, subprocess.SubprocessError):
         return None
-    return r.stdout.strip() or None if r.returncode == 0 else None
+    return r.stdout.strip() if r.returncode == 0 else None
+
+
+def _git_commit() -> str | None:
+    return _git("rev-parse", "HEAD") or None
+
+
+def _git_dirty() -> bool | None:
+    """Whether tracked files differ from the commit (the results then depend on uncommitted code)."""
+    out = _git("status", "--porcelain", "--untracked-files=no")
+    return None if out is None else bool(out)
 
 
 def _versions(engine: str) -> dict:
     import mujoco
 
     v = {"python": platform.python_version(), "mujoco": mujoco.__version__, "numpy": np.__version__,
-         "platform": platform.platform(), "git_commit": _git_commit()}
+         "platform": platform.platform(), "git_commit": _git_commit(), "git_dirty": _git_dirty()}
     for mod in ("ray", "pyarrow", "tqdm", "matplotlib"):
         try:
             v[mod] = __import__(mod).__version__
@@ -1297,8 +1307,15 @@ def _scaling_check(args, spec: StudySpec) -> int:
     eff = rate[wn] / rate[1] / wn if wn > 1 else 1.0
     print(f"scaling efficiency 1 -> {wn} workers: {eff:.2f} (runs/s {rate[1]:.3f} -> {rate[wn]:.3f}; engine {engine}; "
           f"{os.cpu_count()} CPUs; 1-min load average {min(load):.2f}-{max(load):.2f} during the check)")
+    # Work per run at N workers against 1: below 1 if parallel runs slow each other (memory, caches,
+    # engine overhead); the wall-time efficiency above also drops when other jobs hold the CPUs.
+    eff_cpu = (run_cpu_s[1] / done[1]) / (run_cpu_s[wn] / done[wn])
+    print(f"CPU time per run 1 -> {wn} workers: {run_cpu_s[1] / done[1]:.2f} -> {run_cpu_s[wn] / done[wn]:.2f} s "
+          f"(per-run efficiency {eff_cpu:.2f}); CPUs the runs got: {run_cpu_s[1] / wall[1]:.2f} -> "
+          f"{run_cpu_s[wn] / wall[wn]:.2f} of {wn}")
     if args.json:
         doc = {"study": spec.name, "n_runs": n, "engine": engine, "blocks": SCALING_BLOCKS, "efficiency": eff,
+               "cpu_time_efficiency": eff_cpu,
                "by_workers": {str(w): {"wall_s": wall[w], "runs_per_s": rate[w], "n_runs": done[w],
                                        "mean_run_wall_s": cpu_s[w] / done[w],
                                        "mean_run_cpu_s": run_cpu_s[w] / done[w],
