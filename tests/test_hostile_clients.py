@@ -428,3 +428,40 @@ def test_the_emulator_cli_refuses_the_network_without_a_key(tmp_path, capsys):
     short.write_text("tooshort")
     assert main(["device-emulator", "--port", "0", "--duration-s", "0.1", "--key-file", str(short)]) == 2
     assert "at least 16" in capsys.readouterr().err
+
+
+def test_a_new_host_clears_a_dead_hosts_watchdog_on_purpose_but_not_someone_elses_estop():
+    em = DeviceEmulator(port=0, lockstep=True, session_timeout_s=0.3).start()
+    try:
+        a = Client(em.port)
+        a.hello()
+        a.command((2.0, 0, 0, 0, 0, 0), ttl_us=20_000)
+        a.close()  # the host dies with 2 N powered
+        time.sleep(0.35)
+        dev = SafeDevice(UdpBackend("127.0.0.1", em.port), SafetyLimits(ramp_in_s=0.0))
+        dev.open()
+        assert em.status & FaultCause.DEVICE_WATCHDOG, "inherited: the latch outlives the session"
+        assert dev.clear_fault(), "a deliberate clear_fault() at start releases a dead host's watchdog"
+        assert not em.status
+        dev.enable()
+        for _ in range(2):  # the first tick has no sample yet: zero by the position gate
+            dev.command(np.array([1.0, 0, 0, 0, 0, 0]))
+            dev.tick()
+        assert dev.state is DeviceState.ENABLED and _force(em) == pytest.approx(1.0)
+        dev.close()
+        b = Client(em.port)
+        b.hello()
+        b.control(Op.ESTOP, nonce=5)
+        b.send(b.control_bytes(Op.BYE, nonce=6))
+        b.close()
+        time.sleep(0.02)
+        dev = SafeDevice(UdpBackend("127.0.0.1", em.port), SafetyLimits(ramp_in_s=0.0))
+        dev.open()
+        assert dev.clear_fault() and em.status & FaultCause.ESTOP, "another client's e-stop stays latched"
+        dev.tick()
+        assert dev.state is DeviceState.FAULT and dev.status().cause & FaultCause.ESTOP
+        assert "ESTOP" in dev.fault_summary()
+        assert dev.clear_fault() and not em.status, "the second, deliberate clear releases it"
+        dev.close()
+    finally:
+        em.stop()

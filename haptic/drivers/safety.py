@@ -418,8 +418,18 @@ class SafeDevice:
 
         The software e-stop is released by this call; a velocity, link or device fault must have
         disappeared (checked on the current sample and ``backend.fault()``).
+
+        Outside FAULT, a device-side watchdog latch the safety layer has not seen yet (left by an
+        earlier session whose host went silent: the force is already zero) is cleared too, so an
+        experiment that starts with ``clear_fault()`` can run. A device e-stop latched by someone else
+        is not: the next tick latches FAULT(ESTOP), and a second, deliberate ``clear_fault()`` releases it.
         """
         if self._state is not DeviceState.FAULT:
+            if self._state is not DeviceState.DISCONNECTED:
+                cause, _ = self.backend.fault()
+                if cause == FaultCause.DEVICE_WATCHDOG:
+                    self.backend.clear()
+                    return not self.backend.fault()[0]
             return True
         self.backend.clear()
         cause, _ = self.backend.fault()
