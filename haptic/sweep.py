@@ -116,14 +116,15 @@ PATH_AXES: dict[str, tuple[float, float, float]] = {
     "yz": (0.0, 1.0, 1.0),
 }
 
-#: Compensator designs: "default" is ``haptic.experiments.table1.default_compensator`` (boundary
-#: layer, per-axis Gamma, T_f 20 ms, phi = 2 v_s); "paper" is Appendix A on every axis (eqest,
-#: Gamma 0.5 N, T_f 1 ms, phi 5 mm/s), i.e. ``BilateralParams``' default. Both with the same PD
-#: (K_p 11.5, K_d 35.4 ms, the grip-mode rules of ``table1``). The values here are the defaults a
-#: point gets for ``variant`` and ``relay_filter_tau_s`` when the study does not set them.
-DESIGNS: dict[str, dict[str, Any]] = {
-    "default": {"variant": "boundary", "relay_filter_tau_s": 20e-3},
-    "paper": {"variant": "eqest", "relay_filter_tau_s": 1e-3},
+#: Compensator designs. "default": whatever ``haptic.experiments.table1.default_params`` gives at
+#: this commit (the project's documented design rules; a moving target while the design work goes
+#: on, so a study's summary records the git commit). "paper": Appendix A on every axis
+#: (``haptic.params.PAPER_COMPENSATOR``: eqest, Gamma 0.5 N, T_f 1 ms), with the default design's
+#: PD. Parameters whose default is None (``variant``, ``relay_filter_tau_s``, ``kp``) keep the
+#: design's own values, per axis.
+DESIGNS: dict[str, str] = {
+    "default": "table1.default_params (the documented design rules)",
+    "paper": "Appendix A compensator on every axis (eqest, Gamma 0.5 N, T_f 1 ms), default PD",
 }
 
 try:  # the compensator's own list, so a new variant is sweepable without touching this module
@@ -165,11 +166,11 @@ PARAMETERS: dict[str, _Param] = {
     "wrist_deg": _Param(5.0, "nonneg", "wrist rotation amplitude [deg] (freehand only)"),
     # controller
     "design": _Param("default", "choice", "compensator design (DESIGNS)", tuple(DESIGNS)),
-    "variant": _Param(None, "choice", "SM variant (default: the design's)", _VARIANTS),
+    "variant": _Param(None, "choice", "SM variant (None: the design's)", _VARIANTS),
     "gamma_scale": _Param(1.0, "nonneg", "switching gain Gamma x the design's"),
-    "relay_filter_tau_s": _Param(None, "pos", "relay filter T_f [s] (default: the design's)"),
+    "relay_filter_tau_s": _Param(None, "pos", "relay filter T_f [s], all axes (None: the design's, per axis)"),
     "boundary_layer_scale": _Param(1.0, "pos", "boundary layer phi x the design's"),
-    "kp": _Param(None, "nonneg", "PD force gain K_p, all axes (default: the grip-margin rule, 11.5)"),
+    "kp": _Param(None, "nonneg", "PD force gain K_p, all axes (None: the design's rule)"),
     "kd_scale": _Param(1.0, "nonneg", "PD derivative gain x the grip-mode rule for this K_p"),
     # what to run
     "compare_pd": _Param(True, "bool", "also run PD alone on the same plant and path (ratio_*)"),
@@ -181,6 +182,8 @@ def _check_value(name: str, value: Any, where: str) -> Any:
     if name not in PARAMETERS:
         raise ValueError(f"{where}: unknown parameter {name!r}; known: {', '.join(PARAMETERS)}")
     p = PARAMETERS[name]
+    if value is None and p.default is None:
+        return None  # JSON null: the design's value
     bad = f"{where}: parameter {name!r} = {value!r}"
     if p.kind == "choice":
         if value not in p.choices:
@@ -204,18 +207,9 @@ def _check_value(name: str, value: Any, where: str) -> Any:
     return float(f"{v:.12g}")  # canonical: ids do not depend on float noise
 
 
-def _nominal_kp() -> float:
-    from haptic.experiments.table1 import default_params
-
-    return float(f"{default_params('pd').pd[0].kp:.12g}")
-
-
 def _resolve(values: dict[str, Any]) -> dict[str, Any]:
-    """A full point: ``values`` over the design's defaults over ``PARAMETERS``' defaults."""
-    design = values.get("design", PARAMETERS["design"].default)
+    """A full point: ``values`` over ``PARAMETERS``' defaults."""
     point = {k: p.default for k, p in PARAMETERS.items()}
-    point.update(DESIGNS[design])
-    point["kp"] = _nominal_kp()
     point.update(values)
     return point
 
@@ -597,10 +591,8 @@ def build_axes(point: dict) -> tuple:
     )
 
 
-def _hand(point: dict):
-    from haptic.operator import HandParams
-
-    h = HandParams()
+def _hand(point: dict, h):
+    """The true hand of ``point``: ``h`` (the design's nominal hand) with its scales applied."""
     m, k, b = point["hand_mass_scale"], point["hand_stiffness_scale"], point["hand_damping_scale"]
     return dataclasses.replace(
         h,
@@ -624,26 +616,28 @@ def build_params(point: dict, mode: str = "pd_sm"):
     from haptic.experiments.table1 import default_params
     from haptic.params import MASTER_AXES, PAPER_COMPENSATOR
 
-    # K_d from the table1 rule for this K_p (default_params computes it when only kp is given).
-    p = default_params(mode, kp=(point["kp"],) * 6)
-    p = p.replace(pd=tuple(dataclasses.replace(q, kd_s=q.kd_s * point["kd_scale"]) for q in p.pd))
-    if point["design"] == "paper":
-        comp = tuple(PAPER_COMPENSATOR for _ in range(6))
-    else:
-        comp = p.compensator
-    comp = tuple(
-        c.replace(
-            variant=point["variant"],
-            switching_gain_n=c.switching_gain_n * point["gamma_scale"],
-            relay_filter_tau_s=point["relay_filter_tau_s"],
-            boundary_layer_m_per_s=c.boundary_layer_m_per_s * point["boundary_layer_scale"],
-        )
-        for c in comp
-    )
+    # K_d from the design's rule for this K_p (default_params computes it when only kp is given).
+    p = default_params(mode) if point["kp"] is None else default_params(mode, kp=(point["kp"],) * 6)
+    if point["kd_scale"] != 1.0:
+        p = p.replace(pd=tuple(dataclasses.replace(q, kd_s=q.kd_s * point["kd_scale"]) for q in p.pd))
+    comp = tuple(PAPER_COMPENSATOR for _ in range(6)) if point["design"] == "paper" else p.compensator
+    out = []
+    for c in comp:  # only what the point changes, so the nominal point is the design itself
+        changes: dict[str, Any] = {}
+        if point["variant"] is not None:
+            changes["variant"] = point["variant"]
+        if point["gamma_scale"] != 1.0:
+            changes["switching_gain_n"] = c.switching_gain_n * point["gamma_scale"]
+        if point["relay_filter_tau_s"] is not None:
+            changes["relay_filter_tau_s"] = point["relay_filter_tau_s"]
+        if point["boundary_layer_scale"] != 1.0:
+            changes["boundary_layer_m_per_s"] = c.boundary_layer_m_per_s * point["boundary_layer_scale"]
+        out.append(c.replace(**changes) if changes else c)
+    comp = tuple(out)
     offs = tuple(
         o + (point["mass_scale"] - 1.0) * (a.mass_kg + o) for o, a in zip(p.axis_mass_offsets_kg, MASTER_AXES)
     )
-    return p.replace(compensator=comp, hand=_hand(point), axis_mass_offsets_kg=offs)
+    return p.replace(compensator=comp, hand=_hand(point, p.hand), axis_mass_offsets_kg=offs)
 
 
 def _run_loop(params, trajectory, axes):

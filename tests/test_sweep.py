@@ -34,10 +34,14 @@ def test_points_are_reproducible_and_ids_stable():
     assert [p["hand_mass_scale"] for p in a[:2]] == [p["hand_mass_scale"] for p in a[2:]]
     other = sweep.expand_points(_spec(seed=6))
     assert other[0]["hand_mass_scale"] != a[0]["hand_mass_scale"]
-    # Defaults are explicit in every point, the design's included.
-    assert a[0]["design"] == "default" and a[0]["relay_filter_tau_s"] == 0.02 and a[0]["kp"] == pytest.approx(11.5)
+    # Every parameter is in every point; None = the design's own value.
+    assert set(a[0]) == set(sweep.PARAMETERS)
+    assert a[0]["design"] == "default" and a[0]["relay_filter_tau_s"] is None and a[0]["kp"] is None
     paper = sweep.expand_points(_spec(base={**SHORT["base"], "design": "paper"}))[0]
-    assert paper["variant"] == "eqest" and paper["relay_filter_tau_s"] == 0.001
+    comp = sweep.build_params(paper).compensator
+    assert {c.variant for c in comp} == {"eqest"} and {c.relay_filter_tau_s for c in comp} == {0.001}
+    tf = sweep.expand_points(_spec(grid={"relay_filter_tau_s": [0.005]}))[0]
+    assert {c.relay_filter_tau_s for c in sweep.build_params(tf).compensator} == {0.005}
 
 
 def test_presets_parse_and_runs_override():
@@ -155,6 +159,7 @@ def test_nominal_point_is_the_table1_run():
     from haptic.experiments.table1 import default_params, run_config
 
     point = sweep.expand_points(_spec(grid={}, monte_carlo={}, runs=0))[0]
+    assert sweep.build_params(point) == default_params("pd_sm")
     rec = sweep.run_point(point)
     met, _ = run_config("pd_sm", sweep.build_trajectory(point), default_params("pd_sm"))
     for i, a in enumerate("xyz"):
