@@ -24,11 +24,13 @@ __all__ = ["register", "serve", "make_server", "BROWSER_ARGS"]
 
 def register(subparsers) -> None:
     """Add ``haptic serve`` to the ``haptic`` command line."""
+    from haptic.cliutil import ArgumentDefaultsRawFormatter, help_text
+
     p = subparsers.add_parser(
         "serve",
         help="browser viewer: drag the simulated joystick, watch forces, record to .rrd",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=help_text(__doc__),
+        formatter_class=ArgumentDefaultsRawFormatter,
     )
     p.add_argument("--host", default=None,
                    help="bind address (default 127.0.0.1); anything but loopback must be given here explicitly")

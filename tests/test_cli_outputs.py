@@ -1,0 +1,194 @@
+"""What a user gets from the commands (issue 12): JSON on stdout, config records that rerun, exports, help.
+
+Not covered here: ``table1``, ``bench`` and ``sweep`` (their own tests).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from haptic.cli import build_parser, main
+
+ROOT = Path(__file__).resolve().parent.parent
+VOLATILE = {"wall_s"}  # the only field of a run that may differ between two identical runs
+
+
+def _numbers(runs: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in VOLATILE} for r in runs]
+
+
+@pytest.fixture(scope="module")
+def pulses_record(tmp_path_factory) -> dict:
+    """The issue's pipe: ``haptic pulses --plant 1dof --amplitudes 0.1 --json -`` as a real process."""
+    cwd = tmp_path_factory.mktemp("pipe")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    r = subprocess.run([sys.executable, "-m", "haptic", "pulses", "--plant", "1dof", "--amplitudes", "0.1",
+                        "--json", "-"], cwd=cwd, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    rec = json.loads(r.stdout)  # stdout is the JSON document alone
+    assert "v_ss m/s" in r.stderr  # the table went to stderr
+    assert not (cwd / "-").exists()  # no file named '-'
+    return rec
+
+
+def test_json_dash_is_stdout_and_the_record_has_a_config(pulses_record):
+    cfg = pulses_record["config"]
+    assert cfg["command"] == "pulses"
+    assert cfg["params"]["plant"] == "1dof" and cfg["params"]["amplitudes"] == [0.1]
+    assert {"python", "numpy", "mujoco"} <= set(cfg["versions"])
+    assert "git_commit" in cfg
+    res = cfg["resolved"]["1dof"]
+    assert res["friction"] == "smooth" and res["compensator"]["switching_gain_n"] > 0
+    assert res["control_period_s"] == pytest.approx(4e-4) and res["physics_dt_s"] > 0
+    assert len(pulses_record["runs"]) == 2
+
+
+def test_config_reruns_a_pulses_record_to_the_same_numbers(pulses_record, tmp_path, capsys):
+    rec = tmp_path / "run.json"
+    rec.write_text(json.dumps(pulses_record))
+    out = tmp_path / "again.json"
+    assert main(["pulses", "--config", str(rec), "--json", str(out), "--quiet"]) == 0
+    again = json.loads(out.read_text())
+    assert again["config"]["params"] == pulses_record["config"]["params"]
+    assert _numbers(again["runs"]) == _numbers(pulses_record["runs"])
+    # The command line wins over the record: another amplitude gives other numbers.
+    assert main(["pulses", "--config", str(rec), "--amplitudes", "0.01", "--json", str(out), "--quiet"]) == 0
+    other = json.loads(out.read_text())
+    assert other["config"]["params"]["amplitudes"] == [0.01]
+    assert other["runs"][1]["steady_velocity_m_per_s"] != pulses_record["runs"][1]["steady_velocity_m_per_s"]
+
+
+def test_contact_json_config_rerun_and_export(tmp_path, capsys):
+    first, again = tmp_path / "c.json", tmp_path / "c2.json"
+    exp = tmp_path / "exp"
+    assert main(["contact", "--mode", "pd", "--env", "wall", "--json", str(first), "--export", str(exp)]) == 0
+    out = capsys.readouterr().out
+    assert "none: no controller" in out  # the legend says what the rows mean
+    rec = json.loads(first.read_text())
+    assert rec["config"]["command"] == "contact" and rec["config"]["params"]["mode"] == "pd"
+    assert main(["contact", "--config", str(first), "--json", str(again), "--quiet"]) == 0
+    assert json.loads(again.read_text())["rows"] == rec["rows"]
+    data = np.load(exp / "contact_wall_pd.npz")
+    csv = (exp / "contact_wall_pd.csv").read_text().splitlines()
+    assert csv[0].startswith("time_s,master_pos_m,slave_pos_m,operator_force_n")
+    assert len(csv) - 1 == len(data["time_s"]) == data["master_pos"].shape[0] > 1000
+
+
+def test_pulses_export_progress_and_quiet(tmp_path, capsys):
+    exp = tmp_path / "exp"
+    argv = ["pulses", "--plant", "1dof", "--amplitudes", "0.1", "--periods", "2", "--compare-ts-s", "0"]
+    assert main(argv + ["--export", str(exp)]) == 0
+    err = capsys.readouterr().err
+    assert "haptic pulses: runs: 2/2" in err  # progress on stderr
+    files = sorted(p.name for p in exp.iterdir())
+    assert files == ["pulses_1dof-x_0p1N_eqest_Ts0p4ms.csv", "pulses_1dof-x_0p1N_eqest_Ts0p4ms.npz",
+                     "pulses_1dof-x_0p1N_none_Ts0p4ms.csv", "pulses_1dof-x_0p1N_none_Ts0p4ms.npz"]
+    d = np.load(exp / "pulses_1dof-x_0p1N_eqest_Ts0p4ms.npz")
+    rows = (exp / "pulses_1dof-x_0p1N_eqest_Ts0p4ms.csv").read_text().splitlines()
+    assert rows[0].split(",")[:2] == ["time_s", "velocity_m_per_s"] and "f_comp_n" in rows[0]
+    assert len(rows) - 1 == len(d["time_s"]) == 10000  # 2 periods of 2 s at 0.4 ms
+    assert json.loads(str(d["metrics_json"]))["compensator"] != "none"
+    assert main(argv + ["--quiet"]) == 0
+    assert "runs:" not in capsys.readouterr().err
+
+
+def test_analyze_and_run_json_to_stdout(capsys):
+    assert main(["analyze", "--json", "-"]) == 0
+    cap = capsys.readouterr()
+    rec = json.loads(cap.out)
+    assert rec["config"]["command"] == "analyze" and rec["envelopes"] and "Gamma_min" in cap.err
+    assert main(["run", "--duration-s", "0.2", "--json", "-"]) == 0
+    cap = capsys.readouterr()
+    rec = json.loads(cap.out)
+    assert rec["config"]["params"]["duration_s"] == 0.2 and "steady velocity" in cap.err
+
+
+def test_bilateral_says_the_state_the_record_holds(capsys):
+    assert main(["bilateral", "--duration-s", "0.2", "--json", "-"]) == 0
+    cap = capsys.readouterr()
+    rec = json.loads(cap.out)
+    assert rec["device"]["state"] == "disabled" and rec["metrics"]["device_state"] == "enabled"
+    assert "enabled through the last tick, then disabled by haptic on exit" in cap.err
+    assert "device state at the end of the run enabled" not in cap.err
+
+
+def test_pulses_table_keeps_notes_whole_and_columns_under_a_device_url():
+    from haptic.experiments.pulses import PulseRun, format_table
+
+    note = "degraded: limit-cycle chatter 1.23 mm/s RMS vs signal 2.50 mm/s at a reversal of the pulse train"
+    base = dict(friction="stiction", compensator="robust", amplitude_n=0.1, control_period_s=4e-4,
+                steady_velocity_m_per_s=0.25, reference_velocity_m_per_s=0.25, ideal_velocity_m_per_s=0.25,
+                tracking_error_rms_rel=0.2, chatter_rms_m_per_s=1e-3, f_sys_peak_n=1.0, f_sys_steady_pos_n=0.5,
+                f_sys_steady_neg_n=-0.5, f_sys_over_f_in=5.0, sliding_fraction=0.9, moved=True, follows=True,
+                travel_m=0.1, wall_s=1.0)
+    runs = [PulseRun(plant="udp://127.0.0.1:7700?ttl_ms=200", note=note, **base),
+            PulseRun(plant="1dof-x", note="", **base)]
+    lines = format_table(runs).splitlines()
+    col = lines[0].index("friction")
+    assert lines[2][col:col + 8] == "stiction" and lines[3][col:col + 8] == "stiction"
+    text = " ".join(ln.strip() for ln in lines[4:])
+    assert text == f"[1] {note}" and lines[2].rstrip().endswith("[1]")
+
+
+def test_calibration_goes_to_the_user_config_never_into_the_package(tmp_path, monkeypatch):
+    import haptic
+    from haptic.design import calibrated_mass_offsets
+    from haptic.experiments.calibrate import _write_target, write_calibration
+
+    pkg = Path(haptic.__file__).parent / "calibration_data.py"
+    before = pkg.read_bytes()
+    packaged = calibrated_mass_offsets()
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
+    monkeypatch.delenv("HAPTIC_CALIBRATION", raising=False)
+    assert calibrated_mass_offsets() == packaged  # no user file yet
+    args = build_parser().parse_args(["calibrate", "--write"])
+    target = _write_target(args)
+    assert target == tmp_path / "xdg" / "haptic" / "calibration.json"
+    target.parent.mkdir(parents=True)
+    res = {"mass_offsets_kg": [0.0, -0.1, 0.02, 0.0, 0.0, 0.0]}
+    write_calibration(res, target)
+    assert calibrated_mass_offsets() == (0.0, -0.1, 0.02, 0.0, 0.0, 0.0)
+    named = tmp_path / "mine.json"
+    write_calibration({"mass_offsets_kg": [0.0, 0.3, 0.0, 0.0, 0.0, 0.0]}, named)
+    monkeypatch.setenv("HAPTIC_CALIBRATION", str(named))
+    assert calibrated_mass_offsets()[1] == 0.3
+    monkeypatch.setenv("HAPTIC_CALIBRATION", str(tmp_path / "missing.json"))
+    with pytest.raises(ValueError, match="missing.json"):
+        calibrated_mass_offsets()
+    assert pkg.read_bytes() == before
+    assert _write_target(build_parser().parse_args(["calibrate", "--write", str(named)])) == named
+
+
+MY_COMMANDS = ["pulses", "analyze", "calibrate", "contact", "bilateral", "device-emulator", "run", "serve"]
+
+
+@pytest.mark.parametrize("command", MY_COMMANDS)
+def test_help_has_no_rest_markup_documents_every_option_and_shows_defaults(command, capsys):
+    assert main([command, "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "``" not in text and "(registered from" not in text
+    sub = next(a for a in build_parser()._actions if hasattr(a, "choices") and isinstance(a.choices, dict))
+    for action in sub.choices[command]._actions:
+        if action.option_strings and action.dest != "help":
+            assert action.help, f"{command} {action.option_strings[0]} has no help"
+            if action.default not in (None, False) and action.option_strings:
+                opt = action.option_strings[0]
+                m = re.search(rf"\n  {re.escape(opt)}\b.*?(?=\n  -|\Z)", text, re.S)
+                assert m and "default" in m.group(0), f"{command} {opt}: default not shown"
+
+
+def test_device_emulator_and_run_have_their_own_descriptions(capsys):
+    main(["device-emulator", "--help"])
+    emu = capsys.readouterr().out
+    main(["run", "--help"])
+    run = capsys.readouterr().out
+    assert "Serve the MuJoCo master over UDP" in emu and "Serve the MuJoCo master over UDP" not in run
+    assert "Drive a device with the paper's loop" in run
