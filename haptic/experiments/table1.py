@@ -1022,4 +1022,4 @@ def register(subparsers) -> None:
     p.add_argument("--wrist-duration-s", type=float, default=4.0, metavar="T",
                    help="length of the --wrist-only path [s] (default 4)")
     p.set_defaults(func=_cmd)
-    _PARSER_DEFAULTS.update({a.dest: a.default for a in p._actions})  # noqa: SLF001 (for --config)
+    _PARSER_DEFAULTS.update({k: p.get_default(k) for k in RUN_OPTIONS})  # what --config may replace
