@@ -48,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         module.register(sub)
+    parser.subcommands = sub.choices  # name -> sub-parser (``--config`` re-parses with a record's defaults)
     return parser
 
 

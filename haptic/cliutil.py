@@ -333,10 +333,9 @@ def apply_config(parser: argparse.ArgumentParser, argv: list[str] | None, args: 
     Options given on the command line win over the record; outputs (``--json``, ``--save``, ...)
     are never taken from it. Returns the new namespace.
     """
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))  # noqa: SLF001
-    sp = sub.choices[args.command]
+    sp = parser.subcommands[args.command]  # set by haptic.cli.build_parser
     params = load_config_params(args.config, args.command)
-    known = {a.dest for a in sp._actions}  # noqa: SLF001
+    known = set(vars(sp.parse_known_args([])[0]))
     unknown = sorted(k for k in params if k not in known or k in OUTPUT_OPTIONS)
     if unknown:
         print(f"haptic {args.command}: --config: ignoring {', '.join(unknown)} (not options of this version)",

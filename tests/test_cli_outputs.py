@@ -175,8 +175,7 @@ def test_help_has_no_rest_markup_documents_every_option_and_shows_defaults(comma
     assert main([command, "--help"]) == 0
     text = capsys.readouterr().out
     assert "``" not in text and "(registered from" not in text
-    sub = next(a for a in build_parser()._actions if hasattr(a, "choices") and isinstance(a.choices, dict))
-    for action in sub.choices[command]._actions:
+    for action in build_parser().subcommands[command]._actions:
         if action.option_strings and action.dest != "help":
             assert action.help, f"{command} {action.option_strings[0]} has no help"
             if action.default not in (None, False) and action.option_strings:
