@@ -86,6 +86,7 @@ def test_wrist_rotations_are_compensated():
         assert c["none"][ax] > c["pd"][ax] > c["pd_sm"][ax] > 0.0, ax
         assert r["torques"]["pd_sm"][ax] == c["pd_sm"][ax]
         assert r["targets"][f"torque_order_{ax}"]
+    assert r["bands"] == {} and "pdsm_felt_le_paper_x" not in r["targets"]  # the paper's X/Y/Z rows do not apply
 
 
 def test_hand_path_spec_defaults_are_the_table1_spiral():

@@ -267,15 +267,17 @@ def evaluate_bands(configs: dict) -> dict[str, bool]:
     return b
 
 
-def evaluate_targets(configs: dict, *, rotates: bool = False) -> dict[str, bool]:
+def evaluate_targets(configs: dict, *, rotates: bool = False, translations: bool = True) -> dict[str, bool]:
     """Issue 9's must-shows for PD + SM (meant for the default spiral): felt max <= the paper's row,
     felt chatter <= 5 mN and motor chatter <= 0.5 N per translation, no saturation, no limit cycle;
-    with a rotating grip (``rotates``) also felt torque none > PD > PD + SM on roll, pitch, yaw."""
+    with a rotating grip (``rotates``) also felt torque none > PD > PD + SM on roll, pitch, yaw;
+    without ``translations`` (a wrist-only path) the X/Y/Z felt-max targets are left out."""
     t: dict[str, bool] = {}
     s = configs.get("pd_sm")
     if s is not None:
         for i, ax in enumerate("xyz"):
-            t[f"pdsm_felt_le_paper_{ax}"] = s["max"][i] <= PAPER_TABLE1_N["pd_sm"][i]
+            if translations:
+                t[f"pdsm_felt_le_paper_{ax}"] = s["max"][i] <= PAPER_TABLE1_N["pd_sm"][i]
             t[f"pdsm_felt_chatter_le_5mN_{ax}"] = s["chatter_felt_rms_n"][i] <= TARGET_FELT_CHATTER_N
             t[f"pdsm_motor_chatter_le_0.5N_{ax}"] = s["chatter_motor_rms_n"][i] <= TARGET_MOTOR_CHATTER_N
         t["pdsm_not_saturated"] = not s["motor_saturated"]
@@ -357,8 +359,9 @@ def run_table1(
         "torques": {m: dict(zip(_ROT, c["max"][3:])) for m, c in out_cfg.items()},
         "beyond_the_paper": ["roll", "pitch", "yaw", "chatter_felt_rms_n", "chatter_motor_rms_n", "limit_cycle"],
         "paper": {m: dict(zip("xyz", v)) for m, v in PAPER_TABLE1_N.items()},
-        "bands": evaluate_bands(out_cfg) if complete else {},  # not after a Ctrl-C
-        "targets": evaluate_targets(out_cfg, rotates=spec.rotates) if complete else {},
+        # Not after a Ctrl-C; the paper's X/Y/Z bands mean nothing when the hand only turns the grip.
+        "bands": evaluate_bands(out_cfg) if complete and not spec.wrist_only else {},
+        "targets": evaluate_targets(out_cfg, rotates=spec.rotates, translations=not spec.wrist_only) if complete else {},
         "path": spec.as_dict() | {"label": spec.label()},
         "compensator": compensator,
         "design": design.summary(),
@@ -527,14 +530,17 @@ def _print_table(res: dict, out=None) -> None:
         say(f"  {_LABEL[m]:26s} {_f3(c['chatter_felt_rms_n'][:3], '{:.4f}'):22s} "
             f"{_f3(c['chatter_motor_rms_n'][:3], '{:.3f}')}")
     say("beyond the paper (it reports X/Y/Z only): felt torque max [N m] roll/pitch/yaw (p99), "
-        "torque chatter RMS > 50 Hz felt | motor [N m]")
+        "torque chatter RMS > 50 Hz felt | motor [N m], motor torque peak [N m]")
     for m, c in res["configs"].items():
         say(f"  {_LABEL[m]:26s} {_f3(c['max'][3:], '{:.4f}')} ({_f3(c['p99'][3:], '{:.4f}')})   "
-            f"{_f3(c['chatter_felt_rms_n'][3:], '{:.5f}')} | {_f3(c['chatter_motor_rms_n'][3:], '{:.4f}')}")
+            f"{_f3(c['chatter_felt_rms_n'][3:], '{:.5f}')} | {_f3(c['chatter_motor_rms_n'][3:], '{:.4f}')}   "
+            f"{_f3(c['motor_peak'][3:], '{:.3f}')}")
     if not res.get("path", {}).get("wrist_deg") and res.get("path", {}).get("freehand_seed") is None:
         say("  (the grip does not turn on this path: give --wrist-deg A for the rotations)")
     cf = res["configs"]
-    if set(cf) == set(CONFIGS):
+    if res.get("path", {}).get("wrist_only"):
+        say("  (wrist only: the hand holds the handle at home, the paper's X/Y/Z rows and bands do not apply)")
+    elif set(cf) == set(CONFIGS):
         for a, b_ in (("none", "pd"), ("pd", "pd_sm"), ("none", "pd_sm")):
             sim = [cf[a]["max"][i] / cf[b_]["max"][i] for i in range(3)]
             pap = [PAPER_TABLE1_N[a][i] / PAPER_TABLE1_N[b_][i] for i in range(3)]
