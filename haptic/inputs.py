@@ -25,7 +25,7 @@ import numpy as np
 from controllers._checks import check_positive
 from haptic.operator import HandParams
 
-__all__ = ["SquareWave", "square_wave", "LiveHand"]
+__all__ = ["SquareWave", "square_wave", "LiveHand", "wxyz_to_rpy"]
 
 
 def square_wave(t_s: float, amplitude_n: float, period_s: float) -> float:
@@ -98,14 +98,27 @@ class LiveHand:
         check_positive("tau_s", tau_s)
         self.k_g = hand.grip_stiffness_n_per_m
         self.b_g = hand.grip_damping_n_s_per_m
+        self.k_r = hand.grip_stiffness_n_m_per_rad
+        self.b_r = hand.grip_damping_n_m_s_per_rad
+        self.k_m_r = hand.muscle_stiffness_n_m_per_rad
+        self.b_m_r = hand.muscle_damping_n_m_s_per_rad
+        self.j_h = hand.inertia_kg_m2
+        self.wrist_tau_s = 0.15
+        """Time constant of each of the two lags on the wrist target [s]."""
+        self._alpha_r = 1.0 - math.exp(-dt_s / self.wrist_tau_s)
+        self._wh = [0.0, 0.0, 0.0]
+        self._r1 = [0.0, 0.0, 0.0]
+        self._r2 = [0.0, 0.0, 0.0]
         self.dt_s = dt_s
         self.alpha = 1.0 - math.exp(-dt_s / tau_s)
         self.home_m = [float(v) for v in home_m]
         self.target_m: np.ndarray | None = None
-        """(3,) world-frame target of the hand [m] (None: released). Written by the GUI thread."""
+        """World-frame target of the hand (None: released), written by the GUI thread: (3,) [m], or
+        (6,) with the wrist's roll, pitch, yaw [rad] (``wxyz_to_rpy`` of the page's gizmo), which
+        then turn the grip through the rotational grip spring-damper."""
         self._f = [0.0] * 6
-        self._p = [0.0] * 3
-        self._p_prev = [0.0] * 3
+        self._p = [0.0] * 6
+        self._p_prev = [0.0] * 6
         self.active = False
         """The hand holds the grip this tick."""
         self._intended = [math.nan] * 6
@@ -134,17 +147,61 @@ class LiveHand:
         h = self.home_m
         p, pp = self._p, self._p_prev
         if not self.active:  # grab where the handle is: no force step
-            p[:] = pos[:3]
-            pp[:] = pos[:3]
+            p[:] = pos
+            pp[:] = pos
+            self._wh = [0.0, 0.0, 0.0]
+            self._r1 = list(pos[3:6])
+            self._r2 = list(pos[3:6])
             self.active = True
-        a, kg, bg, dt = self.alpha, self.k_g, self.b_g, self.dt_s
+        a, dt = self.alpha, self.dt_s
+        kg, bg = self.k_g, self.b_g
         for i in range(3):
             pp[i] = p[i]
             p[i] += a * ((t[i] - h[i]) - p[i])
             f[i] = kg * (p[i] - pos[i]) + bg * ((p[i] - pp[i]) / dt - vel[i])
-        self._intended = [p[0], p[1], p[2], 0.0, 0.0, 0.0]
+        if len(t) == 6:
+            # The wrist is a hand of its own (``haptic.operator.Operator``'s model): an inertia
+            # driven by the muscles toward the target and coupled to the grip by the rotational
+            # grip spring-damper. A rigid target on that spring would leave the light rendered
+            # inertia m_hat/(1 + K_p) undamped against the motor's torque limit.
+            # The page's target turns in steps; a wrist moves smoothly: the target goes through two
+            # first-order lags of ``wrist_tau_s`` (a 0.3 rad step then peaks at ~0.7 rad/s and
+            # ~13 rad/s^2, inside the design envelope's +-30 deg at 1 Hz).
+            kr, br, km, bm, jh = self.k_r, self.b_r, self.k_m_r, self.b_m_r, self.j_h
+            wh, r1, r2, ar = self._wh, self._r1, self._r2, self._alpha_r
+            for i in range(3, 6):
+                j = i - 3
+                r1[j] += ar * (t[i] - r1[j])
+                r2[j] += ar * (r1[j] - r2[j])
+                fi = kr * (p[i] - pos[i]) + br * (wh[j] - vel[i])
+                f[i] = fi
+                wh[j] += (km * (r2[j] - p[i]) - bm * wh[j] - fi) * dt / jh
+                p[i] += wh[j] * dt
+        else:
+            f[3] = f[4] = f[5] = 0.0
+        self._intended = list(p) if len(t) == 6 else [p[0], p[1], p[2], 0.0, 0.0, 0.0]
         return f
 
     def intended_l(self) -> list:
         """The hand's position this tick (NaN when released), six floats."""
         return self._intended
+
+
+def wxyz_to_rpy(wxyz, limit_rad: float = math.pi / 3.0) -> tuple[float, float, float]:
+    """The gimbal's (roll, pitch, yaw) [rad] of an orientation ``wxyz`` (``q = q_z(yaw) q_y(pitch) q_x(roll)``,
+    the order of the master's gimbal, ``haptic.drivers.Sample.quat_wxyz_base_handle``), each clipped
+    to +-``limit_rad`` (the +-60 deg gimbal).
+
+    Raises:
+        ValueError: not four finite numbers of non-zero norm.
+    """
+    q = np.asarray(wxyz, dtype=np.float64)
+    n = float(np.linalg.norm(q)) if q.shape == (4,) else 0.0
+    if q.shape != (4,) or not math.isfinite(n) or n == 0.0:
+        raise ValueError(f"orientation must be a non-zero wxyz quaternion, got {wxyz!r}")
+    w, x, y, z = (q / n).tolist()
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    c = max(0.0, float(limit_rad))
+    return tuple(max(-c, min(c, v)) for v in (roll, pitch, yaw))

@@ -179,3 +179,25 @@ def test_cli_serve_ctrl_c_closes_recording(tmp_path):
     ])) * 1e-9
     assert t.shape[0] > 500, t.shape  # >= 1.5 s of wall time (fewer only on a stalled machine)
     np.testing.assert_allclose(np.diff(t), 4e-4, atol=1e-9)  # every control step, none dropped
+
+
+def test_the_page_turns_the_wrist_and_pd_sm_feels_least():
+    """The page's wrist target (the rotation gizmo's roll/pitch/yaw) turns the gimbal; the torque felt
+    orders none > PD > PD + SM, and PD + SM settles without a limit cycle."""
+    from haptic.inputs import wxyz_to_rpy
+
+    q = np.array([np.cos(0.15), np.sin(0.15), 0.0, 0.0])  # 0.3 rad about x
+    assert wxyz_to_rpy(q) == pytest.approx((0.3, 0.0, 0.0))
+    peak = {}
+    for mode in ("none", "pd", "pd_sm"):
+        s = Session(SessionConfig(mode=mode))
+        s.hand_target_m = np.array(list(s.grip_home_m) + [0.3, -0.2, 0.1])
+        tau = np.zeros((5000, 3))
+        for k in range(5000):
+            s.step()
+            tau[k] = s.loop.signals.f_o[3:]
+        peak[mode] = np.abs(tau).max(axis=0)
+        assert s.sim.pos[3] == pytest.approx(0.3, abs=0.03), mode
+        if mode == "pd_sm":
+            assert np.ptp(tau[-1000:], axis=0).max() < 1e-3, "settles: no limit cycle"
+    assert np.all(peak["none"] > peak["pd"]) and np.all(peak["pd"] > peak["pd_sm"]), peak

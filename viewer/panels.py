@@ -111,6 +111,7 @@ class ClientUiBase:
         self.owner = owner
         self.client = client
         self.gizmo = None
+        self.wrist_gizmo = None
         self.dragging = False
         gui = client.gui
         self.role_md = gui.add_markdown("**role**: …", order=0)

@@ -161,7 +161,8 @@ class _ClientUi(ClientUiBase):
 
     def role_text(self, controller: bool, controller_name: str | None) -> str:
         if controller:
-            return "**You hold control**: drag the gizmo at the handle (your hand)."
+            return ("**You hold control**: drag the arrows at the handle (your hand) or turn the rings "
+                    "above it (your wrist: roll, pitch, yaw).")
         return f"**Watching** (view only). Control: {controller_name or 'nobody'}."
 
     def set_role(self, controller: bool, controller_name: str | None) -> None:
@@ -171,12 +172,22 @@ class _ClientUi(ClientUiBase):
         elif not controller and self.gizmo is not None:
             self.gizmo.remove()
             self.gizmo = None
+            if self.wrist_gizmo is not None:
+                self.wrist_gizmo.remove()
+                self.wrist_gizmo = None
             self.dragging = False
 
+    WRIST_GIZMO_OFFSET_M = (0.0, 0.0, 0.14)
+    """Where the wrist gizmo (rotation rings) floats relative to the handle [m]."""
+
     def _add_gizmo(self) -> None:
+        from haptic.inputs import wxyz_to_rpy
+
         s = self.owner.session
         home = s.grip_home_m
         lim = tuple((float(h - 0.4), float(h + 0.4)) for h in home)
+        self._rpy = (0.0, 0.0, 0.0)
+        self._pos = None
         giz = self.client.scene.add_transform_controls(
             "/operator/hand_gizmo",
             scale=0.25,
@@ -186,24 +197,53 @@ class _ClientUi(ClientUiBase):
             position=tuple(s.handle_pos_m()),
             depth_test=False,
         )
+        # The wrist: rotation rings only, beside the handle; they turn the hand's roll/pitch/yaw.
+        wrist = self.client.scene.add_transform_controls(
+            "/operator/wrist_gizmo",
+            scale=0.12,
+            disable_axes=True,
+            disable_sliders=True,
+            position=tuple(np.add(s.handle_pos_m(), self.WRIST_GIZMO_OFFSET_M)),
+            depth_test=False,
+        )
 
-        @giz.on_update
-        def _(event) -> None:
-            if not self.is_controller():
-                return
-            phase = getattr(event, "phase", "update")
-            pos = np.array(event.target.position, dtype=float)
+        def drag(phase: str) -> bool:
+            """Start/end bookkeeping of a drag; returns whether the hand keeps holding."""
             if phase == "start":
                 self.dragging = True
                 s.run_script(None)
             self.owner.drag_updates += 1
             if phase == "end":
                 self.dragging = False
-                s.hand_target_m = pos if self.hold.value else None
-            else:
-                s.hand_target_m = pos
+                return bool(self.hold.value)
+            return True
+
+        def target() -> np.ndarray:
+            pos = self._pos if self._pos is not None else s.handle_pos_m()
+            return np.array(tuple(pos) + tuple(self._rpy), dtype=float)
+
+        @giz.on_update
+        def _(event) -> None:
+            if not self.is_controller():
+                return
+            self._pos = tuple(float(v) for v in event.target.position)
+            holding = drag(getattr(event, "phase", "update"))
+            s.hand_target_m = target() if holding else None
+            if not holding:
+                self._pos = None
+
+        @wrist.on_update
+        def _(event) -> None:
+            if not self.is_controller():
+                return
+            self._rpy = wxyz_to_rpy(event.target.wxyz)
+            holding = drag(getattr(event, "phase", "update"))
+            s.hand_target_m = target() if holding else None
+            if not holding:
+                self._rpy = (0.0, 0.0, 0.0)
 
         self.gizmo = giz
+        self.wrist_gizmo = wrist
 
 
 class ViewerServer:
@@ -590,6 +630,8 @@ class ViewerServer:
             for ui in list(self._uis.values()):
                 if ui.gizmo is not None and not ui.dragging and s.hand_target_m is None:
                     ui.gizmo.position = tuple(grip)
+                    if ui.wrist_gizmo is not None:
+                        ui.wrist_gizmo.position = tuple(np.add(grip, ui.WRIST_GIZMO_OFFSET_M))
             # Plots: the last PLOT_WINDOW_S, min/max-decimated so chattering stays visible.
             self.readout.content = self._readout(rows, n_plot)
             if self.live_plots:
