@@ -208,6 +208,9 @@ def test_cli_export(tmp_path, capsys):
     (["--wrist-deg", "75"], "--wrist-deg"),
     (["--wrist-freq-hz", "-1"], "--wrist-freq-hz"),
     (["--wrist-only"], "--wrist-only"),
+    (["--wrist-only", "--wrist-deg", "30", "--freehand-seed", "1"], "--freehand-seed"),
+    (["--wrist-duration-s", "0"], "--wrist-duration-s"),
+    (["--speed-scale", "4", "--spiral-freq-hz", "1.5"], "--speed-scale"),
     (["--compensator", "magic"], "--compensator"),
 ])
 def test_cli_rejects_bad_path_options_before_any_work(argv, option, capsys, monkeypatch):

@@ -773,6 +773,8 @@ def path_from_args(args: argparse.Namespace) -> HandPathSpec:
     _check("--wrist-duration-s", wd, _finite(wd) and 0 < wd <= 60, "a finite duration in (0, 60] s")
     if args.wrist_only and w <= 0:
         raise ValueError("--wrist-only needs --wrist-deg > 0 (the hand would hold still)")
+    if args.wrist_only and seed is not None:
+        raise ValueError("--freehand-seed has no effect with --wrist-only (the hand holds the handle at home)")
     spec = HandPathSpec(frequency_hz=f_eff, radius_start_m=r0 * 1e-3, radius_end_m=r1 * 1e-3, turns=n,
                         axis=tuple(float(v) for v in ax), advance_m=adv * 1e-3, freehand_seed=seed,
                         wrist_deg=w, wrist_freq_hz=wf, wrist_only=bool(args.wrist_only), wrist_duration_s=wd)
