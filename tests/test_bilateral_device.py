@@ -150,9 +150,8 @@ def test_bad_input_is_a_clear_error():
     bd.register(parser.add_subparsers())
     with pytest.raises(SystemExit):
         parser.parse_args(["bilateral", "--mode", "pid"])
-    args = parser.parse_args(["bilateral", "--duration-s", "nan"])
-    with pytest.raises(ValueError, match="finite"):
-        args.func(args)
+    with pytest.raises(SystemExit):  # argparse names the option and exits 2 before any work
+        parser.parse_args(["bilateral", "--duration-s", "nan"])
 
 
 def test_command_prints_forces_and_link_stats(tmp_path, capsys):
