@@ -90,6 +90,8 @@ class PulseRun:
     wall_s: float
     note: str = ""
     interrupted: bool = False
+    fault: str = ""
+    """A device fault that ended the run early, in words ("" when none)."""
     signals: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     def summary(self) -> dict:
@@ -180,6 +182,7 @@ def run_pulse(
         control_period_s=dt,
         wall_s=rec.wall_s,
         interrupted=rec.interrupted,
+        fault=rec.fault,
         **metrics,
     )
     if keep_signals:
@@ -299,7 +302,7 @@ def run_pulse_suite(
             for c in (None, comp):
                 done(run_pulse(plant, a, compensator=c, period_s=period_s, n_periods=n_periods,
                                friction=law, keep_signals=keep_signals))
-                if runs[-1].interrupted:
+                if runs[-1].interrupted or runs[-1].fault:  # Ctrl-C, or a device fault: stop here
                     _annotate(runs)
                     return runs
         if compare_dt_s and kind != "device":
