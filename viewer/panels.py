@@ -4,7 +4,9 @@ the four live uPlots and the per-client role widgets.
 The plots (the last ``PLOT_WINDOW_S`` of the ring, min/max-decimated to ``PLOT_POINTS``):
 velocity vs reference, F_sys vs F_in (F_sys on a right-hand axis), the force felt / measured per
 axis with the 0.01 N perception threshold, and the sliding variable. Only the titles differ
-between the pages.
+between the pages. Velocities are plotted in mm/s and the felt force in mN: uPlot's tick labels
+keep three decimals, so sub-millimetre or sub-newton ticks in SI units all read "0" (a force
+scale with only a "0" tick, a velocity axis with "0" twice). Every y axis names its unit.
 
 Roles: every client gets a role line and a *Take control* button; the controller's controls are
 enabled, a spectator's are disabled (the role handling itself lives in
@@ -42,37 +44,51 @@ class LivePlots:
         legend = vu.Legend(show=True, live=False)
         z = np.zeros(2)
         t = np.array([-PLOT_WINDOW_S, 0.0])
+        thr_mn = PERCEPTION_THRESHOLD_N * 1e3
+
+        def y_axis(label: str, **kw):
+            # Wide enough for "-0.025" and a unit label; ticks at least 20 px apart (short plots).
+            return vu.Axis(label=label, size=64, labelSize=18, space=20, **kw)
+
+        def y_scale(min_half_span: float):
+            # Auto-ranged, but never narrower than +-min_half_span (uPlot's soft limits, mode 1):
+            # at rest the signals are noise, and a range of 1e-6 has no readable ticks.
+            return vu.Scale(auto=True, range={"min": {"soft": -min_half_span, "mode": 1, "pad": 0.1},
+                                              "max": {"soft": min_half_span, "mode": 1, "pad": 0.1}})
+
+        x_axis = vu.Axis(label="t [s] (0 = now)", labelSize=18)
         self.v = gui.add_uplot(
             (t, z, z),
-            (vu.Series(label="t [s]"), vu.Series(label="v [m/s]", stroke="#1f77b4", width=1.5),
-             vu.Series(label="v_ref [m/s]", stroke="#ff7f0e", width=1.5)),
-            title=velocity_title, scales={"x": x_scale, "y": vu.Scale(auto=True)},
-            legend=legend, aspect=2.0, order=12,
+            (vu.Series(label="t [s]"), vu.Series(label="v [mm/s]", stroke="#1f77b4", width=1.5),
+             vu.Series(label="v_ref [mm/s]", stroke="#ff7f0e", width=1.5)),
+            title=velocity_title, scales={"x": x_scale, "y": y_scale(0.5)},
+            axes=(x_axis, y_axis("mm/s")), legend=legend, aspect=2.0, order=12,
         )
         self.f = gui.add_uplot(
             (t, z, z),
             (vu.Series(label="t [s]"), vu.Series(label="F_in [N]", stroke="#1f77b4", width=1.5, scale="y"),
              vu.Series(label="F_sys [N] (right)", stroke="#d62728", width=1.0, scale="y2")),
             title=force_title,
-            scales={"x": x_scale, "y": vu.Scale(auto=True), "y2": vu.Scale(auto=True)},
-            axes=(vu.Axis(), vu.Axis(scale="y"), vu.Axis(scale="y2", side=1, grid={"show": False})),
+            scales={"x": x_scale, "y": y_scale(0.01), "y2": y_scale(0.1)},
+            axes=(x_axis, y_axis("F_in [N]", scale="y"), y_axis("F_sys [N]", scale="y2", side=1, grid={"show": False})),
             legend=legend, aspect=2.0, order=13,
         )
         self.felt = gui.add_uplot(
-            (t, z, z, z, z + PERCEPTION_THRESHOLD_N, z - PERCEPTION_THRESHOLD_N),
-            (vu.Series(label="t [s]"), vu.Series(label="F_x [N]", stroke="#d62728", width=1.2),
-             vu.Series(label="F_y [N]", stroke="#2ca02c", width=1.2),
-             vu.Series(label="F_z [N]", stroke="#1f77b4", width=1.2),
-             vu.Series(label="+0.01 N", stroke="#888", width=1, dash=[4, 4]),
-             vu.Series(label="-0.01 N", stroke="#888", width=1, dash=[4, 4])),
+            (t, z, z, z, z + thr_mn, z - thr_mn),
+            (vu.Series(label="t [s]"), vu.Series(label="F_x [mN]", stroke="#d62728", width=1.2),
+             vu.Series(label="F_y [mN]", stroke="#2ca02c", width=1.2),
+             vu.Series(label="F_z [mN]", stroke="#1f77b4", width=1.2),
+             vu.Series(label="+10 mN (perception)", stroke="#888", width=1, dash=[4, 4]),
+             vu.Series(label="-10 mN", stroke="#888", width=1, dash=[4, 4])),
             title=felt_title,
-            scales={"x": x_scale, "y": vu.Scale(auto=True)}, legend=legend, aspect=2.0, order=14,
+            scales={"x": x_scale, "y": y_scale(1.2 * thr_mn)}, axes=(x_axis, y_axis("mN")),
+            legend=legend, aspect=2.0, order=14,
         )
         self.s = gui.add_uplot(
             (t, z),
-            (vu.Series(label="t [s]"), vu.Series(label="s = v - v_ref [m/s]", stroke="#2ca02c", width=1.0)),
-            title="Sliding variable", scales={"x": x_scale, "y": vu.Scale(auto=True)},
-            legend=legend, aspect=2.5, order=15,
+            (vu.Series(label="t [s]"), vu.Series(label="s = v - v_ref [mm/s]", stroke="#2ca02c", width=1.0)),
+            title="Sliding variable", scales={"x": x_scale, "y": y_scale(0.05)},
+            axes=(x_axis, y_axis("mm/s")), legend=legend, aspect=2.5, order=15,
         )
         plots.__exit__(None, None, None)
 
@@ -94,11 +110,12 @@ class LivePlots:
         felt = w[:, col("f_felt_n")]
         ys = np.concatenate([sel, felt], axis=1)
         td, yd = minmax_decimate(tw, ys if clean is None else clean(ys), PLOT_POINTS)
-        self.v.data = (td, yd[:, 0], yd[:, 1])
+        # mm/s and mN (module docstring: SI ticks below 1e-3 all read "0").
+        self.v.data = (td, yd[:, 0] * 1e3, yd[:, 1] * 1e3)
         self.f.data = (td, yd[:, 2], yd[:, 3])
-        thr = np.full(td.shape[0], PERCEPTION_THRESHOLD_N)
-        self.felt.data = (td, yd[:, 5], yd[:, 6], yd[:, 7], thr, -thr)
-        self.s.data = (td, yd[:, 4])
+        thr = np.full(td.shape[0], PERCEPTION_THRESHOLD_N * 1e3)
+        self.felt.data = (td, yd[:, 5] * 1e3, yd[:, 6] * 1e3, yd[:, 7] * 1e3, thr, -thr)
+        self.s.data = (td, yd[:, 4] * 1e3)
 
 
 class ClientUiBase:

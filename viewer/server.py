@@ -381,7 +381,9 @@ class ViewerServer:
                                    body_filter=slave_filter)
         self._slave_qadr = [int(self.slave_model.jnt_qposadr[mujoco.mj_name2id(self.slave_model, mujoco.mjtObj.mjOBJ_JOINT, n)])
                             for n in joints]
-        self.slave_label = sc.add_label("/slave_label", "", position=tuple(np.add(SLAVE_POSITION_M, (-0.25, 0.0, 0.3))))
+        # Left of and above the slave: the label's text runs to the right, and at the slave's own
+        # position it ran under the control panel on the page's right edge.
+        self.slave_label = sc.add_label("/slave_label", "", position=tuple(np.add(SLAVE_POSITION_M, (-1.3, -0.6, 0.9))))
         self.wall_node = sc.add_box("/slave/wall", color=(120, 150, 220),
                                     dimensions=(0.005, 0.3, 0.3), opacity=0.4,
                                     position=(0.0, 0.0, 0.0), visible=False)
@@ -643,7 +645,12 @@ class ViewerServer:
         rec = f"on -> `{self.recorder.path}`" if self.recorder else "off"
         state = "paused" if s.paused else (s.script or ("hand" if s.hand_target_m is not None else "released"))
         prio = getattr(s, "priority", "thread")
+        hint = ""
+        if state == "released" and not s.paused:
+            # At rest nothing moves: say what to do.
+            hint = "*At rest: drag the arrows at the handle, or press **Run spiral** or **Square pulses**.*  \n"
         return (
+            hint +
             f"**{_MODE_LABELS[cfg.mode]}** · operator: {state} · physics: {prio}  \n"
             f"real-time factor **{st.rtf:.3f}** · missed deadlines {st.missed + st.skipped} / {st.steps} "
             f"({100 * st.miss_fraction:.3f} %) · max late {1e3 * st.max_late_s:.1f} ms  \n"
