@@ -875,7 +875,10 @@ def _iter_ray(batches, workers, address):
     started = False
     if not ray.is_initialized():
         if address:
-            ray.init(address=address, log_to_driver=False)
+            try:
+                ray.init(address=address, log_to_driver=False)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                raise ValueError(f"--address {address!r}: cannot connect to a Ray cluster ({exc})") from None
         else:
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         started = True
