@@ -183,11 +183,18 @@ def _cmd(args) -> int:
 
 
 def register(sub) -> None:
-    from haptic.cliutil import ArgumentDefaultsRawFormatter, add_json_option, help_text, positive_float
+    from haptic.cliutil import (
+        ArgumentDefaultsRawFormatter,
+        add_config_option,
+        add_json_option,
+        help_text,
+        positive_float,
+    )
 
     p = sub.add_parser("analyze", help="Filippov analysis: smallest Gamma satisfying Eq. 36",
                        description=help_text(__doc__), formatter_class=ArgumentDefaultsRawFormatter)
     p.add_argument("--f-in-max-n", type=positive_float, nargs="+", default=[0.1, 0.01], metavar="N",
                    help="operating envelopes |F_in| <= N (velocity up to 2.5 m/s per N)")
     add_json_option(p, "the envelopes (Gamma_min per envelope and friction law) and the pulse demands")
+    add_config_option(p, "analyze")
     p.set_defaults(func=_cmd)

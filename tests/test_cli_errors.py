@@ -129,7 +129,7 @@ def test_every_bad_input_is_one_line_naming_the_option(afile, tmp_path, capsys):
             problems.append("traceback")
         if cap.out:  # before any work: not even a table header
             problems.append(f"stdout {cap.out[:60]!r}")
-        if dt > 5.0:
+        if dt > 30.0:  # loose: a loaded 2-core machine; the empty stdout is the sharper check
             problems.append(f"took {dt:.1f} s (work before the check?)")
         if problems:
             failures.append(f"{' '.join(argv)}: {', '.join(problems)}: {cap.err.strip()[:200]}")

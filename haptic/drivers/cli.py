@@ -285,6 +285,7 @@ def register(sub) -> None:
     """Add ``device-emulator`` and ``run`` to the ``haptic`` sub-commands."""
     from haptic.cliutil import (
         ArgumentDefaultsRawFormatter,
+        add_config_option,
         add_json_option,
         nonnegative_float,
         port,
@@ -339,6 +340,7 @@ def register(sub) -> None:
                    help="sliding-mode preset (default robust: MuJoCo's true stiction)")
     r.add_argument("--record", default=None, metavar="FILE.npz", help="record the session for replay://")
     add_json_option(r, "loop and device statistics")
+    add_config_option(r, "run")
     r.add_argument("--save", default=None, metavar="FILE.rrd", help="record the run to a rerun file")
     _add_fault_flags(r)
     r.set_defaults(func=_run)

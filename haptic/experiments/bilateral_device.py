@@ -210,6 +210,7 @@ def register(subparsers) -> None:
     """Add ``haptic bilateral`` to the sub-commands."""
     from haptic.cliutil import (
         ArgumentDefaultsRawFormatter,
+        add_config_option,
         add_json_option,
         help_text,
         nonnegative_float,
@@ -231,5 +232,6 @@ def register(subparsers) -> None:
     p.add_argument("--max-force-rate-n-per-s", type=positive_float, default=None, metavar="N_PER_S",
                    help="safety layer's force-rate limit [N/s] (default 1e4; see above)")
     add_json_option(p, "the metrics and link stats")
+    add_config_option(p, "bilateral")
     p.add_argument("--save", default=None, metavar="FILE.rrd", help="record the run to a rerun file")
     p.set_defaults(func=_cmd)

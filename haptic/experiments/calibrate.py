@@ -154,7 +154,14 @@ def _cmd(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add ``haptic calibrate``."""
-    from haptic.cliutil import ArgumentDefaultsRawFormatter, add_json_option, add_quiet_option, help_text, positive_int
+    from haptic.cliutil import (
+        ArgumentDefaultsRawFormatter,
+        add_config_option,
+        add_json_option,
+        add_quiet_option,
+        help_text,
+        positive_int,
+    )
 
     p = subparsers.add_parser("calibrate", help="fit Y/Z equivalent masses on Table 1's 'no controller' row",
                               description=help_text(__doc__), formatter_class=ArgumentDefaultsRawFormatter)
@@ -165,5 +172,6 @@ def register(subparsers) -> None:
                    help="store the fit as JSON: in PATH, or without PATH in $XDG_CONFIG_HOME/haptic/calibration.json "
                         "(read by haptic table1; the installed package is never written)")
     add_json_option(p, "the fit")
+    add_config_option(p, "calibrate")
     add_quiet_option(p)
     p.set_defaults(func=_cmd)

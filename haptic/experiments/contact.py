@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -232,6 +233,11 @@ def _cmd(args: argparse.Namespace) -> int:
                                                                           ENVIRONMENTS[e])) for e in envs},
                            "control_period_s": CONTROL_PERIOD_S, "depth_m": args.depth_mm * 1e-3}
         write_json(args.json, {"config": cfg, "rows": rows})
+    cycling = [f"{r['environment']}/{r['mode']}" for r in rows if not r["limit_cycle_free"]]
+    if cycling:
+        print(f"haptic contact: limit-cycle check failed for {', '.join(cycling)} (hold p-p >= 0.1 N + 5 % of the "
+              "mean contact force)", file=sys.stderr)
+        return 1
     return 0
 
 

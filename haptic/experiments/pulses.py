@@ -364,6 +364,8 @@ def format_table(runs: list[PulseRun]) -> str:
             mark = f"[{notes.index(r.note) + 1}]"
         if r.interrupted:
             mark = (mark + " interrupted").strip()
+        if getattr(r, "fault", ""):
+            mark = (mark + " FAULT (below)").strip()
         lines.append(
             f"{r.plant:<{w}} {r.friction:<8} {r.compensator:<7} {r.control_period_s * 1e3:5.2f} {r.amplitude_n:7.3f} "
             f"{r.steady_velocity_m_per_s:10.5f} {r.reference_velocity_m_per_s:10.5f} "
@@ -692,8 +694,12 @@ def _cmd(args) -> int:
             for p in export_runs(runs, Path(args.export)):
                 print(f"wrote {p}")
         signum = guard.signum if guard is not None else None
+        faults = [r for r in runs if getattr(r, "fault", "")]
+        for r in faults:
+            print(f"haptic pulses: the run {r.plant} {r.amplitude_n:g} N {r.compensator} ended on a device fault: "
+                  f"{r.fault}", file=sys.stderr)
         if not interrupted and signum is None:
-            return 0
+            return 1 if faults else 0
         n_done = sum(not r.interrupted for r in runs)
         how = f"interrupted ({signal.Signals(signum).name})" if signum is not None else "interrupted"
         if recording is not None:
