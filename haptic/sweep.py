@@ -869,23 +869,35 @@ def _iter_process(batches, workers, address):
         pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _iter_ray(batches, workers, address):
+def _ray_start(workers: int, address: str | None) -> bool:
+    """Initialise Ray (local with ``workers`` CPUs, or ``address``); False if it was already up."""
     import ray
 
-    started = False
-    if not ray.is_initialized():
-        if address:
-            try:
-                ray.init(address=address, log_to_driver=False)
-            except (ConnectionError, RuntimeError, ValueError) as exc:
-                raise ValueError(f"--address {address!r}: cannot connect to a Ray cluster ({exc})") from None
-        else:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        started = True
+    if ray.is_initialized():
+        return False
+    if address:
+        try:
+            ray.init(address=address, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise ValueError(f"--address {address!r}: cannot connect to a Ray cluster ({exc})") from None
+    else:
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    return True
+
+
+def _iter_ray(batches, workers, address):
+    """Ray tasks, at most ``workers`` in flight on a local instance (all at once on a cluster)."""
+    import ray
+
+    started = _ray_start(workers, address)
     remote = ray.remote(num_cpus=1, max_retries=2)(run_batch)
-    pending = [remote.remote(b) for b in batches]
+    limit = len(batches) if address else workers
+    queue = list(batches)
+    pending = []
     try:
-        while pending:
+        while queue or pending:
+            while queue and len(pending) < limit:
+                pending.append(remote.remote(queue.pop(0)))
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
                 yield from ray.get(ref)
@@ -955,6 +967,20 @@ def run_study(
     t0 = time.perf_counter()
     out = Path(out_dir)
     kind = _engine(engine, address)
+    note = None
+    owns_ray = False
+    if kind == "ray":
+        try:
+            owns_ray = _ray_start(workers, address)
+        except ValueError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - Ray raises a bare Exception on a startup timeout
+            if engine != "auto" or address:
+                raise
+            # A local Ray that does not come up (seen on an overloaded machine) is no reason to fail.
+            note = f"local Ray did not start ({type(exc).__name__}: {exc}); ran on the process pool"
+            print(f"haptic sweep: {note}", file=sys.stderr)
+            kind = "process"
     points = expand_points(spec)
     done = read_journal(out)
     ids = [point_id(p) for p in points]
@@ -981,6 +1007,10 @@ def run_study(
     finally:
         journal.close()
         close()
+        if owns_ray:
+            import ray
+
+            ray.shutdown()
     wall = time.perf_counter() - t0
     runs = [done[i] for i in ids if i in done]
     result = {
@@ -995,6 +1025,7 @@ def run_study(
         "wall_s": wall,
         "runs_per_s": computed / wall if computed else None,
         "engine": kind if not address else f"ray@{address}",
+        "engine_note": note,
         "workers": workers,
         "versions": _versions(kind),
         "statistics": statistics(runs, spec.criterion),
@@ -1267,7 +1298,9 @@ def _scaling_check(args, spec: StudySpec) -> int:
     The machine may be shared, so the two configurations alternate in ``SCALING_BLOCKS`` blocks
     (1 worker: first block of points, N workers: the same block, 1 worker: the next, ...), each
     block a resumed call of ``run_study`` on its own journal: both see the same load over time.
-    Each configuration's wall time is the sum of its blocks (engine start-up included each time).
+    Each configuration's wall time is the sum of its blocks. With Ray, one local instance with the
+    larger CPU count is started once and serves both (at most w tasks in flight); the process pool
+    is started per block (a fork, milliseconds).
     """
     out = Path(args.out)
     n = len(expand_points(spec))
@@ -1277,24 +1310,41 @@ def _scaling_check(args, spec: StudySpec) -> int:
     done = {w: 0 for w in counts}
     cpu_s = {w: 0.0 for w in counts}
     run_cpu_s = {w: 0.0 for w in counts}
-    engine = None
     load = [os.getloadavg()[0]]
     for w in counts:
         if (out / f"workers{w}" / JOURNAL).exists():
             (out / f"workers{w}" / JOURNAL).unlink()  # a scaling check times fresh runs
+    # One Ray instance with the larger CPU count serves both configurations (at most w tasks in
+    # flight): no engine start per block, and the same worker processes for both.
+    own_ray = _engine(args.engine, args.address) == "ray" and _ray_start(counts[-1], args.address)
+    try:
+        _scaling_blocks(args, spec, out, n, block, counts, wall, done, cpu_s, run_cpu_s, load)
+    finally:
+        if own_ray:
+            import ray
+
+            ray.shutdown()
+    engine = "ray" if _engine(args.engine, args.address) == "ray" else args.engine
+    _scaling_report(args, spec, n, counts, wall, done, cpu_s, run_cpu_s, load, engine)
+    return 0
+
+
+def _scaling_blocks(args, spec, out, n, block, counts, wall, done, cpu_s, run_cpu_s, load) -> None:
     while any(done[w] < n for w in counts):
         for w in counts:
             r = run_study(spec, out / f"workers{w}", workers=w, engine=args.engine, address=args.address,
                           quiet=True, max_runs=block, maps=False)
             wall[w] += r["wall_s"]
             done[w] += r["n_computed"]
-            engine = r["engine"]
             cpu_s[w] = sum(x["wall_s"] for x in r["runs"])
             run_cpu_s[w] = sum(x.get("cpu_s", 0.0) for x in r["runs"])
             load.append(os.getloadavg()[0])
             if not args.quiet:
                 print(f"  {w} worker(s): {done[w]}/{n} runs, {wall[w]:.1f} s so far (load {load[-1]:.2f})",
                       file=sys.stderr, flush=True)
+
+
+def _scaling_report(args, spec, n, counts, wall, done, cpu_s, run_cpu_s, load, engine) -> None:
     rate = {w: done[w] / wall[w] for w in counts}
     for w in counts:
         print(f"{w} worker(s): {done[w]} runs, wall {wall[w]:.1f} s, {rate[w]:.3f} runs/s, mean run "
@@ -1319,7 +1369,6 @@ def _scaling_check(args, spec: StudySpec) -> int:
                                        "cpus_used": run_cpu_s[w] / wall[w]} for w in counts},
                "loadavg_1min": load, "cpu_count": os.cpu_count()}
         _dump(doc, args.json)
-    return 0
 
 
 def _dump(doc: dict, dest: str) -> None:
