@@ -196,8 +196,9 @@ def test_replay_device_shows_the_recording_then_disconnect_fault(tmp_path):
     s = DeviceSession(f"replay://{path}", display=False)
     try:
         rows = _steps(s, 650)
-        # row k shows the sample the loop used on tick k: recorded sample k - 1
-        np.testing.assert_array_equal(rows[1:600, dcol("joint_pos")], recorded[:599])
+        # row k shows the sample the loop used on tick k: recorded sample k (the loop's start, as every
+        # run of the spine, ticked once at zero force to get a fresh sample: recorded sample 0)
+        np.testing.assert_array_equal(rows[1:599, dcol("joint_pos")], recorded[1:599])
         assert recorded[599, 0] > 0.01, "the recording moved along x"
         info = s.publish_status()
         assert info["state"] == "fault" and info["cause"] == "DISCONNECT", info

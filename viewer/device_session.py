@@ -259,7 +259,14 @@ class DeviceSession(_DisplayMixin, _LoopThread):
         self._status_t = 0.0
         if display:
             self._init_display()
-        self.enable()
+        from haptic.drivers import DeviceError
+
+        try:
+            # As every run of the spine starts: a simulated device goes home (and its rig's hand
+            # restarts), the device is enabled; a real device refuses to go home and stays put.
+            self.loop.reset()
+        except DeviceError:
+            self.enable()  # no valid first sample yet, or a latched fault: the page shows it
         self.publish_status()
         batch = max(1, int(round(batch_s / self.dt_s)))
         self._pacer = RealtimeLoop(self._tick, 1.0 / self.dt_s, batch_ticks=batch, spin_s=0.0,
