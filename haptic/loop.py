@@ -560,7 +560,11 @@ class ControlLoop:
         """Where ticks are recorded (None: not recording)."""
         self._x0 = [0.0] * 6
         self._zero = [0.0] * 6
-        self._rec_axes = None if self.axes == tuple(range(6)) else list(self.axes)
+        ax = self.axes
+        contiguous = len(ax) > 0 and ax == tuple(range(ax[0], ax[0] + len(ax)))
+        # which columns a record keeps: all, a contiguous slice (a view, no gather), or a gather
+        self._rec_axes = (None if ax == tuple(range(6)) else
+                          slice(ax[0], ax[0] + len(ax)) if contiguous else list(ax))
         self.invalid_samples = 0
 
     # ------------------------------------------------------------------ lifecycle
