@@ -148,7 +148,8 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
 _LEGEND = """\
 k_felt: slope of the felt force F_o against the master position over the contact samples [N/m]; ideal
   alpha_f alpha_p k_env. e_x: slave tracking error x_s - alpha_p x_m (RMS); e_f: force error F_o - alpha_f F_r
-  in contact (RMS, and relative to alpha_f F_r); hold p-p: peak-to-peak F_o over the last 0.5 s of the hold.
+  in contact (RMS, and relative to alpha_f F_r); hold p-p: peak-to-peak F_o over the last 0.5 s of the hold;
+  felt/motor>50Hz: chatter, RMS above 50 Hz of the felt and the motor force on the pushing axis (all axes in --json).
 none: no controller, so no force is reflected to the operator: F_o is the master's own inertia, damping and
   friction, which does not grow with penetration -- its k_felt (near zero, of either sign) and e_f rel
   (~100 %: nothing of the environment is felt) say the contact is not felt at all, not a negative stiffness."""
@@ -197,6 +198,11 @@ def _export(out_dir: Path, env: str, mode: str, log) -> list[Path]:
     return [stem.with_suffix(".npz"), stem.with_suffix(".csv")]
 
 
+def _push_axis(row: dict, key: str) -> float:
+    """A per-axis metric of ``row`` on the axis its environment pushes (x for the wall, z for the sample)."""
+    return float(row[key][ENVIRONMENTS[row["environment"]][0]])
+
+
 def _cmd(args: argparse.Namespace) -> int:
     from haptic.cliutil import Progress, record_params, run_config_record, write_json
 
@@ -207,7 +213,7 @@ def _cmd(args: argparse.Namespace) -> int:
     progress = Progress(len(modes) * len(envs), "haptic contact: runs", quiet=args.quiet, delay_s=0.0)
     written: list[Path] = []
     hdr = (f"{'env':7s} {'config':6s} {'k_felt':>9s} {'ideal':>7s} {'e_x rms':>10s} {'e_f rms':>8s} {'e_f rel':>8s} "
-           f"{'max F_o':>8s} {'max F_r':>10s} {'hold p-p':>9s} limit-cycle-free")
+           f"{'max F_o':>8s} {'max F_r':>10s} {'hold p-p':>9s} {'felt>50Hz':>9s} {'motor>50Hz':>10s} limit-cycle-free")
     lines = []
     for env in envs:
         for mode in modes:
@@ -221,6 +227,7 @@ def _cmd(args: argparse.Namespace) -> int:
                 f"{env:7s} {mode:6s} {r['k_felt_n_per_m']:7.0f} N/m {r['k_ideal_n_per_m']:5.0f} "
                 f"{r['slave_tracking_rms_m'] * 1e9:7.2f} nm {r['force_error_rms_n']:6.3f} N {r['force_error_rel'] * 100:6.1f} % "
                 f"{r['max_operator_force_n']:6.2f} N {r['max_slave_force_n'] * 1e3:7.4f} mN {r['hold_force_p2p_n']:7.3f} N "
+                f"{_push_axis(r, 'chatter_felt_rms_n'):7.4f} N {_push_axis(r, 'chatter_motor_rms_n'):8.3f} N "
                 f"{'yes' if r['limit_cycle_free'] else 'NO'}")
     progress.close()
     print("\n".join([hdr] + lines))

@@ -87,6 +87,8 @@ class PulseRun:
     moved: bool
     follows: bool
     travel_m: float
+    f_sys_hf_rms_n: float
+    """Chatter: RMS above 50 Hz of F_sys (the motor force: no hand holds the grip) after the first period [N]."""
     wall_s: float
     note: str = ""
     interrupted: bool = False
@@ -211,6 +213,9 @@ def _metrics(t, v, v_ref, f_in, f_sys, sliding, x, amplitude, period, reference,
     fpos = float(np.mean(f_sys[pos])) if pos.any() else math.nan
     fneg = float(np.mean(f_sys[neg])) if neg.any() else math.nan
     travel = float(np.ptp(x)) if x.size else 0.0
+    from haptic.metrics import high_frequency_rms
+
+    hf = float(high_frequency_rms(f_sys[after][:, None], dt)[0]) if after.sum() > 8 else math.nan
     return {
         "steady_velocity_m_per_s": vs,
         "reference_velocity_m_per_s": vr,
@@ -225,6 +230,7 @@ def _metrics(t, v, v_ref, f_in, f_sys, sliding, x, amplitude, period, reference,
         "moved": travel > 1.0e-3,
         "follows": bool(abs(vs - vr) <= 0.05 * abs(vr)) if vr == vr and vr != 0 else False,
         "travel_m": travel,
+        "f_sys_hf_rms_n": hf,
     }
 
 
@@ -353,7 +359,7 @@ def format_table(runs: list[PulseRun]) -> str:
 
     w = max([10] + [len(r.plant) for r in runs])  # a device URL is the plant's name
     hdr = (f"{'plant':<{w}} {'friction':<8} {'comp':<7} {'Ts ms':>5} {'F_in N':>7} {'v_ss m/s':>10} {'v_ref m/s':>10} "
-           f"{'rel.err':>8} {'F_sys pk N':>10} {'F_sys/F_in':>10} {'sliding':>7} {'moved':>5}  note")
+           f"{'rel.err':>8} {'F_sys pk N':>10} {'F_sys/F_in':>10} {'>50Hz N':>8} {'sliding':>7} {'moved':>5}  note")
     lines = [hdr, "-" * len(hdr)]
     notes: list[str] = []
     for r in runs:
@@ -370,7 +376,7 @@ def format_table(runs: list[PulseRun]) -> str:
             f"{r.plant:<{w}} {r.friction:<8} {r.compensator:<7} {r.control_period_s * 1e3:5.2f} {r.amplitude_n:7.3f} "
             f"{r.steady_velocity_m_per_s:10.5f} {r.reference_velocity_m_per_s:10.5f} "
             f"{r.tracking_error_rms_rel * 100:7.1f}% {r.f_sys_peak_n:10.3f} {r.f_sys_over_f_in:10.1f} "
-            f"{r.sliding_fraction * 100:6.1f}% {'yes' if r.moved else 'no':>5}  {mark}"
+            f"{r.f_sys_hf_rms_n:8.3f} {r.sliding_fraction * 100:6.1f}% {'yes' if r.moved else 'no':>5}  {mark}"
         )
     for i, n in enumerate(notes, 1):
         lines.extend(textwrap.wrap(n, width=100, initial_indent=f"[{i}] ", subsequent_indent=" " * (len(str(i)) + 3)))
