@@ -671,13 +671,30 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ runs
     def run(self, n_ticks: int, *, record: bool = True, reset: bool = True, stop_on_fault: bool = True,
-            catch_interrupt: bool = False) -> RunRecord:
+            catch_interrupt: bool = False, on_progress=None, progress_every: int = 2500) -> RunRecord:
         """Run ``n_ticks`` ticks (from rest unless ``reset=False``); return the run's record.
 
         A master that reports a latched fault (``faulted``, a device) ends the run at once with
         the cause in ``RunRecord.fault``; with ``catch_interrupt`` Ctrl-C ends it too, keeping the
-        ticks that completed (``interrupted``).
+        ticks that completed (``interrupted``). ``on_progress(ticks_done)`` (optional) is called
+        every ``progress_every`` ticks.
         """
+        if on_progress is not None:
+            inner = self.tick
+            every = max(1, int(progress_every))
+
+            def tick():
+                ok = inner()
+                if self.k % every == 0:
+                    on_progress(self.k)
+                return ok
+
+            self.tick = tick
+            try:
+                return self.run(n_ticks, record=record, reset=reset, stop_on_fault=stop_on_fault,
+                                catch_interrupt=catch_interrupt)
+            finally:
+                del self.tick  # back to the class's method
         if reset:
             self.reset()
         rec = RunRecord.allocate(n_ticks if record else 0, self.dt_s, self.axes)

@@ -206,6 +206,9 @@ def _run_device(args) -> int:
           f"{args.axis}, compensator {args.compensator}", flush=True)
     stopper: list = []
     loop_tick = loop.tick
+    from haptic.cliutil import Progress
+
+    progress = Progress(n_ticks, "haptic run: ticks", quiet=getattr(args, "quiet", False))
 
     def tick() -> None:
         loop_tick()
@@ -213,6 +216,8 @@ def _run_device(args) -> int:
             recorder.append(dev.sample, dev.applied)
         if master.faulted and stopper:
             stopper[0]()
+        if loop.k % 2500 == 0:
+            progress.advance(loop.k - progress.done)
 
     try:
         loop.reset()
@@ -230,6 +235,7 @@ def _run_device(args) -> int:
         else:
             stats = run_lockstep(tick, n_ticks, rate_hz=rate, should_stop=lambda: master.faulted)
     finally:
+        progress.close()
         rec = loop.record if loop.record is not None else RunRecord.allocate(0, loop.dt_s, (axis,))
         loop.record = None
         fault = master.fault_text() if master.faulted else ""
@@ -343,4 +349,5 @@ def register(sub) -> None:
     add_config_option(r, "run")
     r.add_argument("--save", default=None, metavar="FILE.rrd", help="record the run to a rerun file")
     _add_fault_flags(r)
+    r.add_argument("--quiet", action="store_true", help="no progress line on standard error")
     r.set_defaults(func=_run)

@@ -96,7 +96,8 @@ def _backend(url: str, operator: str, spiral_freq_hz: float, start_delay_s: floa
 
 def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: str = "spiral",
                          spiral_freq_hz: float = 1.2, start_delay_s: float = 1.0, seed: int = 0,
-                         limits=None, max_force_rate_n_per_s: float | None = None) -> RunRecord:
+                         limits=None, max_force_rate_n_per_s: float | None = None,
+                         on_progress=None) -> RunRecord:
     """Open ``url``, run the bilateral loop in ``mode`` for ``duration_s``, close; return the record.
 
     Args:
@@ -139,7 +140,7 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
     try:
         loop = device_loop(dev, params)
         n = max(int(round(duration_s / loop.dt_s)), 1)
-        rec = loop.run(n)
+        rec = loop.run(n, on_progress=None if on_progress is None else (lambda k: on_progress(k, n)))
         st = dev.status()
         rec.info.update(mode=mode, url=url, device_state=st.state.value,
                         final_written=dev.last_written.tolist())
@@ -182,9 +183,17 @@ def _cmd(args: argparse.Namespace) -> int:
     check_output_file("--json", args.json)
     check_output_file("--save", args.save)
     try:
-        rec = run_bilateral_device(args.device, args.mode, args.duration_s, operator=args.operator,
-                                   spiral_freq_hz=args.spiral_freq_hz, start_delay_s=args.start_delay_s,
-                                   seed=args.operator_seed, max_force_rate_n_per_s=args.max_force_rate_n_per_s)
+        from haptic.cliutil import Progress
+
+        progress = Progress(max(1, int(round(args.duration_s / 4e-4))), "haptic bilateral: ticks",
+                            quiet=getattr(args, "quiet", False))
+        try:
+            rec = run_bilateral_device(args.device, args.mode, args.duration_s, operator=args.operator,
+                                       spiral_freq_hz=args.spiral_freq_hz, start_delay_s=args.start_delay_s,
+                                       seed=args.operator_seed, max_force_rate_n_per_s=args.max_force_rate_n_per_s,
+                                       on_progress=lambda k, n: progress.advance(k - progress.done))
+        finally:
+            progress.close()
     except DeviceError as exc:
         print(f"haptic bilateral: error: {exc}", file=sys.stderr)
         return 2
@@ -234,4 +243,5 @@ def register(subparsers) -> None:
     add_json_option(p, "the metrics and link stats")
     add_config_option(p, "bilateral")
     p.add_argument("--save", default=None, metavar="FILE.rrd", help="record the run to a rerun file")
+    p.add_argument("--quiet", action="store_true", help="no progress line on standard error")
     p.set_defaults(func=_cmd)
