@@ -969,7 +969,7 @@ def run_study(
     kind = _engine(engine, address)
     note = None
     owns_ray = False
-    if kind == "ray":
+    if kind == "ray" and len(expand_points(spec)) > len(read_journal(out)):  # no engine for nothing to do
         try:
             owns_ray = _ray_start(workers, address)
         except ValueError:
