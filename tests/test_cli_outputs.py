@@ -126,7 +126,8 @@ def test_pulses_table_keeps_notes_whole_and_columns_under_a_device_url():
     note = "degraded: limit-cycle chatter 1.23 mm/s RMS vs signal 2.50 mm/s at a reversal of the pulse train"
     base = dict(friction="stiction", compensator="robust", amplitude_n=0.1, control_period_s=4e-4,
                 steady_velocity_m_per_s=0.25, reference_velocity_m_per_s=0.25, ideal_velocity_m_per_s=0.25,
-                tracking_error_rms_rel=0.2, chatter_rms_m_per_s=1e-3, f_sys_peak_n=1.0, f_sys_steady_pos_n=0.5,
+                tracking_error_rms_rel=0.2, chatter_rms_m_per_s=1e-3, f_sys_peak_n=1.0, f_sys_hf_rms_n=0.01,
+                f_sys_steady_pos_n=0.5,
                 f_sys_steady_neg_n=-0.5, f_sys_over_f_in=5.0, sliding_fraction=0.9, moved=True, follows=True,
                 travel_m=0.1, wall_s=1.0)
     runs = [PulseRun(plant="udp://127.0.0.1:7700?ttl_ms=200", note=note, **base),
