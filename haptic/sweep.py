@@ -1164,6 +1164,52 @@ def _outline(ax, ok: np.ndarray) -> None:
                 ax.plot([x1, x1], [y0, y1], color="red", lw=2.2)
 
 
+def _heatmap_grids(m: MapSpec, rows: list[dict]) -> tuple[list, list, list, list]:
+    """Cells of a heatmap: (x values, y values, facets, [(median of metric, failure rate)] per facet).
+
+    The one computation behind the PNG map and the text map the command prints."""
+    facets = sorted({r[m.facet] for r in rows}, key=str) if m.facet else [None]
+    xs = sorted({r[m.x] for r in rows})
+    ys = sorted({r[m.y] for r in rows})
+    grids = []
+    for f in facets:
+        sub = [r for r in rows if m.facet is None or r[m.facet] == f]
+        z = np.full((len(ys), len(xs)), math.nan)
+        fail = np.full((len(ys), len(xs)), math.nan)
+        for iy, yv in enumerate(ys):
+            for ix, xv in enumerate(xs):
+                cell = [r for r in sub if r[m.x] == xv and r[m.y] == yv]
+                if cell:
+                    z[iy, ix] = _cell_value(cell, m.metric)
+                    fail[iy, ix] = _cell_value(cell, "failure_rate")
+        grids.append((z, fail))
+    return xs, ys, facets, grids
+
+
+def text_maps(spec: StudySpec, records: list[dict]) -> list[str]:
+    """The study's heatmaps as text: one table per facet, the median of the metric per cell, a cell
+    with a failing run marked ``!`` (what ``haptic sweep`` prints; the PNGs show the same cells)."""
+    rows = [_flat(r, spec.criterion) for r in records if r.get("metrics")]
+    lines: list[str] = []
+    for m in spec.maps:
+        if m.kind != "heatmap" or not rows:
+            continue
+        xs, ys, facets, grids = _heatmap_grids(m, rows)
+        for f, (z, fail) in zip(facets, grids):
+            head = f"{m.metric} (median per cell; ! = a run fails the criterion)"
+            lines.append(head + (f", {m.facet} = {f}" if m.facet else ""))
+            corner = f"{m.y} / {m.x}"
+            lines.append(f"  {corner:>32s} " + " ".join(f"{_fmt(v):>8s}" for v in xs))
+            for iy, yv in enumerate(ys):
+                cells = []
+                for ix in range(len(xs)):
+                    v = z[iy, ix]
+                    cells.append(f"{'':>8s}" if not np.isfinite(v) else
+                                 f"{v:7.3g}{'!' if fail[iy, ix] > 0 else ' '}")
+                lines.append(f"  {_fmt(yv):>32s} " + " ".join(cells))
+    return lines
+
+
 def _maps(folder: Path, spec: StudySpec, rows: list[dict]) -> list[Path]:
     import matplotlib
 
@@ -1178,23 +1224,9 @@ def _maps(folder: Path, spec: StudySpec, rows: list[dict]) -> list[Path]:
         sub = {f: [r for r in rows if m.facet is None or r[m.facet] == f] for f in facets}
         label = m.metric + (" [N]" if m.metric.endswith("_n") else "")
         if m.kind == "heatmap":
-            xs = sorted({r[m.x] for r in rows})
-            ys = sorted({r[m.y] for r in rows})
+            xs, ys, facets, grids = _heatmap_grids(m, rows)
             fig, axs = plt.subplots(1, len(facets), figsize=(4.8 * len(facets) + 1.0, 4.6), squeeze=False,
                                     layout="constrained")
-            grids = []
-            for f in facets:
-                z = np.full((len(ys), len(xs)), math.nan)
-                fail = np.zeros((len(ys), len(xs)))
-                for iy, yv in enumerate(ys):
-                    for ix, xv in enumerate(xs):
-                        cell = [r for r in sub[f] if r[m.x] == xv and r[m.y] == yv]
-                        if cell:
-                            z[iy, ix] = _cell_value(cell, m.metric)
-                            fail[iy, ix] = _cell_value(cell, "failure_rate")
-                        else:
-                            fail[iy, ix] = math.nan
-                grids.append((z, fail))
             allz = np.concatenate([g[0][np.isfinite(g[0])] for g in grids])
             pos = allz[allz > 0]
             norm = (LogNorm(vmin=pos.min(), vmax=pos.max()) if m.metric != "failure_rate" and pos.size
@@ -1261,7 +1293,7 @@ def _maps(folder: Path, spec: StudySpec, rows: list[dict]) -> list[Path]:
 # Command line
 
 
-def _print_summary(res: dict, file) -> None:
+def _print_summary(res: dict, file, spec: StudySpec | None = None) -> None:
     s = res["statistics"]["all"]
     print(f"study {res['study']}: {res['n_finished']}/{res['n_points']} runs finished "
           f"({res['n_computed']} computed now, {res['n_skipped']} already in the journal) on "
@@ -1276,6 +1308,8 @@ def _print_summary(res: dict, file) -> None:
             print(f"  design {d}: felt max median {b['felt_max_n']['median']:.3f} N, p95 {b['felt_max_n']['p95']:.3f} N,"
                   f" failure rate {b['failure_rate'] * 100:.1f} %, limit cycles {b['limit_cycle_rate'] * 100:.0f} %",
                   file=file)
+    for line in text_maps(spec, res["runs"]) if spec is not None else ():
+        print(line, file=file)
     for k, v in res["files"].items():
         for p in v if isinstance(v, list) else [v]:
             print(f"wrote {p}", file=file)
@@ -1392,7 +1426,7 @@ def _cmd(args: argparse.Namespace) -> int:
         return _scaling_check(args, spec)
     res = run_study(spec, args.out, workers=args.workers, engine=args.engine, address=args.address,
                     quiet=args.quiet, max_runs=args.max_runs, maps=not args.no_maps)
-    _print_summary(res, sys.stderr if args.json == "-" else sys.stdout)
+    _print_summary(res, sys.stderr if args.json == "-" else sys.stdout, spec)
     if args.json:
         _dump(res, args.json)
         if args.json != "-":

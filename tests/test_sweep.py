@@ -176,3 +176,31 @@ def test_records_of_an_older_metrics_version_are_recomputed(tmp_path):
     assert sweep.read_journal(tmp_path) == {}
     res = sweep.run_study(spec, tmp_path, workers=1, engine="serial", quiet=True, maps=False)
     assert res["n_computed"] == 1 and res["runs"][0]["version"] == sweep.RECORD_VERSION
+
+
+def test_text_map_is_the_median_per_cell_with_failing_cells_marked():
+    """The table ``haptic sweep`` prints for a heatmap (same cells as the PNG), on made-up records."""
+    spec = sweep.parse_spec({
+        "name": "map", "runs": 2,
+        "grid": {"friction_scale": [0.5, 1.5], "path_frequency_hz": [0.6, 1.2]},
+        "monte_carlo": {"hand_mass_scale": {"uniform": [0.9, 1.1]}},
+        "maps": [{"kind": "heatmap", "x": "path_frequency_hz", "y": "friction_scale", "metric": "felt_max_n"}],
+    }, "t")
+    points = sweep.expand_points(spec)
+    assert len(points) == 8
+    records = []
+    for i, p in enumerate(points):
+        felt = 0.01 * p["path_frequency_hz"] * p["friction_scale"] + 1e-4 * (i % 2)
+        if p["path_frequency_hz"] == 1.2 and p["friction_scale"] == 1.5 and i % 2:
+            felt = 0.5  # one failing run in that cell
+        records.append({"id": str(i), "params": p, "error": "",
+                        "metrics": {"felt_max_n": felt, "motor_saturated": False, "limit_cycle": False}})
+    lines = sweep.text_maps(spec, records)
+    assert lines[0].startswith("felt_max_n (median per cell")
+    assert lines[1].split()[-2:] == ["0.6", "1.2"]
+    row_lo, row_hi = lines[2].split(), lines[3].split()
+    assert row_lo[0] == "0.5" and row_hi[0] == "1.5"
+    cell = [r["metrics"]["felt_max_n"] for r in records
+            if r["params"]["path_frequency_hz"] == 1.2 and r["params"]["friction_scale"] == 1.5]
+    assert row_hi[2] == f"{sorted(cell)[0] * 0.5 + sorted(cell)[1] * 0.5:7.3g}".strip() + "!"
+    assert not row_lo[1].endswith("!") and not row_hi[1].endswith("!")
