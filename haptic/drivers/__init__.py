@@ -33,6 +33,7 @@ from haptic.drivers.types import (
     LinkState,
     Pacing,
     Sample,
+    describe_cause,
     invalid_sample,
 )
 from haptic.drivers.udp import UdpBackend, parse_udp_url
@@ -68,6 +69,7 @@ __all__ = [
     "SessionRecorder",
     "SimBackend",
     "UdpBackend",
+    "describe_cause",
     "backend_from_url",
     "clamp_keep_direction",
     "invalid_sample",

@@ -1,4 +1,4 @@
-"""``haptic device-emulator`` and ``haptic run`` (registered from haptic/cli.py).
+"""``haptic device-emulator`` and ``haptic run``: a simulated device on the wire, and a run over any device.
 
 ``haptic device-emulator`` serves the MuJoCo master over UDP (docs/protocol.md) as if it were
 hardware; it binds 127.0.0.1 unless ``--host`` says otherwise.
