@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import json
 import math
 import statistics
 import sys
@@ -109,6 +108,9 @@ def design_for(name: str = "boundary", switching_scale: float = 1.0) -> Design:
 
 
 # ------------------------------------------------------------------------------ the hand's path
+_SPIRAL = SpiralPath()
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class HandPathSpec:
     """The operator's intended path of a run: the spiral (or a freehand one), wrist rotations on top.
@@ -118,12 +120,13 @@ class HandPathSpec:
     the grip for ``wrist_duration_s``. The speed ramps are 0.5 s, or half the spiral if it is shorter.
     """
 
-    frequency_hz: float = 1.2
-    radius_start_m: float = 0.05
-    radius_end_m: float = 0.20
-    turns: float = 4.0
-    axis: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    advance_m: float = 0.25
+    # the spiral's defaults are SpiralPath's (one place for the Table 1 helix)
+    frequency_hz: float = _SPIRAL.frequency_hz
+    radius_start_m: float = _SPIRAL.radius_start_m
+    radius_end_m: float = _SPIRAL.radius_end_m
+    turns: float = _SPIRAL.turns
+    axis: tuple[float, float, float] = _SPIRAL.axis
+    advance_m: float = _SPIRAL.advance_m
     freehand_seed: int | None = None
     wrist_deg: float = 0.0
     wrist_freq_hz: float = 0.5
@@ -790,17 +793,9 @@ def path_from_args(args: argparse.Namespace) -> HandPathSpec:
 def _load_config(args: argparse.Namespace) -> None:
     """``--config FILE``: the record's ``config.params`` replace every option left at its default
     (idempotent, so it agrees with ``haptic.cli``'s own ``--config`` handling where that ran first)."""
-    p = Path(args.config)
-    if not p.is_file():
-        raise ValueError(f"--config {args.config!r}: no such file")
-    try:
-        rec = json.loads(p.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"--config {args.config!r} is not a JSON record: {exc}") from None
-    cfg = rec.get("config") if isinstance(rec, dict) else None
-    if not isinstance(cfg, dict) or not isinstance(cfg.get("params"), dict) or cfg.get("command") != "table1":
-        raise ValueError(f"--config {args.config!r} is not a 'haptic table1 --json' record (no config.params of table1)")
-    for k, v in cfg["params"].items():
+    from haptic.cliutil import load_config_params
+
+    for k, v in load_config_params(args.config, "table1").items():
         if k in RUN_OPTIONS and getattr(args, k, None) == _PARSER_DEFAULTS.get(k):
             setattr(args, k, v)
 
