@@ -67,7 +67,6 @@ import math
 import multiprocessing
 import os
 import platform
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -1076,30 +1075,20 @@ def statistics(runs: list[dict], criterion: Criterion) -> dict:
     return res
 
 
-def _git(*args: str) -> str | None:
-    try:
-        r = subprocess.run(["git", *args], cwd=Path(__file__).resolve().parent, capture_output=True, text=True,
-                           timeout=5)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return r.stdout.strip() if r.returncode == 0 else None
+def _git_state() -> tuple[str | None, bool | None]:
+    """(commit, dirty) of the source tree, from ``haptic.cliutil.git_commit`` (None outside a checkout)."""
+    from haptic.cliutil import git_commit
 
-
-def _git_commit() -> str | None:
-    return _git("rev-parse", "HEAD") or None
-
-
-def _git_dirty() -> bool | None:
-    """Whether tracked files differ from the commit (the results then depend on uncommitted code)."""
-    out = _git("status", "--porcelain", "--untracked-files=no")
-    return None if out is None else bool(out)
+    c = git_commit()
+    return (None, None) if c is None else (c.removesuffix("+dirty"), c.endswith("+dirty"))
 
 
 def _versions(engine: str) -> dict:
     import mujoco
 
     v = {"python": platform.python_version(), "mujoco": mujoco.__version__, "numpy": np.__version__,
-         "platform": platform.platform(), "git_commit": _git_commit(), "git_dirty": _git_dirty()}
+         "platform": platform.platform()}
+    v["git_commit"], v["git_dirty"] = _git_state()
     for mod in ("ray", "pyarrow", "tqdm", "matplotlib"):
         try:
             v[mod] = __import__(mod).__version__
@@ -1421,6 +1410,16 @@ def _cmd(args: argparse.Namespace) -> int:
         return 0
     if not args.out:
         raise ValueError("--out DIR is required (the journal, tables, summary and maps go there)")
+    # the study creates --out and missing parents, but a file on the way is a one-line error
+    for q in (Path(args.out), *Path(args.out).parents):
+        if q.exists():
+            if not q.is_dir():
+                raise ValueError(f"--out {args.out!r}: {str(q)!r} is a file, not a directory")
+            break
+    if args.json and args.json != "-":
+        from haptic.cliutil import check_output_file
+
+        check_output_file("--json", args.json)
     spec = _spec_from_args(args)
     if args.scaling_check:
         return _scaling_check(args, spec)
@@ -1436,6 +1435,8 @@ def _cmd(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add ``haptic sweep``."""
+    from haptic.cliutil import nonnegative_int, positive_int
+
     p = subparsers.add_parser(
         "sweep", help="robustness study (grid / Monte Carlo) over plant, hand and design, on Ray or a process pool",
         description="Run a robustness study declared in a TOML/JSON file or by preset; resumable (docs/sweep.md).",
@@ -1443,16 +1444,16 @@ def register(subparsers) -> None:
     p.add_argument("--spec", metavar="FILE", help="study file (.toml or .json)")
     p.add_argument("--preset", metavar="NAME", help="bundled study (default: default-envelope; --list-presets)")
     p.add_argument("--list-presets", action="store_true", help="list the bundled studies and exit")
-    p.add_argument("--runs", type=int, default=None, help="Monte Carlo samples (overrides the study's runs)")
+    p.add_argument("--runs", type=positive_int, default=None, help="Monte Carlo samples (overrides the study's runs)")
     p.add_argument("--seed", type=int, default=None, help="Monte Carlo seed (overrides the study's seed)")
-    p.add_argument("--workers", type=int, default=2, help="parallel workers on this machine (default 2)")
+    p.add_argument("--workers", type=positive_int, default=2, help="parallel workers on this machine (default 2)")
     p.add_argument("--engine", choices=("auto", "ray", "process", "serial"), default="auto",
                    help="auto: Ray when installed, else a process pool (default)")
     p.add_argument("--address", default=None, help="Ray cluster: auto or ray://HOST:PORT (default: local)")
     p.add_argument("--out", metavar="DIR", help="output folder; an existing journal there is resumed")
     p.add_argument("--json", metavar="F", help="write the result (runs, wall_s, runs_per_s, statistics) as JSON; - for stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--max-runs", type=int, default=None, help="stop after this many new runs (resume later)")
+    p.add_argument("--max-runs", type=nonnegative_int, default=None, help="stop after this many new runs (resume later)")
     p.add_argument("--no-maps", action="store_true", help="skip the PNG maps")
     p.add_argument("--scaling-check", action="store_true",
                    help="run the study fresh with 1 and with --workers workers; print runs/s and the efficiency")

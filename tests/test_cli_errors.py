@@ -107,6 +107,13 @@ def _cases(afile: Path, tmp: Path) -> list[tuple[list[str], str]]:
         (["serve", "--bench-s", "-1"], "--bench-s"),
         (["serve", "--deadline-ms", "0"], "--deadline-ms"),
         (["serve", "--save", str(afile / "x.rrd")], "--save"),
+        # sweep (checked before Ray or a pool starts)
+        (["sweep", "--out", str(tmp / "s"), "--workers", "0"], "--workers"),
+        (["sweep", "--out", str(tmp / "s"), "--runs", "-1"], "--runs"),
+        (["sweep", "--out", str(tmp / "s"), "--max-runs", "-1"], "--max-runs"),
+        (["sweep", "--out", str(afile)], "--out"),
+        (["sweep", "--out", str(afile / "sub")], "--out"),
+        (["sweep", "--out", str(tmp / "s"), "--json", bad_parent], "--json"),
     ]
 
 
