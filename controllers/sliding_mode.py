@@ -203,6 +203,11 @@ def _feedforward_terms(p: CompensatorParams, r: ReferenceModelParams) -> tuple[f
     )
 
 
+def _math_tanh(x: np.ndarray) -> np.ndarray:
+    """``math.tanh`` element by element (the float twin's rounding; ``np.tanh`` may differ by an ulp)."""
+    return np.fromiter(map(math.tanh, x.tolist()), dtype=np.float64, count=x.size)
+
+
 def _gains(p: CompensatorParams, dt_s: float) -> tuple[float, float, float, float]:
     """(b, a, lambda, alpha) of one axis: relay filter ZOH and super-twisting gains."""
     b, a = zoh_first_order(p.relay_filter_tau_s, dt_s)
@@ -222,7 +227,7 @@ class SlidingModeCompensator:
 
     __slots__ = (
         "variant", "code", "dt_s", "n_axes", "gamma", "b", "a", "phi", "lam", "alpha",
-        "_y", "_f", "_w", "_last_sign", "_since", "sliding", "kappa", "gmin", "gmax", "_gam",
+        "_y", "_f", "_w", "_last_sign", "_since", "sliding", "kappa", "gmin", "gmax", "_gam", "track_sliding",
     )
 
     def __init__(self, params, dt_s: float, n_axes: int = 1) -> None:
@@ -252,6 +257,9 @@ class SlidingModeCompensator:
         self._since = np.full(n_axes, SLIDING_WINDOW_STEPS)
         self.sliding = np.zeros(n_axes, dtype=bool)
         """Per axis: is the state held at the sliding surface this sample (see SLIDING_WINDOW_STEPS)."""
+        self.track_sliding = True
+        """Keep ``sliding`` up to date (False: skip its bookkeeping, ``sliding`` stays False; the
+        force is the same either way). Set it before ``reset``, not during a run."""
 
     def reset(self) -> None:
         """Zero all internal state."""
@@ -291,7 +299,8 @@ class SlidingModeCompensator:
         elif code == 3:  # boundary
             self._y *= self.a
             self._y += self.b * f
-            f[:] = self._y - self.gamma * np.clip(s / self.phi, -1.0, 1.0)
+            # minimum/maximum: the values of np.clip at a third of its call cost
+            f[:] = self._y - self.gamma * np.minimum(np.maximum(s / self.phi, -1.0), 1.0)
         elif code == 4:  # super-twisting
             self._w -= self.alpha * self.dt_s * sg
             f[:] = self._w - self.lam * np.sqrt(np.abs(s)) * sg
@@ -303,13 +312,14 @@ class SlidingModeCompensator:
             self._y += self.b * f
             f[:] = self._y - self._gam * sg
         else:  # dob: the proportional (boundary-layer) part; the observer is added by the caller
-            f[:] = -self.gamma * np.clip(s / self.phi, -1.0, 1.0)
-        switched = (sg != self._last_sign) & (sg != 0.0)
-        self._since += 1
-        self._since[switched] = 0
-        np.less(self._since, SLIDING_WINDOW_STEPS, out=self.sliding)
-        if code == 3 or code == 6:
-            self.sliding |= np.abs(s) <= self.phi
+            f[:] = -self.gamma * np.minimum(np.maximum(s / self.phi, -1.0), 1.0)
+        if self.track_sliding:
+            switched = (sg != self._last_sign) & (sg != 0.0)
+            self._since += 1
+            self._since[switched] = 0
+            np.less(self._since, SLIDING_WINDOW_STEPS, out=self.sliding)
+            if code == 3 or code == 6:
+                self.sliding |= np.abs(s) <= self.phi
         self._last_sign[:] = sg
         return f
 
@@ -326,12 +336,15 @@ class ModelFollowingCompensator:
         reference: ``ReferenceModelParams`` (one, or one per axis).
         dt_s: sampling period [s].
         n_axes: number of axes.
+        math_tanh: evaluate the friction feed-forward's tanh with ``math.tanh`` per element instead
+            of ``np.tanh`` (they differ by up to one ulp): bit-identical to ``AxisModelFollowing``,
+            which ``haptic.batch`` needs to reproduce single runs exactly (~60 ns per axis more).
     """
 
-    __slots__ = ("n_axes", "dt_s", "velocity", "reference", "switching", "v_meas", "v_ref", "s", "f_sys",
+    __slots__ = ("n_axes", "dt_s", "velocity", "reference", "switching", "v_meas", "v_ref", "s", "f_sys", "_tanh",
                  "_ff", "_dob", "_ffk", "_m", "_nu", "_qa", "_d", "_v_prev", "_ftot")
 
-    def __init__(self, compensator, reference, dt_s: float, n_axes: int = 1) -> None:
+    def __init__(self, compensator, reference, dt_s: float, n_axes: int = 1, *, math_tanh: bool = False) -> None:
         from controllers.reference_model import ReferenceModel
         from controllers.velocity import EncoderVelocity
 
@@ -343,6 +356,7 @@ class ModelFollowingCompensator:
         if len({(c.velocity_filter_tau_s, c.velocity_filter_stages, c.velocity_filter_form) for c in clist}) != 1:
             raise ValueError("all axes must share one velocity filter (tau, stages and form)")
         self.n_axes = n_axes
+        self._tanh = _math_tanh if math_tanh else np.tanh
         self.velocity = EncoderVelocity(
             dt_s, clist[0].velocity_filter_tau_s, clist[0].velocity_filter_stages, n_axes,
             clist[0].velocity_filter_form,
@@ -396,12 +410,13 @@ class ModelFollowingCompensator:
             vr = self.v_ref
             vn = self.reference.a * vr + self.reference.b * np.asarray(force_in_n, dtype=np.float64)
             vm = 0.5 * (vr + vn)
-            tot = f_comp + dm * (vn - vr) / self.dt_s + dnu * vm - off
-            tot += (fc + fs / (1.0 + vm * vm * ivs2)) * np.tanh(vm * iw)
+            # the float twin's order of operations (AxisModelFollowing), so the two agree bit for bit
+            tot = f_comp + (dm * (vn - vr) / self.dt_s + dnu * vm - off)
+            tot += (fc + fs / (1.0 + vm * vm * ivs2)) * self._tanh(vm * iw)
             if self._dob:
                 v = self.v_meas
                 model = self._m * (v - self._v_prev) / self.dt_s + self._nu * v - off
-                model += (fc + fs / (1.0 + v * v * ivs2)) * np.tanh(v * iw)
+                model += (fc + fs / (1.0 + v * v * ivs2)) * self._tanh(v * iw)
                 self._d *= self._qa
                 self._d += (1.0 - self._qa) * (f_prev - model)
                 self._v_prev[:] = v

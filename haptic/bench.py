@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from pathlib import Path
@@ -44,24 +45,7 @@ def interleaved(tick, model, data, n_substeps: int, n_steps: int, *, chunk: int 
     """
     import mujoco
 
-    ticks, phys, ratio = [], [], []
-    done = 0
-    n = max(chunk, int(n_steps))
-    while done + chunk <= n:
-        t0 = time.perf_counter()
-        for _ in range(chunk):
-            tick()
-        tb = (time.perf_counter() - t0) / chunk
-        t0 = time.perf_counter()
-        for _ in range(chunk):
-            mujoco.mj_step(model, data, n_substeps)
-        tp = (time.perf_counter() - t0) / chunk
-        ticks.append(tb)
-        phys.append(tp)
-        ratio.append(tb / tp)
-        done += chunk
-    return {"tick_us": statistics.median(ticks) * 1e6, "physics_us": statistics.median(phys) * 1e6,
-            "ratio": statistics.median(ratio), "n_steps": done}
+    return _interleaved_fn(tick, lambda: mujoco.mj_step(model, data, n_substeps), n_steps, chunk=chunk)
 
 
 def _pulse_config(n_steps: int) -> dict:
@@ -101,6 +85,65 @@ def _bilateral_config(n_steps: int) -> dict:
     return out
 
 
+def _batch_loops(n_env: int):
+    from haptic.bilateral import FREE_SPACE, BilateralLoop, default_params
+    from haptic.operator import SpiralPath
+
+    traj = SpiralPath().sample(CONTROL_PERIOD_S)
+    p = default_params("pd_sm")
+    return [BilateralLoop(p, traj, environment=FREE_SPACE) for _ in range(n_env)], traj
+
+
+def _batch_config(n_env: int, n_steps: int, threads: int) -> dict:
+    """``haptic.batch.BatchLoop`` of ``n_env`` bilateral loops against bare ``mj_step`` of their datas."""
+    import mujoco
+
+    from haptic.batch import BatchLoop
+
+    from haptic.sweep import METRIC_SIGNALS
+
+    loops, traj = _batch_loops(n_env)
+    batch = BatchLoop(loops, threads=threads)
+    batch.start(METRIC_SIGNALS)  # what a sweep's batch records
+    models, datas, nsub = batch.models, batch.datas, batch.n_substeps
+    pairs = list(zip(models, datas))
+    step = mujoco.mj_step
+
+    def bare_chunk_tick():  # bare physics of the same N datas, one period each (all substeps)
+        for m, d in pairs:
+            step(m, d, nsub)
+
+    try:
+        out = _interleaved_fn(batch.tick, bare_chunk_tick, min(n_steps, traj.n_steps - 1))
+    finally:
+        batch.close()
+    out["tick_us"] /= n_env
+    out["physics_us"] /= n_env
+    return out
+
+
+def _interleaved_fn(tick, bare, n_steps: int, *, chunk: int = CHUNK) -> dict:
+    """``interleaved`` for any pair of callables: chunks of ``tick()`` alternate with ``bare()``."""
+    ticks, phys, ratio = [], [], []
+    done = 0
+    n = max(chunk, int(n_steps))
+    while done + chunk <= n:
+        t0 = time.perf_counter()
+        for _ in range(chunk):
+            tick()
+        tb = (time.perf_counter() - t0) / chunk
+        t0 = time.perf_counter()
+        for _ in range(chunk):
+            bare()
+        tp = (time.perf_counter() - t0) / chunk
+        ticks.append(tb)
+        phys.append(tp)
+        ratio.append(tb / tp)
+        done += chunk
+    return {"tick_us": statistics.median(ticks) * 1e6, "physics_us": statistics.median(phys) * 1e6,
+            "ratio": statistics.median(ratio), "n_steps": done}
+
+
 def _time_controller(n: int) -> tuple[float, float]:
     from controllers import AxisModelFollowing, ModelFollowingCompensator
 
@@ -121,11 +164,19 @@ def _time_controller(n: int) -> tuple[float, float]:
     return t_vec, (time.perf_counter() - t0) / n
 
 
-def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = True, with_table1: bool = True) -> dict:
+def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = True, with_table1: bool = True,
+              batch: int = 0, threads: int | None = None, only_batch: bool = False) -> dict:
     """Measure the figures of the module docstring; returns a dict with the JSON keys."""
     med = statistics.median
-    ctrl, actrl, pulse, master, bil = [], [], [], [], []
+    ctrl, actrl, pulse, master, bil, bat, bat_t = [], [], [], [], [], [], []
+    n_threads = threads if threads is not None else (os.cpu_count() or 1)
     for _ in range(rounds):
+        if batch:
+            bat.append(_batch_config(batch, n_steps, 1))
+            if n_threads > 1:
+                bat_t.append(_batch_config(batch, n_steps, n_threads))
+        if only_batch:
+            continue
         c, a = _time_controller(n_steps)
         ctrl.append(c)
         actrl.append(a)
@@ -137,10 +188,25 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
     def pick(rs, key):
         return med(r[key] for r in rs)
 
-    out = {
-        "control_period_s": CONTROL_PERIOD_S,
-        "n_steps": n_steps,
-        "rounds": rounds,
+    out: dict = {"control_period_s": CONTROL_PERIOD_S, "n_steps": n_steps, "rounds": rounds}
+    if batch:
+        out.update({
+            "batch_envs": batch,
+            "batch_us_per_env_step": pick(bat, "tick_us"),
+            "batch_physics_us_per_env_step": pick(bat, "physics_us"),
+            "batch_over_physics": pick(bat, "ratio"),
+        })
+        if bat_t:
+            out.update({
+                "batch_threads": n_threads,
+                "batch_threads_us_per_env_step": pick(bat_t, "tick_us"),
+                "batch_threads_physics_us_per_env_step": pick(bat_t, "physics_us"),
+                "batch_threads_over_physics": pick(bat_t, "ratio"),
+                "batch_threads_speedup": pick(bat, "tick_us") / pick(bat_t, "tick_us"),
+            })
+    if only_batch:
+        return out
+    out.update({
         "physics_us_per_step": pick(pulse, "physics_us"),
         "loop_us_per_step": pick(pulse, "tick_us"),
         "loop_over_physics": pick(pulse, "ratio"),
@@ -149,7 +215,7 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
         "master_loop_over_physics": pick(master, "ratio"),
         "controller_us_per_step": med(ctrl) * 1e6,
         "axis_controller_us_per_step": med(actrl) * 1e6,
-    }
+    })
     out["realtime_factor"] = CONTROL_PERIOD_S * 1e6 / out["loop_us_per_step"]
     if with_bilateral:
         out.update({
@@ -175,7 +241,12 @@ def _cmd(args) -> int:
         from haptic.cliutil import check_output_file
 
         check_output_file("--json", args.json)
-    r = run_bench(args.steps, args.rounds, with_bilateral=not args.no_bilateral, with_table1=not args.no_table1)
+    if args.batch < 0 or (args.only_batch and args.batch == 0):
+        raise ValueError(f"--batch must be >= 1 (and given with --only-batch), got {args.batch!r}")
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads!r}")
+    r = run_bench(args.steps, args.rounds, with_bilateral=not args.no_bilateral, with_table1=not args.no_table1,
+                  batch=args.batch, threads=args.threads, only_batch=args.only_batch)
     import sys
 
     out_stream = sys.stderr if args.json == "-" else sys.stdout
@@ -188,6 +259,22 @@ def _cmd(args) -> int:
 
     say(f"per 0.4 ms control tick, median of {r['rounds']} rounds of {r['n_steps']} ticks (chunks of {CHUNK} ticks "
         "interleaved with bare physics):")
+    if "batch_us_per_env_step" in r:
+        v = r["batch_over_physics"]
+        say(f"  batch of {r['batch_envs']} bilateral loops, 1 thread  {r['batch_us_per_env_step']:8.2f} us per env step, "
+            f"bare mj_step {r['batch_physics_us_per_env_step']:6.2f} us, ratio {v:5.2f}  "
+            f"({'meets' if v <= 1.3 else 'MISSES'} <= 1.3)")
+        if "batch_threads_us_per_env_step" in r:
+            say(f"  batch of {r['batch_envs']}, {r['batch_threads']} threads          "
+                f"{r['batch_threads_us_per_env_step']:8.2f} us per env step, over 1-thread bare mj_step "
+                f"{r['batch_threads_over_physics']:5.2f}, {r['batch_threads_speedup']:.2f}x the 1-thread batch")
+    if not args.only_batch:
+        _say_spine(r, say, verdict)
+    _write(args, r, say)
+    return 0
+
+
+def _say_spine(r: dict, say, verdict) -> None:
     say(f"  pulse loop (MuJoCo X, 1 physics step)   {r['loop_us_per_step']:8.2f} us, bare mj_step "
         f"{r['physics_us_per_step']:6.2f} us, ratio {r['loop_over_physics']:5.2f}  ({verdict(r['loop_over_physics'])})")
     say(f"  master + hand (4 substeps)              {r['master_loop_us_per_step']:8.2f} us, bare mj_step "
@@ -202,17 +289,21 @@ def _cmd(args) -> int:
     say(f"  real-time factor of the pulse loop      {r['realtime_factor']:8.1f} x")
     if r.get("table1_wall_s") is not None:
         say(f"  full haptic table1 wall time            {r['table1_wall_s']:8.1f} s")
+
+
+def _write(args, r: dict, say) -> None:
     if args.json:
         from haptic.cliutil import run_config_record, write_json
 
         r["config"] = run_config_record("bench", {"steps": args.steps, "rounds": args.rounds,
-                                                  "bilateral": not args.no_bilateral, "table1": not args.no_table1})
+                                                  "bilateral": not args.no_bilateral, "table1": not args.no_table1,
+                                                  "batch": args.batch, "threads": args.threads,
+                                                  "only_batch": args.only_batch})
         if args.json == "-":
             write_json("-", r)
         else:
             Path(args.json).write_text(json.dumps(r, indent=2, default=str))
             say(f"wrote {args.json}")
-    return 0
 
 
 def register(sub) -> None:
@@ -222,5 +313,10 @@ def register(sub) -> None:
     p.add_argument("--rounds", type=int, default=3, help="rounds, median reported (default 3)")
     p.add_argument("--no-bilateral", action="store_true", help="skip the bilateral configuration")
     p.add_argument("--no-table1", action="store_true", help="skip timing a full haptic table1")
+    p.add_argument("--batch", type=int, default=0, metavar="N",
+                   help="also time haptic.batch.BatchLoop over N bilateral loops (batch_* keys; e.g. 32)")
+    p.add_argument("--threads", type=int, default=None, metavar="T",
+                   help="physics threads of the all-threads batch figure (default: the CPU count)")
+    p.add_argument("--only-batch", action="store_true", help="time the batch only (with --batch)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the figures as JSON ('-': standard output)")
     p.set_defaults(func=_cmd)

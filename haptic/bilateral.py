@@ -260,6 +260,7 @@ class Slave:
         self._sq = d.qpos[qadr[0]: qadr[0] + 6]
         self._sv = d.qvel[dadr[0]: dadr[0] + 6]
         self._sctrl = d.ctrl[act[0]: act[0] + 6]
+        self._ctrl_start = int(act[0])
         self._sfrc = d.qfrc_applied[dadr[0]: dadr[0] + 6]
         self._iqx, self._iqz = qadr[0], qadr[0] + 2
         self._idx, self._idz = dadr[0], dadr[0] + 2
@@ -307,6 +308,16 @@ class Slave:
         self._fr_idle = True
         self.f_r_l = [0.0] * 6
         self.clamped_position = self.clamped_force = False
+
+    @property
+    def layout(self) -> dict:
+        """Where the slave lives in its ``data`` and the constants of :meth:`command` (``haptic.batch``):
+        ``qpos_start``, ``ctrl_start`` (absolute indices of its six joints / servos),
+        ``position_linear``, ``position_gain`` (six floats), ``limiter`` (the position limiter)
+        and ``force_limiter``."""
+        return {"qpos_start": self._iqx, "ctrl_start": self._ctrl_start, "position_linear": self._pos_linear,
+                "position_gain": tuple(self._pos_gain_l), "limiter": self._slave_limiter,
+                "force_limiter": self._force_limiter}
 
     @property
     def clamps(self) -> int:

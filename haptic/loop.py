@@ -171,6 +171,9 @@ class RunRecord:
     """Wall-clock time of the run [s]."""
     info: dict = field(default_factory=dict)
     """What else the run reports (device statistics, final sample, ...)."""
+    signals: tuple[str, ...] = SIGNALS
+    """The signals ``data`` holds, in its second axis (all of ``SIGNALS`` unless a batch run kept
+    fewer: ``haptic.batch``)."""
 
     @staticmethod
     def allocate(n_ticks: int, dt_s: float, axes: tuple[int, ...] = tuple(range(6))) -> "RunRecord":
@@ -178,8 +181,14 @@ class RunRecord:
         return RunRecord(dt_s, np.full((int(n_ticks), N_SIGNALS, len(axes)), np.nan), tuple(axes))
 
     def __getattr__(self, name: str) -> np.ndarray:
-        i = _IDX.get(_RECORD_ALIASES.get(name, name))
+        if name.startswith("__") or name == "signals":
+            raise AttributeError(name)
+        key = _RECORD_ALIASES.get(name, name)
+        sig = self.signals
+        i = _IDX.get(key) if sig is SIGNALS else (sig.index(key) if key in sig else None)
         if i is None:
+            if key in _IDX:
+                raise AttributeError(f"this RunRecord kept only {', '.join(sig)}, not {name!r}")
             raise AttributeError(f"RunRecord has no attribute or signal {name!r}")
         return self.data[: self.n_ticks, i]
 
@@ -243,6 +252,8 @@ class ForceLaw:
         self._da = [c[1] for c in coeffs]
         comp = [c if mode == "pd_sm" else c.replace(variant="relay", switching_gain_n=0.0) for c in compensator]
         self.compensators = [AxisModelFollowing(comp[i], reference[i], dt_s) for i in range(6)]
+        self.compensator_params: tuple[CompensatorParams, ...] = tuple(comp)
+        """The six compensators as run (outside ``pd_sm``: relay with zero gain, for v_hat and s)."""
         self.none_output = [0.0] * 6 if none_output is None else [float(v) for v in none_output]
         # Proportional low-pass pole per axis (``PDParams.proportional_filter_tau_s``; 0: none). It
         # separates the grip loop from the compensator's velocity loop (controllers.design), so it
@@ -255,6 +266,14 @@ class ForceLaw:
         if self._pfilt:
             self._kp_only = False
         self.reset()
+
+    @property
+    def coefficients(self) -> dict:
+        """The PD's per-axis constants as :meth:`step` uses them (``haptic.batch``): ``kp``, ``kd``
+        [s], derivative filter ``db``, ``da`` and proportional low-pass pole ``pa`` (lists of six),
+        ``kp_only`` and ``p_filter`` (which branch of :meth:`step` runs)."""
+        return {"kp": list(self.kp), "kd": list(self.kd), "db": list(self._db), "da": list(self._da),
+                "pa": list(self._pa), "kp_only": self._kp_only, "p_filter": self._pfilt}
 
     def reset(self) -> None:
         """PD filters and compensators at rest; per-axis outputs zero (NaN on axes it does not run)."""

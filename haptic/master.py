@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
@@ -37,7 +38,7 @@ from haptic.assets import load_model
 from haptic.friction import SMOOTH_SIGN_SLOPE_S_PER_M, check_law
 from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S, MASTER_AXES, AxisPlantParams
 
-__all__ = ["MasterSim", "DEFAULT_TIMESTEP_S", "STICTION_SOLIMP"]
+__all__ = ["MasterSim", "MasterLayout", "DEFAULT_TIMESTEP_S", "STICTION_SOLIMP"]
 
 #: Largest default physics timestep per friction law: 0.1 ms (4 substeps at Ts = 0.4 ms) with
 #: frictionloss, whose result does not depend on h; 40 us (10 substeps) for the explicit smooth law,
@@ -68,6 +69,35 @@ def _find_id(model, obj: mujoco.mjtObj, name: str, what: str, source: str) -> in
     if len(hits) != 1:
         raise ValueError(f"{source}: expected one {what} named {name!r} (or '<prefix>/{name}'), found {len(hits)}")
     return hits[0]
+
+
+@dataclass(frozen=True)
+class MasterLayout:
+    """Indices and constants of one ``MasterSim`` (:meth:`MasterSim.layout`), AXIS_NAMES order.
+
+    Indices are absolute (into ``data.qpos``, ``data.qvel``, ``data.ctrl``, ``data.sensordata``);
+    forces [N, N m]; ``coulomb_n``, ``fs_vs2`` (F_S v_s^2) and ``vs2`` (v_s^2) are the Stribeck
+    law's per-axis constants (:meth:`MasterSim.step`).
+    """
+
+    friction: str
+    n_substeps: int
+    qpos_index: tuple
+    dof_index: tuple
+    dof_start: int
+    ctrl_start: int
+    grip_body: int
+    site: int
+    ft_force_adr: int
+    ft_torque_adr: int
+    use_grip_sensor: bool
+    offset_n: tuple
+    motor_limit: tuple
+    inv_gear: tuple
+    grip_weight_n: tuple
+    coulomb_n: tuple
+    fs_vs2: tuple
+    vs2: tuple
 
 
 class MasterSim:
@@ -177,6 +207,7 @@ class MasterSim:
         """Equivalent-mass offsets added by :meth:`set_mass_offsets` [kg, kg m^2]."""
         a0 = int(act[0])
         self._ctrl = d.ctrl[a0 : a0 + 6]
+        self._ctrl_start = a0
         self._qpos_index = [q_lo + int(i) for i in self._axis_to_qpos]
         self._qvel_index = [lo + int(i) for i in self._axis_to_dof]
         self._xfrc_grip = d.xfrc_applied[self._grip_id]
@@ -184,6 +215,8 @@ class MasterSim:
         self._R_site = self._site_xmat.reshape(3, 3)  # a view: R_world_site, row-major
         fa = int(model.sensor_adr[f_sens])
         ta = int(model.sensor_adr[t_sens])
+        self._site_id = int(site)
+        self._ft_adr = (fa, ta)
         self._ft_force = d.sensordata[fa : fa + 3]
         self._ft_torque = d.sensordata[ta : ta + 3]
         self._key_home = mujoco.mj_name2id(model, J.mjOBJ_KEY, "home")
@@ -418,6 +451,35 @@ class MasterSim:
         # the actuator): the axis' total equivalent mass stays positive, which is what matters.
         self._armature_block[self._axis_to_dof] = self._base_armature[self._axis_to_dof] + off
         self.mass_offsets_kg = tuple(off.tolist())
+
+    # ------------------------------------------------------------------ haptic.batch
+    def layout(self) -> "MasterLayout":
+        """Where this master lives in its ``model``/``data`` and the constants of its hot path.
+
+        ``haptic.batch`` steps N masters together with these (the same arithmetic as
+        :meth:`sense`, :meth:`actuate` and :meth:`step`).
+        """
+        v_lo = self._qvel_index[0] - int(self._axis_to_dof[0])
+        return MasterLayout(
+            friction=self.friction,
+            n_substeps=self.n_substeps,
+            qpos_index=tuple(self._qpos_index),
+            dof_index=tuple(self._qvel_index),
+            dof_start=v_lo,
+            ctrl_start=int(self._ctrl_start),
+            grip_body=self._grip_id,
+            site=self._site_id,
+            ft_force_adr=self._ft_adr[0],
+            ft_torque_adr=self._ft_adr[1],
+            use_grip_sensor=bool(self.use_grip_sensor),
+            offset_n=tuple(self._offset_l),
+            motor_limit=tuple(self._lim_l),
+            inv_gear=tuple(self._inv_gear_l),
+            grip_weight_n=tuple(self._grip_weight_l),
+            coulomb_n=tuple(self._coulomb_n[self._axis_to_dof].tolist()),
+            fs_vs2=tuple(self._fs_vs2[self._axis_to_dof].tolist()),
+            vs2=tuple(self._vs2[self._axis_to_dof].tolist()),
+        )
 
     # ------------------------------------------------------------------ haptic.loop.MasterSide
     simulated = True

@@ -289,6 +289,13 @@ class SafetyLimiter:
         """The last output as six floats (the same values as ``y``; the spine's tick reads it)."""
         self.reset(initial)
 
+    @property
+    def bounds(self) -> tuple[float, float, float, float, bool]:
+        """``(max_translation, max_rotation, step_translation, step_rotation, rate_on)``: the
+        magnitude limits, the largest change per step (1e300 where a rate is unlimited) and
+        whether any rate limit acts -- the constants :meth:`step` uses (``haptic.batch``)."""
+        return (*self._lim, *self._step, self._rate_on)
+
     def reset(self, initial: np.ndarray | None = None) -> None:
         """Set the output to ``initial`` (zeros by default) and zero the counters."""
         self.y[:] = 0.0 if initial is None else initial

@@ -30,8 +30,10 @@ plant with PD only, for the PD+SM / PD ratio. Spec layout::
 With a grid and a Monte Carlo part, every grid cell gets the same ``runs`` samples (common random
 numbers, so differences between cells are not sampling noise). Duplicate points run once.
 
-Execution (``run_study``): one task per small batch of points (``batch_size``, default 1) through
-``run_batch``, the seam a vectorised batch runner can later replace. Engine ``auto`` picks Ray
+Execution (``run_study``): one task per batch of points (``batch_size``; default automatic, at
+most 32 points, a whole number of tasks per worker) through ``run_batch``, which runs the batch's
+loops together in ``haptic.batch.BatchLoop`` (N environments, controllers over (N, 6): the same
+records as one loop per point, bit for bit, at ~0.7x a single loop's cost). Engine ``auto`` picks Ray
 when it is importable (a local ``ray.init(num_cpus=workers)``, or ``--address auto`` /
 ``ray://HOST:PORT`` for a cluster), else a ``concurrent.futures.ProcessPoolExecutor`` (fork),
 which needs nothing beyond the standard library. Every finished run is appended to
@@ -291,8 +293,9 @@ class StudySpec:
     """(parameter, (distribution, arguments))."""
     criterion: Criterion = Criterion()
     maps: tuple[MapSpec, ...] = ()
-    batch_size: int = 1
-    """Points per task."""
+    batch_size: int = 0
+    """Points per task, run together by ``haptic.batch.BatchLoop``; 0 (default): automatic
+    (``auto_batch_size``)."""
 
     def to_dict(self) -> dict:
         return {
@@ -376,9 +379,10 @@ def parse_spec(data: dict, source: str = "spec") -> StudySpec:
     if not isinstance(name, str) or not name:
         raise ValueError(f"{source}: 'name' must be a non-empty string, got {name!r}")
     for key in ("seed", "runs", "batch_size"):
-        v = data.get(key, 1 if key == "batch_size" else 0)
-        if isinstance(v, bool) or not isinstance(v, int) or v < (1 if key == "batch_size" else 0):
-            raise ValueError(f"{source}: {key!r} must be an integer >= {1 if key == 'batch_size' else 0}, got {v!r}")
+        v = data.get(key, 0)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ValueError(f"{source}: {key!r} must be an integer >= 0, got {v!r}"
+                             + (" (0: automatic)" if key == "batch_size" else ""))
     for key in ("base", "grid", "monte_carlo", "criterion"):
         if not isinstance(data.get(key, {}), dict):
             raise ValueError(f"{source}: [{key}] must be a table, got {data[key]!r}")
@@ -434,7 +438,7 @@ def parse_spec(data: dict, source: str = "spec") -> StudySpec:
     spec = StudySpec(
         name=name, description=str(data.get("description", "")), seed=int(data.get("seed", 0)), runs=runs,
         base=base, grid=tuple(grid), monte_carlo=mc, criterion=criterion, maps=tuple(maps),
-        batch_size=int(data.get("batch_size", 1)),
+        batch_size=int(data.get("batch_size", 0)),
     )
     _check_point(expand_points(spec, limit=1)[0], source)  # a bad combination fails now, not in a worker
     return spec
@@ -639,20 +643,6 @@ def build_params(point: dict, mode: str = "pd_sm"):
     return p.replace(compensator=comp, hand=_hand(point, p.hand), axis_mass_offsets_kg=offs)
 
 
-def _run_loop(params, trajectory, axes):
-    """Run one bilateral loop on a MasterSim with perturbed ``axes``; return (log, motor limit)."""
-    from haptic.bilateral import BilateralLoop
-    from haptic.master import MasterSim
-
-    import haptic.bilateral as bilateral
-
-    # The slave in free space, as table1.run_config runs it.
-    free = getattr(bilateral, "FREE_SPACE", None) or bilateral.SlaveEnvironment(enabled=False)
-    sim = MasterSim(friction=params.friction, scene="scene.xml", axes=axes)
-    loop = BilateralLoop(params, trajectory, sim=sim, environment=free)
-    return loop.run(), np.asarray(loop.sim.motor_limit)
-
-
 def _high_frequency_rms(x: np.ndarray, dt_s: float, cutoff_hz: float = CHATTER_CUTOFF_HZ) -> np.ndarray:
     """RMS above ``cutoff_hz`` per column: the shared ``haptic.metrics`` one when present."""
     try:
@@ -713,6 +703,59 @@ def _felt(log) -> np.ndarray:
     return np.abs(log.operator_force)
 
 
+def point_metrics(point: dict, log, motor_limit: np.ndarray, log_pd=None) -> dict[str, Any]:
+    """The metrics of ``METRIC_NAMES`` (but ``sim_wall_s``) from a point's PD + SM record ``log``
+    (and its PD record ``log_pd`` when the point compares with PD)."""
+    f = _felt(log)
+    fo = log.operator_force
+    motor = np.abs(log.motor_force)
+    sat = motor[:, :3] >= motor_limit[:3] * (1.0 - 1e-9)
+    m: dict[str, Any] = {}
+    for i, a in enumerate(_AX):
+        m[f"felt_max_{a}_n"] = float(f[:, i].max())
+    m["felt_max_n"] = float(f[:, :3].max())
+    m["felt_torque_max_n_m"] = float(f[:, 3:].max())
+    p99 = np.percentile(f[:, :3], 99, axis=0)
+    rms = np.sqrt(np.mean(fo[:, :3] ** 2, axis=0))
+    hf = _high_frequency_rms(fo[:, :3], log.dt_s)
+    hfm = _high_frequency_rms(log.motor_force[:, :3], log.dt_s)
+    for i, a in enumerate(_AX):
+        m[f"felt_p99_{a}_n"] = float(p99[i])
+        m[f"felt_rms_{a}_n"] = float(rms[i])
+        m[f"chatter_rms_{a}_n"] = float(hf[i])
+        m[f"motor_chatter_rms_{a}_n"] = float(hfm[i])
+        m[f"motor_peak_{a}_n"] = float(motor[:, i].max())
+    m["motor_saturated"] = bool(sat.any())
+    m["saturation_fraction"] = float(sat.any(axis=1).mean())
+    m.update(limit_cycle_metrics(fo, log.dt_s, point))
+    m["tracking_error_max_m"] = float(np.abs(log.master_pos - log.intended_pos)[:, :3].max())
+    for k in ("pd_felt_max_n", *(f"pd_felt_max_{a}_n" for a in _AX), "ratio_max", *(f"ratio_{a}" for a in _AX)):
+        m[k] = None
+    if log_pd is not None:
+        fp = _felt(log_pd)
+        for i, a in enumerate(_AX):
+            m[f"pd_felt_max_{a}_n"] = float(fp[:, i].max())
+            m[f"ratio_{a}"] = m[f"felt_max_{a}_n"] / m[f"pd_felt_max_{a}_n"]
+        m["pd_felt_max_n"] = float(fp[:, :3].max())
+        m["ratio_max"] = m["felt_max_n"] / m["pd_felt_max_n"]
+    return m
+
+
+def _new_record(point: dict) -> dict[str, Any]:
+    return {"id": point_id(point), "version": RECORD_VERSION, "params": point, "metrics": None, "error": None}
+
+
+def _close_record(rec: dict, t0: float, c0: float) -> dict:
+    rec["wall_s"] = time.perf_counter() - t0
+    rec["cpu_s"] = time.process_time() - c0  # CPU time the run got: wall_s / cpu_s shows a shared machine
+    rec["pid"] = os.getpid()
+    return rec
+
+
+#: What a run's failure can be (an unstable configuration, an unreachable path): kept in ``error``.
+_RUN_ERRORS = (ValueError, FloatingPointError, ArithmeticError)
+
+
 def run_point(point: dict) -> dict:
     """Run one point; return its journal record.
 
@@ -725,62 +768,95 @@ def run_point(point: dict) -> dict:
     """
     t0 = time.perf_counter()
     c0 = time.process_time()
-    rec: dict[str, Any] = {"id": point_id(point), "version": RECORD_VERSION, "params": point, "metrics": None,
-                           "error": None}
+    rec = _new_record(point)
     try:
-        traj = build_trajectory(point)
-        axes = build_axes(point)
-        log, limit = _run_loop(build_params(point, "pd_sm"), traj, axes)
-        f = _felt(log)
-        fo = log.operator_force
-        motor = np.abs(log.motor_force)
-        sat = motor[:, :3] >= limit[:3] * (1.0 - 1e-9)
-        m: dict[str, Any] = {}
-        for i, a in enumerate(_AX):
-            m[f"felt_max_{a}_n"] = float(f[:, i].max())
-        m["felt_max_n"] = float(f[:, :3].max())
-        m["felt_torque_max_n_m"] = float(f[:, 3:].max())
-        p99 = np.percentile(f[:, :3], 99, axis=0)
-        rms = np.sqrt(np.mean(fo[:, :3] ** 2, axis=0))
-        hf = _high_frequency_rms(fo[:, :3], log.dt_s)
-        hfm = _high_frequency_rms(log.motor_force[:, :3], log.dt_s)
-        for i, a in enumerate(_AX):
-            m[f"felt_p99_{a}_n"] = float(p99[i])
-            m[f"felt_rms_{a}_n"] = float(rms[i])
-            m[f"chatter_rms_{a}_n"] = float(hf[i])
-            m[f"motor_chatter_rms_{a}_n"] = float(hfm[i])
-            m[f"motor_peak_{a}_n"] = float(motor[:, i].max())
-        m["motor_saturated"] = bool(sat.any())
-        m["saturation_fraction"] = float(sat.any(axis=1).mean())
-        m.update(limit_cycle_metrics(fo, log.dt_s, point))
-        m["tracking_error_max_m"] = float(np.abs(log.master_pos - log.intended_pos)[:, :3].max())
-        for k in ("pd_felt_max_n", *(f"pd_felt_max_{a}_n" for a in _AX), "ratio_max", *(f"ratio_{a}" for a in _AX)):
-            m[k] = None
-        if point["compare_pd"]:
-            log_pd, _ = _run_loop(build_params(point, "pd"), traj, axes)
-            fp = _felt(log_pd)
-            for i, a in enumerate(_AX):
-                m[f"pd_felt_max_{a}_n"] = float(fp[:, i].max())
-                m[f"ratio_{a}"] = m[f"felt_max_{a}_n"] / m[f"pd_felt_max_{a}_n"]
-            m["pd_felt_max_n"] = float(fp[:, :3].max())
-            m["ratio_max"] = m["felt_max_n"] / m["pd_felt_max_n"]
+        loop = _build_loop(point, "pd_sm")
+        log = loop.run()
+        log_pd = _build_loop(point, "pd").run() if point["compare_pd"] else None
+        m = point_metrics(point, log, np.asarray(loop.sim.motor_limit), log_pd)
         m["sim_wall_s"] = time.perf_counter() - t0
         rec["metrics"] = m
-    except (ValueError, FloatingPointError, ArithmeticError) as exc:
+    except _RUN_ERRORS as exc:
         rec["error"] = f"{type(exc).__name__}: {exc}"
-    rec["wall_s"] = time.perf_counter() - t0
-    rec["cpu_s"] = time.process_time() - c0  # CPU time the run got: wall_s / cpu_s shows a shared machine
-    rec["pid"] = os.getpid()
-    return rec
+    return _close_record(rec, t0, c0)
 
 
-def run_batch(points: list[dict]) -> list[dict]:
-    """Run ``points``; return one record each, in order (``run_point``).
+#: The signals a sweep's metrics read (``point_metrics``): what a batched run records.
+METRIC_SIGNALS: tuple[str, ...] = ("f_o", "f_act", "x_m", "x_d")
 
-    The seam for a batched runner (N environments stepped together, controllers over (N, 6)): a
-    replacement must return the same records for the same points.
+
+def _build_loop(point: dict, mode: str):
+    from haptic.bilateral import FREE_SPACE, BilateralLoop
+    from haptic.master import MasterSim
+
+    params = build_params(point, mode)
+    sim = MasterSim(friction=params.friction, scene="scene.xml", axes=build_axes(point))
+    return BilateralLoop(params, build_trajectory(point), sim=sim, environment=FREE_SPACE)
+
+
+def _run_batched(loops: dict[int, Any]) -> dict[int, Any]:
+    """Run ``{index: loop}`` through ``haptic.batch.BatchLoop``, one batch per compatible group."""
+    from haptic.batch import BatchLoop, batch_key
+
+    groups: dict[tuple, list[int]] = {}
+    for i, lp in loops.items():
+        groups.setdefault(batch_key(lp), []).append(i)
+    out: dict[int, Any] = {}
+    for idx in groups.values():
+        batch = BatchLoop([loops[i] for i in idx])
+        try:
+            for i, r in zip(idx, batch.run(signals=METRIC_SIGNALS)):
+                out[i] = (r, np.asarray(loops[i].sim.motor_limit))
+        finally:
+            batch.close()
+    return out
+
+
+def run_batch(points: list[dict], *, batched: bool | None = None) -> list[dict]:
+    """Run ``points``; return one record each, in order, the same records ``run_point`` gives.
+
+    With more than one point (or ``batched=True``) the points' loops run together in
+    ``haptic.batch.BatchLoop`` (N environments, controllers over (N, 6)): the same numbers, bit for
+    bit, at about two thirds of a single loop's cost per run (``haptic bench --batch``).
+    ``wall_s``/``cpu_s``/``sim_wall_s`` of a batched record are the batch's divided by its runs.
     """
-    return [run_point(p) for p in points]
+    if batched is None:
+        batched = len(points) > 1
+    if not batched:
+        return [run_point(p) for p in points]
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    recs = [_new_record(p) for p in points]
+    sm: dict[int, Any] = {}
+    pd: dict[int, Any] = {}
+    for i, p in enumerate(points):
+        try:
+            sm[i] = _build_loop(p, "pd_sm")
+            if p["compare_pd"]:
+                pd[i] = _build_loop(p, "pd")
+        except _RUN_ERRORS as exc:
+            recs[i]["error"] = f"{type(exc).__name__}: {exc}"
+            sm.pop(i, None)
+    res_sm = _run_batched(sm)
+    res_pd = _run_batched({i: lp for i, lp in pd.items() if i in sm})
+    for i in sm:
+        r, limit = res_sm[i]
+        rp = res_pd[i][0] if i in res_pd else None
+        err = r if isinstance(r, Exception) else (rp if isinstance(rp, Exception) else None)
+        if err is not None:
+            recs[i]["error"] = f"{type(err).__name__}: {err}"
+            continue
+        try:
+            recs[i]["metrics"] = point_metrics(points[i], r, limit, rp)
+        except _RUN_ERRORS as exc:
+            recs[i]["error"] = f"{type(exc).__name__}: {exc}"
+    share = 1.0 / max(1, len(points))
+    wall, cpu = (time.perf_counter() - t0) * share, (time.process_time() - c0) * share
+    for r in recs:
+        if r["metrics"] is not None:
+            r["metrics"]["sim_wall_s"] = wall
+        r["wall_s"], r["cpu_s"], r["pid"] = wall, cpu, os.getpid()
+    return recs
 
 
 # ---------------------------------------------------------------------------------------------
@@ -928,6 +1004,24 @@ def _progress(total: int, initial: int, quiet: bool):
     return (lambda: bar.update(1)), bar.close
 
 
+#: Largest automatic batch: ``haptic bench --batch 32`` is where the batch's cost per run is measured.
+MAX_AUTO_BATCH: int = 32
+
+
+def auto_batch_size(n_todo: int, workers: int) -> int:
+    """Points per task when the spec leaves it open: tasks of at most ``MAX_AUTO_BATCH`` points, a
+    whole number of tasks per worker (so the workers finish together), as equal as possible.
+
+    A killed study loses the runs of the tasks in flight (at most ``workers`` batches); the journal
+    keeps every finished one.
+    """
+    if n_todo <= 0:
+        return 1
+    per_round = workers * MAX_AUTO_BATCH
+    n_tasks = workers * math.ceil(n_todo / per_round)
+    return max(1, math.ceil(n_todo / n_tasks))
+
+
 def run_study(
     spec: StudySpec,
     out_dir: str | Path,
@@ -939,6 +1033,7 @@ def run_study(
     max_runs: int | None = None,
     maps: bool = True,
     on_record: Callable[[dict], None] | None = None,
+    batch_size: int | None = None,
 ) -> dict:
     """Run (or finish) ``spec`` into ``out_dir``; return the result (what ``--json`` writes).
 
@@ -953,6 +1048,7 @@ def run_study(
             as if the study had been killed); outputs are then written for what is finished.
         maps: write the PNG maps.
         on_record: called with every new record after it is journalled (tests).
+        batch_size: points per task (overrides the spec's; default: the spec's, or automatic).
 
     Returns:
         ``{"study", "spec", "runs" (records in point order, finished ones), "n_points",
@@ -961,6 +1057,8 @@ def run_study(
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1):
+        raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
     if max_runs is not None and (not isinstance(max_runs, int) or max_runs < 0):
         raise ValueError(f"max_runs must be an integer >= 0, got {max_runs!r}")
     t0 = time.perf_counter()
@@ -987,7 +1085,8 @@ def run_study(
     skipped = len(points) - len(todo)
     if max_runs is not None:
         todo = todo[:max_runs]
-    batches = [todo[i : i + spec.batch_size] for i in range(0, len(todo), spec.batch_size)]
+    size = batch_size if batch_size is not None else (spec.batch_size or auto_batch_size(len(todo), workers))
+    batches = [todo[i : i + size] for i in range(0, len(todo), size)]
     journal = _Journal(out / JOURNAL)
     tick, close = _progress(len(points), skipped, quiet)
     computed = 0
@@ -1356,7 +1455,7 @@ def _scaling_blocks(args, spec, out, n, block, counts, wall, done, cpu_s, run_cp
     while any(done[w] < n for w in counts):
         for w in counts:
             r = run_study(spec, out / f"workers{w}", workers=w, engine=args.engine, address=args.address,
-                          quiet=True, max_runs=block, maps=False)
+                          quiet=True, max_runs=block, maps=False, batch_size=args.batch_size)
             wall[w] += r["wall_s"]
             done[w] += r["n_computed"]
             cpu_s[w] = sum(x["wall_s"] for x in r["runs"])
@@ -1424,7 +1523,7 @@ def _cmd(args: argparse.Namespace) -> int:
     if args.scaling_check:
         return _scaling_check(args, spec)
     res = run_study(spec, args.out, workers=args.workers, engine=args.engine, address=args.address,
-                    quiet=args.quiet, max_runs=args.max_runs, maps=not args.no_maps)
+                    quiet=args.quiet, max_runs=args.max_runs, maps=not args.no_maps, batch_size=args.batch_size)
     _print_summary(res, sys.stderr if args.json == "-" else sys.stdout, spec)
     if args.json:
         _dump(res, args.json)
@@ -1453,6 +1552,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", metavar="DIR", help="output folder; an existing journal there is resumed")
     p.add_argument("--json", metavar="F", help="write the result (runs, wall_s, runs_per_s, statistics) as JSON; - for stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--batch-size", type=positive_int, default=None, metavar="N",
+                   help="points per task, stepped together by haptic.batch (default: the spec's, else automatic: "
+                        "<= 32, a whole number of tasks per worker; 1: one loop per point)")
     p.add_argument("--max-runs", type=nonnegative_int, default=None, help="stop after this many new runs (resume later)")
     p.add_argument("--no-maps", action="store_true", help="skip the PNG maps")
     p.add_argument("--scaling-check", action="store_true",

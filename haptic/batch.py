@@ -1,0 +1,517 @@
+"""Batched simulation: N bilateral configurations of the spine stepped together.
+
+:class:`BatchLoop` takes N ``haptic.bilateral.BilateralLoop`` objects -- each a whole
+configuration: its own ``MasterSim`` (own ``MjModel``: plant parameters, mass offsets), its own
+hand and path, its own force law -- and runs them in lockstep. Per tick it does what
+``haptic.loop.ControlLoop.tick`` does, in the same order, with the arithmetic vectorised over
+``(N, 6)``:
+
+1. read the N masters (pose, velocity, grip F/T in the world frame) from state arrays;
+2. free-space slave: ``F_rm = 0`` (the single loop's idle path returns exactly zero);
+3. the force law: the PD in numpy, the compensator as **one**
+   ``controllers.ModelFollowingCompensator`` over ``6 N`` axes (the numpy twin of the float
+   ``AxisModelFollowing`` the single loop runs), the mode's motor command;
+4. the slave's position scaling and its safety limiter (per 3-vector group, as
+   ``haptic.scaling.SafetyLimiter.step``);
+5. the hand (``haptic.operator.Operator.step_l``);
+6. motor offset and clipping, the Stribeck friction level of the period, then the physics.
+
+The physics stays MuJoCo's own and per environment: each environment's ``mj_step(model, data,
+n_substeps)`` on its own ``MjData``, exactly the calls the single loop makes, inside one loop that
+writes the inputs and copies the state out. With ``threads > 1`` chunks of environments are
+stepped on a thread pool (``mj_step`` releases the GIL). ``mujoco.rollout`` is not used: it
+restarts every call from a state vector with a zeroed (or supplied) solver warm start that it does
+not hand back, so a closed loop through it would not be the single loop's trajectory; identical
+numbers need identical calls.
+
+Same numbers: every operation is the single loop's IEEE operation in its order (the
+compensator's friction feed-forward takes ``math.tanh`` element by element, as the float twin
+does: ``np.tanh`` differs by an ulp now and then, and the sliding-mode loop amplifies an ulp to
+1e-7 of ``s`` over a Table 1 run). ``tests/test_batch.py`` checks a batch of different
+configurations against ``ControlLoop`` runs of each, signal by signal, to 1e-9.
+
+Scope (anything else raises ``ValueError`` naming it): ``MasterSim`` masters with the
+``stiction`` or ``none`` friction law and the grip sensor on, a slave in free space with linear
+position scaling, an ``Operator`` hand, no input force, one force-law mode and one compensator
+variant and velocity filter for the whole batch (``haptic.sweep`` groups its points so).
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from controllers import ModelFollowingCompensator
+from haptic.loop import FLAG_SLAVE_CLAMP, MODES, SIGNALS, RunRecord
+
+__all__ = ["BatchLoop", "batch_key"]
+
+
+def batch_key(loop) -> tuple:
+    """What must be equal for two loops to share one :class:`BatchLoop` (mode, variant, filter)."""
+    c = loop.law.compensator_params[0]
+    return (loop.law.mode, c.variant, c.velocity_filter_tau_s, c.velocity_filter_stages, c.velocity_filter_form,
+            loop.master.friction, round(loop.dt_s * 1e12))
+
+
+def _check(loops) -> None:
+    from haptic.master import MasterSim
+    from haptic.operator import Operator
+
+    if not loops:
+        raise ValueError("a batch needs at least one loop")
+    key0 = batch_key(loops[0])
+    for i, lp in enumerate(loops):
+        what = f"batch loop {i}"
+        if not isinstance(lp.master, MasterSim):
+            raise ValueError(f"{what}: the master must be a MasterSim, got {type(lp.master).__name__}")
+        if lp.master.friction not in ("stiction", "none"):
+            raise ValueError(f"{what}: friction law {lp.master.friction!r} is not batched (stiction or none)")
+        if not lp.master.use_grip_sensor:
+            raise ValueError(f"{what}: the grip sensor must be on")
+        if not isinstance(lp.hand, Operator):
+            raise ValueError(f"{what}: the hand must be an Operator, got {type(lp.hand).__name__}")
+        if lp.input_force is not None:
+            raise ValueError(f"{what}: an input force is not batched")
+        sl = lp.slave
+        if sl is None or sl.own_physics or sl.environment.enabled:
+            raise ValueError(f"{what}: the slave must share the master's scene and be in free space")
+        if not sl.layout["position_linear"]:
+            raise ValueError(f"{what}: only linear position scaling is batched")
+        if tuple(lp.law.axes) != tuple(range(6)):
+            raise ValueError(f"{what}: the force law must run on all six axes, got {lp.law.axes}")
+        if batch_key(lp) != key0:
+            raise ValueError(f"{what}: mode/variant/velocity filter/friction law/period {batch_key(lp)} differ from "
+                             f"loop 0's {key0}; group loops with haptic.batch.batch_key")
+
+
+class BatchLoop:
+    """N bilateral loops stepped together (module docstring).
+
+    Args:
+        loops: the configurations (``BilateralLoop``-like: ``master``, ``law``, ``hand``,
+            ``slave``); they are reset by :meth:`reset` and their MuJoCo data is stepped.
+        threads: physics threads (1: the calling thread only).
+    """
+
+    def __init__(self, loops: Sequence, *, threads: int = 1) -> None:
+        loops = list(loops)
+        _check(loops)
+        if not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads must be an int >= 1, got {threads!r}")
+        self.loops = loops
+        self.n = n = len(loops)
+        self.threads = threads
+        self.dt_s = float(loops[0].dt_s)
+        self.mode = loops[0].law.mode
+        self._mode = MODES.index(self.mode)
+        lay = [lp.master.layout() for lp in loops]
+        self._lay = lay
+        l0 = lay[0]
+        for i, la in enumerate(lay):
+            for f in ("qpos_index", "dof_index", "dof_start", "ctrl_start", "site", "ft_force_adr", "ft_torque_adr",
+                      "grip_body", "n_substeps"):
+                if getattr(la, f) != getattr(l0, f):
+                    raise ValueError(f"batch loop {i}: its scene differs from loop 0's ({f})")
+        self.models = [lp.master.model for lp in loops]
+        self.datas = [lp.master.data for lp in loops]
+        self.n_substeps = l0.n_substeps
+        m0 = self.models[0]
+        self._nq, self._nv, self._nu = m0.nq, m0.nv, m0.nu
+        self._qidx = np.array(l0.qpos_index, dtype=np.intp)
+        self._didx = np.array(l0.dof_index, dtype=np.intp)
+        self._a2d = self._didx - l0.dof_start
+        self._a2d_identity = bool((self._a2d == np.arange(6)).all())
+        self._c0 = l0.ctrl_start
+        s_lay = [lp.slave.layout for lp in loops]
+        self._sq0 = s_lay[0]["qpos_start"]
+        self._sc0 = s_lay[0]["ctrl_start"]
+        for i, sl in enumerate(s_lay):
+            if sl["qpos_start"] != self._sq0 or sl["ctrl_start"] != self._sc0:
+                raise ValueError(f"batch loop {i}: its slave sits elsewhere in the scene than loop 0's")
+        # ---- per-environment views of the MuJoCo buffers (the only per-environment Python per tick)
+        fa, ta = l0.ft_force_adr, l0.ft_torque_adr
+        self._ft_contiguous = ta == fa + 3
+        # inputs written with one mj_setState (ctrl + xfrc_applied), state read with one
+        # mj_getState (qpos + qvel): the same values as element-wise copies, in two calls
+        S = mujoco.mjtState
+        self._spec_in = int(S.mjSTATE_CTRL | S.mjSTATE_XFRC_APPLIED)
+        self._spec_out = int(S.mjSTATE_QPOS | S.mjSTATE_QVEL)
+        self._n_in = mujoco.mj_stateSize(m0, self._spec_in)
+        self._n_out = mujoco.mj_stateSize(m0, self._spec_out)
+        self._g0 = self._nu + 6 * l0.grip_body  # the grip's wrench in the input vector
+        self._v_ft = [d.sensordata[fa: fa + 6] if self._ft_contiguous else None for d in self.datas]
+        self._v_ftf = [d.sensordata[fa: fa + 3] for d in self.datas]
+        self._v_ftt = [d.sensordata[ta: ta + 3] for d in self.datas]
+        self._v_xmat = [d.site_xmat[l0.site] for d in self.datas]
+        self._v_fl = [m.dof_frictionloss[l0.dof_start: l0.dof_start + 6] for m in self.models]
+        self._stiction = l0.friction == "stiction"
+        # ---- constants, (N, 6)
+        arr = np.array
+        self._off = arr([la.offset_n for la in lay])
+        self._lim = arr([la.motor_limit for la in lay])
+        self._nlim = -self._lim
+        self._ig = arr([la.inv_gear for la in lay])
+        self._gw = arr([la.grip_weight_n for la in lay])
+        self._fc = arr([la.coulomb_n for la in lay])
+        self._fsv = arr([la.fs_vs2 for la in lay])
+        self._vs2 = arr([la.vs2 for la in lay])
+        co = [lp.law.coefficients for lp in loops]
+        self._kp = arr([c["kp"] for c in co])
+        self._kd = arr([c["kd"] for c in co])
+        self._db = arr([c["db"] for c in co])
+        self._da = arr([c["da"] for c in co])
+        self._pa = arr([c["pa"] for c in co])
+        self._one_m_pa = 1.0 - self._pa
+        kp_only = arr([c["kp_only"] for c in co])
+        pfilt = arr([c["p_filter"] for c in co])
+        self._kp_only_rows = kp_only[:, None]
+        self._pfilt_rows = pfilt[:, None]
+        self._all_kp_only, self._any_kp_only = bool(kp_only.all()), bool(kp_only.any())
+        self._all_pfilt, self._any_pfilt = bool(pfilt.all()), bool(pfilt.any())
+        self._none = arr([lp.law.none_output for lp in loops])
+        self._pg = arr([sl["position_gain"] for sl in s_lay])
+        b = [sl["limiter"].bounds for sl in s_lay]
+        self._slim = arr([[x[0], x[1]] for x in b])  # (N, 2): translation, rotation group
+        self._sstep = arr([[x[2], x[3]] for x in b])
+        self._srate = arr([x[4] for x in b])
+        self._any_rate = bool(self._srate.any())
+        self._sstep_cols = np.repeat(self._sstep, 3, axis=1)
+        self._slim_cols = np.repeat(self._slim, 3, axis=1)
+        self._no_hit = np.zeros(n, dtype=bool)
+        self._zeros = np.zeros((n, 6))
+        comp = [c for lp in loops for c in lp.law.compensator_params]
+        ref = [r for lp in loops for r in lp.law.reference]
+        self.compensator = ModelFollowingCompensator(comp, ref, self.dt_s, n_axes=6 * n, math_tanh=True)
+        # ---- hands: the intent-dependent muscle drive and the intended pose, padded to the longest path
+        hands = [lp.hand for lp in loops]
+        self.path_ticks = arr([h.traj.n_steps for h in hands])
+        """(N,) ticks of each environment's path (a run's default length)."""
+        self.n_ticks = self.path_ticks.copy()
+        nmax = int(self.path_ticks.max())
+        self._drive = np.empty((n, nmax, 6))
+        self._intended = np.empty((n, nmax, 6))
+        for i, h in enumerate(hands):
+            tr = h.traj
+            k = tr.n_steps
+            self._drive[i, :k] = h.km * (tr.pos + h.home) + h.bm * tr.vel + h.m * tr.acc
+            self._intended[i, :k] = tr.pos + h.home
+            self._drive[i, k:] = self._drive[i, k - 1]
+            self._intended[i, k:] = self._intended[i, k - 1]
+        self._kg = arr([h.kg for h in hands])
+        self._bg = arr([h.bg for h in hands])
+        self._nkm = -arr([h.km for h in hands])
+        self._nbm = -arr([h.bm for h in hands])
+        self._dtm = arr([h.dt_s / h.m for h in hands])
+        self._hdt = arr([h.dt_s for h in hands])[:, None]
+        self._pool = ThreadPoolExecutor(threads - 1) if threads > 1 else None
+        bounds = np.linspace(0, n, threads + 1).round().astype(int)
+        self._chunks = [(int(bounds[j]), int(bounds[j + 1])) for j in range(threads)]
+        self.record_signals: tuple[str, ...] = SIGNALS
+        self.reset()
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        """Stop the physics thread pool (if any)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def reset(self) -> None:
+        """Every loop at rest (each loop's own ``reset``), then the batch state read from them."""
+        n = self.n
+        for lp in self.loops:
+            lp.reset()
+        self.k = 0
+        get, set_ = mujoco.mj_getState, mujoco.mj_setState
+        self._st = np.empty((n, self._n_out))
+        self._inp = np.empty((n, self._n_in))
+        for i, (m, d) in enumerate(zip(self.models, self.datas)):
+            get(m, d, self._st[i], self._spec_out)
+            get(m, d, self._inp[i], self._spec_in)
+        self._qp = self._st[:, : self._nq]
+        self._qv = self._st[:, self._nq:]
+        self._ctrl = self._inp[:, : self._nu]
+        self._grip_in = self._inp[:, self._g0: self._g0 + 6]
+        if self._ft_contiguous:
+            self._ft = np.array(self._v_ft)
+        else:
+            self._ft = np.concatenate([np.array(self._v_ftf), np.array(self._v_ftt)], axis=1)
+        self._Rf = np.array(self._v_xmat)
+        self._R = self._Rf.reshape(n, 3, 3)
+        self._x0 = np.array([lp.x0 for lp in self.loops])
+        self._first = True
+        z = np.zeros((n, 6))
+        self._ef, self._efp, self._ep, self._pf = z.copy(), z.copy(), z.copy(), z.copy()
+        self.compensator.reset()
+        self._ys = z.copy()  # slave limiter output
+        self.slave_clamps = np.zeros(n, dtype=np.int64)
+        """(N,) ticks the slave limiter clamped, rate and magnitude counted apart (``Slave.clamps``)."""
+        h0 = [lp.hand for lp in self.loops]
+        self._xh = np.array([h.traj.pos[0] + h.home for h in h0])
+        self._vh = np.array([h.traj.vel[0] for h in h0])
+        self.active = np.ones(n, dtype=bool)
+        """Environments still stepping (False: finished its path or failed)."""
+        self.errors: list[str | None] = [None] * n
+        """Per environment: the error that stopped it (the single loop's exception text), or None."""
+
+    # ------------------------------------------------------------------ the batched tick
+    def tick(self) -> None:
+        """One control period for every active environment (module docstring, steps 1-6)."""
+        n, k, dt = self.n, self.k, self.dt_s
+        # 1. read the masters
+        x = self._qp[:, self._qidx]
+        v = self._qv[:, self._didx]
+        R = self._R
+        ft = self._ft
+        f = np.matmul(R, ft[:, 0:3, None])[:, :, 0]
+        t = np.matmul(R, ft[:, 3:6, None])[:, :, 0]
+        fo = np.empty((n, 6))
+        np.subtract(-f, self._gw, out=fo[:, 0:3])
+        np.negative(t, out=fo[:, 3:6])
+        xs = self._qp[:, self._sq0: self._sq0 + 6]
+        # 2. free-space slave: F_rm = 0; 3. force law (haptic.loop.ForceLaw.step)
+        e = fo  # F_e = F_o - F_rm with F_rm = 0: x - 0.0 is x, -0.0 included
+        if self._first:
+            self._ef[:] = e
+            self._ep[:] = e
+            self._pf[:] = e
+            self._first = False
+        general = not self._all_kp_only
+        if general:
+            efp = self._ef
+            ef = efp * self._da + self._db * self._ep
+            self._efp, self._ef, self._ep = efp, ef, e
+            deriv = self._kd * (ef - efp) / dt
+            if self._any_pfilt:
+                self._pf = self._pf * self._pa + self._one_m_pa * e
+                u_f = self._kp * self._pf + deriv
+            if not self._all_pfilt:
+                u_n = self._kp * e + deriv
+            u = u_f if self._all_pfilt else (u_n if not self._any_pfilt else np.where(self._pfilt_rows, u_f, u_n))
+        if self._any_kp_only:
+            u_k = self._kp * e
+            u = u_k if self._all_kp_only else np.where(self._kp_only_rows, u_k, u)
+        fin = u + e  # + F_ext = 0 (the float tick's + 0.0 only turns a -0.0 into +0.0)
+        comp = self.compensator
+        f_sys = comp.step(fin.reshape(-1), x.reshape(-1)).reshape(n, 6)
+        mode = self._mode
+        if mode == 2:
+            fmot = f_sys - fo
+            fsys = f_sys
+            fcomp = comp.f_comp.reshape(n, 6)
+        elif mode == 1:
+            fmot = u  # u - F_rm + F_ext with both zero
+            fsys = fo + fmot
+            fcomp = self._zeros
+        else:
+            fmot = self._none
+            fsys = fo + fmot
+            fcomp = self._zeros
+        # 4. master -> slave: linear scaling, then the limiter per 3-vector group (SafetyLimiter.step)
+        req = (x - self._x0) * self._pg
+        y = self._ys
+        d = req - y
+        ng = y + d
+        if (np.abs(d) / self._sstep_cols).max() <= 1.0 and (np.abs(ng) / self._slim_cols).max() <= 1.0:
+            # no group of any environment reaches a limit (|d_i| / step and |n_i| / limit are the
+            # group maxima's ratios element by element): the output is y + d, as the full path gives
+            groups = ()
+            ynew = ng
+            hit_rate = hit_mag = self._no_hit
+        else:
+            groups = ((0, 0), (3, 1))
+            ynew = np.empty((n, 6))
+            hit_rate = np.zeros(n, dtype=bool)
+            hit_mag = np.zeros(n, dtype=bool)
+        rate_on = self._any_rate
+        for g, grp in groups:
+            dg = d[:, g: g + 3]
+            if rate_on:
+                r = np.abs(dg).max(axis=1) / self._sstep[:, grp]
+                big = (r > 1.0) & self._srate
+                if big.any():
+                    dg = np.where(big[:, None], dg / np.where(big, r, 1.0)[:, None], dg)
+                    hit_rate |= big
+            ng = y[:, g: g + 3] + dg
+            r = np.abs(ng).max(axis=1) / self._slim[:, grp]
+            big = r > 1.0
+            if big.any():
+                ng = np.where(big[:, None], ng / np.where(big, r, 1.0)[:, None], ng)
+                hit_mag |= big
+            ynew[:, g: g + 3] = ng
+        self._ys = ynew
+        if groups:
+            hit = hit_rate | hit_mag
+            self.slave_clamps += (hit_rate.astype(np.int64) + hit_mag) * self.active
+        else:
+            hit = self._no_hit
+        # 5. hand (Operator.step_l)
+        kk = min(k, self._drive.shape[1] - 1)
+        xh, vh = self._xh, self._vh
+        grip = self._kg * (xh - x) + (vh - v) * self._bg
+        vh = vh + (self._nkm * xh + self._nbm * vh + self._drive[:, kk] - grip) * self._dtm
+        xh = xh + vh * self._hdt
+        self._xh, self._vh = xh, vh
+        xd = self._intended[:, min(k + 1, self._intended.shape[1] - 1)]
+        # 6. actuate (MasterSim.actuate): offset, clip, gear
+        mot = np.minimum(np.maximum(fmot + self._off, self._nlim), self._lim)
+        chk = fmot.sum() + grip.sum()
+        if chk - chk != 0.0:  # a NaN or infinity somewhere (cheaper than isfinite on every tick)
+            bad = ~(np.isfinite(fmot).all(axis=1) & np.isfinite(grip).all(axis=1)) & self.active
+            for i in np.flatnonzero(bad):
+                self.errors[i] = (f"ValueError: force_n must be finite, got {fmot[i].tolist()!r}"
+                                  if not np.isfinite(fmot[i]).all()
+                                  else f"ValueError: wrench must be finite, got {grip[i].tolist()!r}")
+                self.active[i] = False
+        ctrl = self._ctrl
+        ctrl[:, self._c0: self._c0 + 6] = mot * self._ig
+        ctrl[:, self._sc0: self._sc0 + 6] = ynew
+        self._grip_in[:] = grip
+        # publish (every signal of sample k, before the physics)
+        rec = self._rec
+        if rec is not None and k < self._rec_len:
+            sliding = comp.sliding.reshape(n, 6).astype(np.float64) if mode == 2 else self._zeros
+            flags = sliding + np.where(hit, FLAG_SLAVE_CLAMP, 0.0)[:, None] if groups and hit.any() else sliding
+            values = {"f_o": fo, "f_in": fin, "f_rm": 0.0, "f_e": e, "f_comp": fcomp, "f_sys": fsys, "f_mot": fmot,
+                      "f_act": mot, "v": v, "v_hat": comp.v_ref.reshape(n, 6), "s": comp.s.reshape(n, 6), "x_m": x,
+                      "x_d": xd, "x_s": xs, "x_s_ref": ynew, "f_r": 0.0, "f_ext": 0.0, "f_hand": grip,
+                      "flags": flags}
+            for name, buf in rec.items():
+                buf[:, k] = values[name]
+        # Stribeck level of the period from the velocity at its start (MasterSim.step)
+        if self._stiction:
+            self._flev = self._fc + self._fsv / (v * v + self._vs2)
+        self.k = k + 1
+        if k + 1 >= self._stop_at:
+            self.active &= self.n_ticks > k + 1
+        # physics
+        if self._pool is None:
+            self._physics(0, n)
+        else:
+            # the calling thread steps the first chunk while the pool steps the others
+            futures = [self._pool.submit(self._physics, lo, hi) for lo, hi in self._chunks[1:]]
+            self._physics(*self._chunks[0])
+            for fu in futures:
+                fu.result()
+
+    def _physics(self, lo: int, hi: int) -> None:
+        """Write the inputs of environments lo..hi-1, step them one period, read their state."""
+        active = self.active
+        step, get, set_ = mujoco.mj_step, mujoco.mj_getState, mujoco.mj_setState
+        nsub = self.n_substeps
+        spec_in, spec_out = self._spec_in, self._spec_out
+        inp, st, ft, Rf = self._inp, self._st, self._ft, self._Rf
+        flev = self._flev if self._stiction else None
+        ident = self._a2d_identity
+        a2d = self._a2d
+        v_fl, v_xmat, v_ft = self._v_fl, self._v_xmat, self._v_ft
+        models, datas = self.models, self.datas
+        contiguous = self._ft_contiguous
+        for i in range(lo, hi):
+            if not active[i]:
+                continue
+            m, d = models[i], datas[i]
+            set_(m, d, inp[i], spec_in)
+            if flev is not None:
+                if ident:
+                    v_fl[i][:] = flev[i]
+                else:
+                    v_fl[i][a2d] = flev[i]
+            step(m, d, nsub)
+            get(m, d, st[i], spec_out)
+            if contiguous:
+                ft[i] = v_ft[i]
+            else:
+                ft[i, 0:3] = self._v_ftf[i]
+                ft[i, 3:6] = self._v_ftt[i]
+            Rf[i] = v_xmat[i]
+
+    # ------------------------------------------------------------------ runs
+    _rec = None
+    _rec_len = 0
+    _stop_at = 1 << 62
+    _flev = None
+
+    def start(self, signals: Sequence[str] = SIGNALS, n_ticks: int | None = None) -> np.ndarray:
+        """Reset and prepare to record ``signals`` for each path's length (or ``n_ticks``); then
+        call :meth:`tick` (what :meth:`run` does). Returns the (N,) run lengths.
+
+        The compensator keeps its sliding flags only when ``flags`` is recorded (they do not act
+        on the forces).
+        """
+        sig = tuple(signals)
+        for s in sig:
+            if s not in SIGNALS:
+                raise ValueError(f"unknown tick signal {s!r}; signals are {', '.join(SIGNALS)}")
+        self.compensator.switching.track_sliding = "flags" in sig
+        self.reset()
+        lengths = self.path_ticks.copy() if n_ticks is None else np.full(self.n, int(n_ticks))
+        self.n_ticks = lengths
+        self._stop_at = int(lengths.min())
+        self._rec_len = total = int(lengths.max())
+        self._rec = {s: np.full((self.n, total, 6), np.nan) for s in sig}
+        return lengths
+
+    def run(self, *, signals: Sequence[str] = SIGNALS, n_ticks: int | None = None) -> list:
+        """Reset and run every environment for its path's length (or ``n_ticks``).
+
+        Args:
+            signals: which tick signals the records keep (default all; a sweep keeps the four its
+                metrics read).
+            n_ticks: run this many ticks for every environment instead of each path's length.
+
+        Returns:
+            Per environment a ``RunRecord`` (as ``BilateralLoop.run`` returns it) or, where the run
+            failed, the exception the single loop raises (``ValueError`` for a non-finite command,
+            ``FloatingPointError`` for NaN/inf in the record).
+        """
+        sig = tuple(signals)
+        lengths = self.start(sig, n_ticks)
+        total = int(lengths.max())
+        done = np.zeros(self.n, dtype=np.int64)
+        err = np.errstate(all="ignore")  # a diverging environment must not flood stderr
+        err.__enter__()
+        try:
+            for _ in range(total):
+                was = self.active.copy()
+                self.tick()
+                done += was
+                if not self.active.any():
+                    break
+        finally:
+            err.__exit__(None, None, None)
+            rec, self._rec = self._rec, None
+            self._stop_at = 1 << 62
+        out: list = []
+        for i in range(self.n):
+            if self.errors[i] is not None:
+                kind, _, msg = self.errors[i].partition(": ")
+                out.append(ValueError(msg))
+                continue
+            m = int(min(done[i], lengths[i]))
+            data = np.stack([rec[s][i, :m] for s in sig], axis=1)
+            r = RunRecord(self.dt_s, data, tuple(range(6)), n_ticks=m, signals=sig)
+            r.slave_clamps = int(self.slave_clamps[i])
+            checks = [s for s in ("f_o", "x_m") if s in sig]
+            if any(not np.isfinite(r.signal(s)).all() for s in checks):
+                out.append(FloatingPointError("bilateral run produced NaN/inf (unstable configuration)"))
+                continue
+            out.append(r)
+        return out
+
+    def __del__(self) -> None:  # pragma: no cover - interpreter shutdown order
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def __repr__(self) -> str:
+        return f"BatchLoop(n={self.n}, mode={self.mode!r}, threads={self.threads})"
+
+
+_ = math  # math is documented in the module docstring's comparison (np.tanh vs math.tanh)
