@@ -227,7 +227,7 @@ class BatchLoop:
         for lp in self.loops:
             lp.reset()
         self.k = 0
-        get, set_ = mujoco.mj_getState, mujoco.mj_setState
+        get = mujoco.mj_getState
         self._st = np.empty((n, self._n_out))
         self._inp = np.empty((n, self._n_in))
         for i, (m, d) in enumerate(zip(self.models, self.datas)):

@@ -245,8 +245,13 @@ def _cmd(args) -> int:
         raise ValueError(f"--batch must be >= 1 (and given with --only-batch), got {args.batch!r}")
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads!r}")
-    r = run_bench(args.steps, args.rounds, with_bilateral=not args.no_bilateral, with_table1=not args.no_table1,
-                  batch=args.batch, threads=args.threads, only_batch=args.only_batch)
+    if args.pacing_floor is not None and not (0 < args.pacing_floor <= 3600):
+        raise ValueError(f"--pacing-floor must be in (0, 3600] seconds, got {args.pacing_floor!r}")
+    if args.pacing_floor is not None:
+        r = {"control_period_s": CONTROL_PERIOD_S, "n_steps": args.steps, "rounds": args.rounds}
+    else:
+        r = run_bench(args.steps, args.rounds, with_bilateral=not args.no_bilateral, with_table1=not args.no_table1,
+                      batch=args.batch, threads=args.threads, only_batch=args.only_batch)
     import sys
 
     out_stream = sys.stderr if args.json == "-" else sys.stdout
@@ -257,6 +262,10 @@ def _cmd(args) -> int:
     def verdict(x: float) -> str:
         return "meets <= 2" if x <= 2.0 else "MISSES <= 2"
 
+    if args.pacing_floor is not None:
+        _pacing_floor(args, r, say)
+        _write(args, r, say)
+        return 0
     say(f"per 0.4 ms control tick, median of {r['rounds']} rounds of {r['n_steps']} ticks (chunks of {CHUNK} ticks "
         "interleaved with bare physics):")
     if "batch_us_per_env_step" in r:
@@ -272,6 +281,27 @@ def _cmd(args) -> int:
         _say_spine(r, say, verdict)
     _write(args, r, say)
     return 0
+
+
+def _pacing_floor(args, r: dict, say) -> None:
+    """``--pacing-floor S``: the real-time loop of ``haptic run --realtime`` with an empty tick."""
+    from haptic.pacing import pacing_floor
+
+    load0 = os.getloadavg()[0]
+    st = pacing_floor(args.pacing_floor)
+    r.update({
+        "pacing_floor_duration_s": st.duration_s, "pacing_floor_ticks": st.ticks,
+        "pacing_floor_deadline_misses": st.deadline_misses, "pacing_floor_miss_fraction": st.miss_fraction,
+        "pacing_floor_jitter_p99_s": st.jitter_p99_s, "pacing_floor_jitter_max_s": st.jitter_max_s,
+        "pacing_floor_worst_lateness_s": st.worst_lateness_s,
+        "pacing_floor_load_average": [load0, os.getloadavg()[0]],
+    })
+    say(f"pacing floor: haptic.pacing.RealtimeLoop at 2500 Hz (batches of 8, 1 ms spin) with an empty tick, "
+        f"{st.duration_s:.1f} s:")
+    say(f"  deadline misses {st.deadline_misses} of {st.ticks} ({100 * st.miss_fraction:.3f} %) of 400 us deadlines; "
+        f"wake-up jitter p99 {st.jitter_p99_s * 1e6:.1f} us, max {st.jitter_max_s * 1e3:.2f} ms; worst lateness "
+        f"{st.worst_lateness_s * 1e3:.2f} ms (1-min load {load0:.2f} -> {os.getloadavg()[0]:.2f})")
+    say("  no tick can miss fewer deadlines than this empty one on this machine without SCHED_FIFO")
 
 
 def _say_spine(r: dict, say, verdict) -> None:
@@ -298,7 +328,8 @@ def _write(args, r: dict, say) -> None:
         r["config"] = run_config_record("bench", {"steps": args.steps, "rounds": args.rounds,
                                                   "bilateral": not args.no_bilateral, "table1": not args.no_table1,
                                                   "batch": args.batch, "threads": args.threads,
-                                                  "only_batch": args.only_batch})
+                                                  "only_batch": args.only_batch,
+                                                  "pacing_floor_s": args.pacing_floor})
         if args.json == "-":
             write_json("-", r)
         else:
@@ -318,5 +349,8 @@ def register(sub) -> None:
     p.add_argument("--threads", type=int, default=None, metavar="T",
                    help="physics threads of the all-threads batch figure (default: the CPU count)")
     p.add_argument("--only-batch", action="store_true", help="time the batch only (with --batch)")
+    p.add_argument("--pacing-floor", type=float, default=None, metavar="S",
+                   help="instead: run the real-time loop with an empty tick for S seconds and print its deadline "
+                        "misses (the floor any haptic run --realtime meets on this machine)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the figures as JSON ('-': standard output)")
     p.set_defaults(func=_cmd)

@@ -32,7 +32,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["LoopStats", "LiveStats", "RealtimeLoop", "run_lockstep", "LATE_EDGES_S"]
+__all__ = ["LoopStats", "LiveStats", "RealtimeLoop", "run_lockstep", "pacing_floor", "LATE_EDGES_S"]
 
 #: Lateness histogram bin edges [s]: < 0.5, 1, 2, 5, 10, 20, 50 ms, more.
 LATE_EDGES_S: tuple[float, ...] = (0.5e-3, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3)
@@ -376,6 +376,17 @@ class RealtimeLoop:
         )
         self.last_stats = stats
         return stats
+
+
+def pacing_floor(duration_s: float, rate_hz: float = 2500.0, *, batch_ticks: int = 8,
+                 spin_s: float = 1.0e-3) -> LoopStats:
+    """``RealtimeLoop`` (the defaults of ``haptic run --realtime``) with a tick that does nothing.
+
+    Its deadline misses are what this machine's scheduler imposes on *any* loop at ``rate_hz``
+    without SCHED_FIFO: a tick cannot miss fewer deadlines than the empty one (``haptic bench
+    --pacing-floor``).
+    """
+    return RealtimeLoop(lambda: None, rate_hz, batch_ticks=batch_ticks, spin_s=spin_s).run(duration_s)
 
 
 def run_lockstep(tick: Callable[[], object], n_ticks: int, *, rate_hz: float = 2500.0,

@@ -827,19 +827,23 @@ def run_batch(points: list[dict], *, batched: bool | None = None) -> list[dict]:
     t0 = time.perf_counter()
     c0 = time.process_time()
     recs = [_new_record(p) for p in points]
-    sm: dict[int, Any] = {}
-    pd: dict[int, Any] = {}
-    for i, p in enumerate(points):
-        try:
-            sm[i] = _build_loop(p, "pd_sm")
-            if p["compare_pd"]:
-                pd[i] = _build_loop(p, "pd")
-        except _RUN_ERRORS as exc:
-            recs[i]["error"] = f"{type(exc).__name__}: {exc}"
-            sm.pop(i, None)
-    res_sm = _run_batched(sm)
-    res_pd = _run_batched({i: lp for i, lp in pd.items() if i in sm})
-    for i in sm:
+
+    def build(mode: str, which) -> dict[int, Any]:
+        loops: dict[int, Any] = {}
+        for i in which:
+            try:
+                loops[i] = _build_loop(points[i], mode)
+            except _RUN_ERRORS as exc:
+                recs[i]["error"] = f"{type(exc).__name__}: {exc}"
+        return loops
+
+    # PD + SM first, then PD for the points that compare with it: one batch's models at a time
+    res_sm = _run_batched(build("pd_sm", range(len(points))))
+    res_pd = _run_batched(build("pd", [i for i, (r, _) in res_sm.items()
+                                       if points[i]["compare_pd"] and not isinstance(r, Exception)]))
+    for i in res_sm:
+        if recs[i]["error"] is not None:
+            continue
         r, limit = res_sm[i]
         rp = res_pd[i][0] if i in res_pd else None
         err = r if isinstance(r, Exception) else (rp if isinstance(rp, Exception) else None)
