@@ -27,6 +27,7 @@ lookups, dicts or allocations (``pos`` / ``vel`` return fresh 6-vectors: intp fa
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +40,8 @@ from haptic.friction import SMOOTH_SIGN_SLOPE_S_PER_M, check_law
 from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S, MASTER_AXES, AxisPlantParams
 
 __all__ = ["MasterSim", "MasterLayout", "DEFAULT_TIMESTEP_S", "STICTION_SOLIMP"]
+
+_ZERO6 = (0.0,) * 6  # the wrench of an unread grip sensor
 
 #: Largest default physics timestep per friction law: 0.1 ms (4 substeps at Ts = 0.4 ms) with
 #: frictionloss, whose result does not depend on h; 40 us (10 substeps) for the explicit smooth law,
@@ -277,6 +280,8 @@ class MasterSim:
         self.dt_s = self.control_period_s
         self.use_grip_sensor = True
         """``sense()`` reads the grip F/T sensor into ``wrench_l`` (False: zeros, nobody holds the grip)."""
+        self._qpos_get = operator.itemgetter(*self._axis_to_qpos.tolist())
+        self._qvel_get = operator.itemgetter(*self._axis_to_dof.tolist())
         self._offset_l = self._offset_n.tolist()
         self._lim_l = self.motor_limit.tolist()
         self._inv_gear_l = self._inv_gear.tolist()
@@ -426,7 +431,7 @@ class MasterSim:
         lim = self.motor_limit[axis_index]
         f = lim if f > lim else (-lim if f < -lim else f)
         self._motor_n[axis_index] = f
-        self._motor_l[axis_index] = f
+        self._motor_l = [*self._motor_l[:axis_index], f, *self._motor_l[axis_index + 1:]]
         self._ctrl[axis_index] = f * self._inv_gear[axis_index]
         self.step()
         return self.data.qpos[self._qpos_index[axis_index]]
@@ -487,9 +492,10 @@ class MasterSim:
 
     def sense(self) -> bool:
         """Refresh ``pos_l``, ``vel_l`` and ``wrench_l`` (six floats each) from the current state."""
-        self.pos_l = self._qpos_block[self._axis_to_qpos].tolist()
-        self.vel_l = self._qvel_block[self._axis_to_dof].tolist()
-        self.wrench_l = self._wrench_l() if self.use_grip_sensor else [0.0] * 6
+        # tolist + itemgetter: the AXIS_NAMES reorder in C, ~1/3 of a numpy gather for six values
+        self.pos_l = list(self._qpos_get(self._qpos_block.tolist()))
+        self.vel_l = list(self._qvel_get(self._qvel_block.tolist()))
+        self.wrench_l = self._wrench_l() if self.use_grip_sensor else _ZERO6
         return True
 
     def actuate(self, effort: list, hand_wrench: list | None) -> None:
@@ -498,19 +504,23 @@ class MasterSim:
         Raises:
             ValueError: a NaN or infinite entry.
         """
-        t = sum(effort)
+        e0, e1, e2, e3, e4, e5 = effort
+        t = e0 + e1 + e2 + e3 + e4 + e5
         if t - t != 0.0:
             raise ValueError(f"force_n must be finite, got {effort!r}")
-        off, lim, ig, m = self._offset_l, self._lim_l, self._inv_gear_l, self._motor_l
-        for i in range(6):
-            f = effort[i] + off[i]
-            li = lim[i]
-            if f > li:
-                f = li
-            elif f < -li:
-                f = -li
-            m[i] = f
-        self._ctrl[:] = [m[0] * ig[0], m[1] * ig[1], m[2] * ig[2], m[3] * ig[3], m[4] * ig[4], m[5] * ig[5]]
+        o0, o1, o2, o3, o4, o5 = self._offset_l
+        l0, l1, l2, l3, l4, l5 = self._lim_l
+        # F + F_off clipped to +-limit, unrolled (the same comparisons as a loop, a third of its cost)
+        f0, f1, f2, f3, f4, f5 = e0 + o0, e1 + o1, e2 + o2, e3 + o3, e4 + o4, e5 + o5
+        f0 = l0 if f0 > l0 else (-l0 if f0 < -l0 else f0)
+        f1 = l1 if f1 > l1 else (-l1 if f1 < -l1 else f1)
+        f2 = l2 if f2 > l2 else (-l2 if f2 < -l2 else f2)
+        f3 = l3 if f3 > l3 else (-l3 if f3 < -l3 else f3)
+        f4 = l4 if f4 > l4 else (-l4 if f4 < -l4 else f4)
+        f5 = l5 if f5 > l5 else (-l5 if f5 < -l5 else f5)
+        self._motor_l = [f0, f1, f2, f3, f4, f5]
+        g0, g1, g2, g3, g4, g5 = self._inv_gear_l
+        self._ctrl[:] = [f0 * g0, f1 * g1, f2 * g2, f3 * g3, f4 * g4, f5 * g5]
         if hand_wrench is not None:
             t = sum(hand_wrench)
             if t - t != 0.0:
@@ -522,8 +532,8 @@ class MasterSim:
         self.step()
 
     def applied(self) -> list:
-        """Motor force applied over the last period, after F_off and clipping (six floats)."""
-        return list(self._motor_l)
+        """Motor force applied over the last period, after F_off and clipping (six floats; read only)."""
+        return self._motor_l  # a new list at every actuate: callers read it, nobody mutates it
 
     def close(self) -> None:
         """Nothing to release (an in-process model); motors off."""
