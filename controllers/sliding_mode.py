@@ -283,8 +283,9 @@ class SlidingModeCompensator:
 
     def step(self, s: np.ndarray) -> np.ndarray:
         """Advance one sample with sliding variable ``s = v - v_hat`` (n_axes,) [m/s]; return F_comp."""
-        sg = np.sign(s)
         code = self.code
+        # boundary and dob act on sat(s / phi): sign(s) only feeds the sliding flags there
+        sg = np.sign(s) if (self.track_sliding or (code != 3 and code != 6)) else None
         f = self._f
         if code == 0:  # relay
             np.multiply(-self.gamma, sg, out=f)
@@ -320,7 +321,9 @@ class SlidingModeCompensator:
             np.less(self._since, SLIDING_WINDOW_STEPS, out=self.sliding)
             if code == 3 or code == 6:
                 self.sliding |= np.abs(s) <= self.phi
-        self._last_sign[:] = sg
+            self._last_sign[:] = sg
+        elif code == 1:  # plain needs the last sign; the others only for the sliding flags
+            self._last_sign[:] = sg
         return f
 
 
@@ -342,7 +345,7 @@ class ModelFollowingCompensator:
     """
 
     __slots__ = ("n_axes", "dt_s", "velocity", "reference", "switching", "v_meas", "v_ref", "s", "f_sys", "_tanh",
-                 "_ff", "_dob", "_ffk", "_m", "_nu", "_qa", "_d", "_v_prev", "_ftot")
+                 "_ff", "_dob", "_ffk", "_ffk_rows", "_m", "_nu", "_qa", "_d", "_v_prev", "_ftot")
 
     def __init__(self, compensator, reference, dt_s: float, n_axes: int = 1, *, math_tanh: bool = False) -> None:
         from controllers.reference_model import ReferenceModel
@@ -368,6 +371,7 @@ class ModelFollowingCompensator:
         self._ff = self._dob or any(c.has_feedforward for c in clist)
         # Feed-forward terms per axis, rows (dm, dnu, F_C, F_S, 1/v_s^2, 1/width, F_off).
         self._ffk = np.array([_feedforward_terms(c, r) for c, r in zip(clist, rlist)]).T.copy()
+        self._ffk_rows = tuple(self._ffk)
         self._m = np.array([c.model_mass_kg for c in clist])
         self._nu = np.array([c.model_damping_n_s_per_m for c in clist])
         self._qa = np.array([math.exp(-dt_s / c.dob_tau_s) for c in clist])
@@ -406,7 +410,7 @@ class ModelFollowingCompensator:
         np.subtract(self.v_meas, self.v_ref, out=self.s)
         f_comp = self.switching.step(self.s)
         if self._ff:
-            dm, dnu, fc, fs, ivs2, iw, off = self._ffk
+            dm, dnu, fc, fs, ivs2, iw, off = self._ffk_rows
             vr = self.v_ref
             vn = self.reference.a * vr + self.reference.b * np.asarray(force_in_n, dtype=np.float64)
             vm = 0.5 * (vr + vn)

@@ -243,6 +243,11 @@ class BatchLoop:
             self._ft = np.concatenate([np.array(self._v_ftf), np.array(self._v_ftt)], axis=1)
         self._Rf = np.array(self._v_xmat)
         self._R = self._Rf.reshape(n, 3, 3)
+        # per environment: its model, data and row views of the batch arrays (no view per tick)
+        self._env = [
+            (m, d, self._inp[i], self._st[i], self._v_fl[i], self._ft[i], self._v_ft[i], self._Rf[i], self._v_xmat[i])
+            for i, (m, d) in enumerate(zip(self.models, self.datas))
+        ]
         self._x0 = np.array([lp.x0 for lp in self.loops])
         self._first = True
         z = np.zeros((n, 6))
@@ -382,7 +387,7 @@ class BatchLoop:
                       "x_d": xd, "x_s": xs, "x_s_ref": ynew, "f_r": 0.0, "f_ext": 0.0, "f_hand": grip,
                       "flags": flags}
             for name, buf in rec.items():
-                buf[:, k] = values[name]
+                buf[k] = values[name]
         # Stribeck level of the period from the velocity at its start (MasterSim.step)
         if self._stiction:
             self._flev = self._fc + self._fsv / (v * v + self._vs2)
@@ -401,35 +406,31 @@ class BatchLoop:
 
     def _physics(self, lo: int, hi: int) -> None:
         """Write the inputs of environments lo..hi-1, step them one period, read their state."""
-        active = self.active
         step, get, set_ = mujoco.mj_step, mujoco.mj_getState, mujoco.mj_setState
         nsub = self.n_substeps
         spec_in, spec_out = self._spec_in, self._spec_out
-        inp, st, ft, Rf = self._inp, self._st, self._ft, self._Rf
+        active = self.active.tolist()
         flev = self._flev if self._stiction else None
         ident = self._a2d_identity
         a2d = self._a2d
-        v_fl, v_xmat, v_ft = self._v_fl, self._v_xmat, self._v_ft
-        models, datas = self.models, self.datas
-        contiguous = self._ft_contiguous
         for i in range(lo, hi):
             if not active[i]:
                 continue
-            m, d = models[i], datas[i]
-            set_(m, d, inp[i], spec_in)
+            m, d, inp, st, fl, ft, ft_src, rf, xmat = self._env[i]
+            set_(m, d, inp, spec_in)
             if flev is not None:
                 if ident:
-                    v_fl[i][:] = flev[i]
+                    fl[:] = flev[i]
                 else:
-                    v_fl[i][a2d] = flev[i]
+                    fl[a2d] = flev[i]
             step(m, d, nsub)
-            get(m, d, st[i], spec_out)
-            if contiguous:
-                ft[i] = v_ft[i]
+            get(m, d, st, spec_out)
+            if ft_src is not None:
+                ft[:] = ft_src
             else:
-                ft[i, 0:3] = self._v_ftf[i]
-                ft[i, 3:6] = self._v_ftt[i]
-            Rf[i] = v_xmat[i]
+                ft[0:3] = self._v_ftf[i]
+                ft[3:6] = self._v_ftt[i]
+            rf[:] = xmat
 
     # ------------------------------------------------------------------ runs
     _rec = None
@@ -454,7 +455,7 @@ class BatchLoop:
         self.n_ticks = lengths
         self._stop_at = int(lengths.min())
         self._rec_len = total = int(lengths.max())
-        self._rec = {s: np.full((self.n, total, 6), np.nan) for s in sig}
+        self._rec = {s: np.full((total, self.n, 6), np.nan) for s in sig}  # tick-major: one contiguous write per tick
         return lengths
 
     def run(self, *, signals: Sequence[str] = SIGNALS, n_ticks: int | None = None) -> list:
@@ -494,7 +495,7 @@ class BatchLoop:
                 out.append(ValueError(msg))
                 continue
             m = int(min(done[i], lengths[i]))
-            data = np.stack([rec[s][i, :m] for s in sig], axis=1)
+            data = np.stack([rec[s][:m, i] for s in sig], axis=1)
             r = RunRecord(self.dt_s, data, tuple(range(6)), n_ticks=m, signals=sig)
             r.slave_clamps = int(self.slave_clamps[i])
             checks = [s for s in ("f_o", "x_m") if s in sig]

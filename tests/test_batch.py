@@ -98,7 +98,8 @@ def _unstable_loop():
                          environment=FREE_SPACE)
 
 
-def test_a_diverging_environment_fails_alone():
+def test_a_diverging_environment_fails_alone(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the divergence warning to MUJOCO_LOG.TXT in the cwd
     pts = _points()[:1]
     with pytest.raises((ValueError, FloatingPointError)) as single_exc:
         _unstable_loop().run(600)
