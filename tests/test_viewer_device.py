@@ -169,9 +169,12 @@ def test_lockstep_udp_device_same_velocity_as_sim():
             _steps(s, int(0.6 / DT))
             s.run_script("pulses")
             rows = _steps(s, int(1.0 / DT))
+            info = s.publish_status()
+            # a host stall longer than the command TTL faults the device (zero force, as it must):
+            # say so instead of a bare velocity mismatch
+            assert s.device.state.value == "enabled", f"device faulted during the run: {info}"
             v, _ = _pulse_velocity(rows)
             assert v == pytest.approx(V_STEADY, rel=0.03)
-            info = s.publish_status()
             assert info["link"] == "up" and info["counters"]["rx_states"] > 3000
         finally:
             s.stop()
