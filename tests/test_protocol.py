@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 import zlib
 from pathlib import Path
 
 import numpy as np
+
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -302,6 +304,11 @@ def test_a_client_written_from_the_document_alone_works(lockstep):
     em = DeviceEmulator(port=0, lockstep=lockstep).start()
     try:
         out = client(em.port)
+        # the BYE is the client's last datagram: give the emulator's thread time to read it before
+        # stopping it (a free-running emulator under load may still be in its tick)
+        deadline = time.monotonic() + 2.0
+        while em.session != 0 and time.monotonic() < deadline:
+            time.sleep(0.005)
     finally:
         em.stop()
     assert out["token"] and out["rate_hz"] == 2500.0 and out["lockstep"] == int(lockstep)
