@@ -212,6 +212,11 @@ def test_cli_export(tmp_path, capsys):
     (["--wrist-duration-s", "0"], "--wrist-duration-s"),
     (["--speed-scale", "4", "--spiral-freq-hz", "1.5"], "--speed-scale"),
     (["--compensator", "magic"], "--compensator"),
+    (["--kp", "-1"], "--kp"),
+    (["--kp", "1", "2"], "--kp"),
+    (["--kp", "nan"], "--kp"),
+    (["--kp", "7", "--compare"], "--kp"),
+    (["--kp", "7", "--compensator", "legacy"], "--kp"),
 ])
 def test_cli_rejects_bad_path_options_before_any_work(argv, option, capsys, monkeypatch):
     monkeypatch.setattr(table1, "run_table1", lambda **kw: pytest.fail("ran"))
@@ -272,3 +277,13 @@ def test_contact_command_short(capsys):
 def test_cli_rejects_bad_scales(argv, capsys):
     assert main(argv) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_kp_override_reaches_the_pd_rows():
+    """``--kp`` (evidence runs) changes K_p on X, Y, Z only; the rotations keep the rule."""
+    kp = table1.kp_from_option([7.0])
+    rule = table1.design_for().pd
+    assert kp[:3] == (7.0, 7.0, 7.0) and kp[3:] == tuple(p.kp for p in rule[3:])
+    d = table1.design_for(kp=table1.kp_from_option([11.5, 11.5, 7.0]))
+    assert [p.kp for p in d.pd[:3]] == [11.5, 11.5, 7.0]
+    assert table1.kp_from_option(None) is None

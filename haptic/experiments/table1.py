@@ -92,19 +92,33 @@ ENVELOPE_FELT_MAX_N: float = 0.2
 _NEGLIGIBLE = {"force": 0.01, "torque": 1e-4}
 
 
-def design_for(name: str = "boundary", switching_scale: float = 1.0) -> Design:
-    """The design ``--compensator NAME`` runs (``COMPENSATOR_CHOICES``), Gamma times ``switching_scale``."""
+def design_for(name: str = "boundary", switching_scale: float = 1.0, kp: tuple[float, ...] | None = None) -> Design:
+    """The design ``--compensator NAME`` runs (``COMPENSATOR_CHOICES``), Gamma times ``switching_scale``;
+    ``kp`` (six values) overrides the K_p rule (``--kp``: K_d and the K_p low-pass follow their rules)."""
     if name not in COMPENSATOR_CHOICES:
         raise ValueError(f"--compensator {name!r}: choose one of {', '.join(COMPENSATOR_CHOICES)}")
     if name == "legacy":
+        if kp is not None:
+            raise ValueError("--kp does not apply to --compensator legacy (its own v0.1 gains)")
         return legacy_design(switching_scale=switching_scale)
     if name == "paper":
-        base = default_design()
+        base = default_design(kp=kp)
         paper = CompensatorParams()  # eqest, Gamma 0.5 N, T_f 1 ms (Appendix A)
         comp = (paper.replace(switching_gain_n=paper.switching_gain_n * switching_scale),) * 6
         return dataclasses.replace(base, compensator=comp, name="paper")
-    d = default_design(switching_scale=switching_scale, variant=name)
+    d = default_design(switching_scale=switching_scale, variant=name, kp=kp)
     return d if name == "boundary" else dataclasses.replace(d, name=f"default ({name})")
+
+
+def kp_from_option(values) -> tuple[float, ...] | None:
+    """``--kp K`` (X, Y, Z) or ``--kp KX KY KZ`` -> six K_p values, the rotations' from the rule."""
+    if values is None:
+        return None
+    v = list(values)
+    if len(v) not in (1, 3) or not all(isinstance(x, (int, float)) and math.isfinite(x) and x >= 0 for x in v):
+        raise ValueError(f"--kp must be one or three finite values >= 0 (X, Y, Z), got {values!r}")
+    t = v * 3 if len(v) == 1 else v
+    return tuple(float(x) for x in t) + tuple(p.kp for p in default_design().pd[3:])
 
 
 # ------------------------------------------------------------------------------ the hand's path
@@ -304,6 +318,7 @@ def run_table1(
     path: HandPathSpec | None = None,
     compensator: str = "boundary",
     on_progress=None,
+    kp: tuple[float, ...] | None = None,
 ) -> dict:
     """Run the three configurations on the hand's path; return the JSON-ready result.
 
@@ -319,6 +334,7 @@ def run_table1(
         path: the hand's path (default: the Table 1 spiral, ``HandPathSpec()``).
         compensator: ``COMPENSATOR_CHOICES`` name of the design (default: the default design).
         on_progress: ``on_progress(mode)`` after each configuration (progress reports).
+        kp: six K_p values instead of the K_p rule (``--kp``; evidence runs, not a tuning knob).
 
     Returns:
         ``{"configs": {mode: {"x" ... "yaw", "max", "p99", "rms", "chatter_felt_rms_n", ...}},
@@ -333,7 +349,7 @@ def run_table1(
             raise ValueError(f"spiral speed scale must be > 0 and finite, got {speed_scale!r}")
         spec = dataclasses.replace(spec, frequency_hz=spec.frequency_hz * speed_scale)
     traj = spec.trajectory()
-    design = design_for(compensator, switching_scale)
+    design = design_for(compensator, switching_scale, kp)
     out_cfg, logs = {}, {}
     interrupted = False
     for mode in configs:
@@ -370,6 +386,7 @@ def run_table1(
         "design": design.summary(),
         "speed_scale": speed_scale,
         "switching_scale": switching_scale,
+        "kp_override": None if kp is None else list(kp),
         "spiral_duration_s": traj.duration_s,
         "wall_s": time.perf_counter() - t0,
         "interrupted": interrupted,
@@ -737,7 +754,7 @@ def save_rrd(path: str | Path, res: dict) -> Path:
 RUN_OPTIONS: tuple[str, ...] = (
     "speed_scale", "gamma_scale", "compensator", "compare", "envelope", "sweep", "spiral_freq_hz",
     "spiral_radius_mm", "spiral_turns", "spiral_axis", "spiral_advance_mm", "freehand_seed", "wrist_deg",
-    "wrist_freq_hz", "wrist_only", "wrist_duration_s")
+    "wrist_freq_hz", "wrist_only", "wrist_duration_s", "kp")
 _PARSER_DEFAULTS: dict = {}
 
 
@@ -822,6 +839,10 @@ def _cmd(args: argparse.Namespace) -> int:
                          f"{'--compare' if args.compare else '--envelope'}")
     if args.compensator not in COMPENSATOR_CHOICES:
         raise ValueError(f"--compensator {args.compensator!r}: choose one of {', '.join(COMPENSATOR_CHOICES)}")
+    kp_from_option(args.kp)  # validated here, before any work
+    if args.kp is not None and (args.compare or args.envelope or args.sweep or args.compensator == "legacy"):
+        raise ValueError("--kp applies to the main table with the default or another rule-based compensator, "
+                         "not to --compare, --envelope, --sweep or --compensator legacy")
     spec = path_from_args(args)
     out = report_stream(args.json)
     record = {"config": run_config_record("table1", _record_params(args))}
@@ -922,7 +943,7 @@ def _main_table(args: argparse.Namespace, spec: HandPathSpec, progress_line, out
                     writer = open_writer()
                     print(f"haptic: recording to {writer.path}; each configuration is written as it completes",
                           file=sys.stderr, flush=True)
-            res = run_table1(speed_scale=1.0, switching_scale=args.gamma_scale, path=spec,
+            res = run_table1(speed_scale=1.0, switching_scale=args.gamma_scale, path=spec, kp=kp_from_option(args.kp),
                              compensator=args.compensator, keep_logs=bool(args.plot_dir or args.export),
                              on_config=on_config if args.save else None, on_progress=progress_line)
             interrupted = res["interrupted"]
@@ -1006,6 +1027,9 @@ def register(subparsers) -> None:
                    help="PD + SM with every --compensator choice side by side with the paper's row")
     p.add_argument("--envelope", action="store_true",
                    help="PD and PD + SM over the declared operating envelope; PASS/FAIL per path")
+    p.add_argument("--kp", type=float, nargs="+", default=None, metavar="K",
+                   help="K_p instead of the design's rule: one value for X, Y, Z or three (rotations keep the rule); "
+                        "for evidence runs (docs/paper-errata.md), the default design never uses it")
     p.add_argument("--speed-scale", type=float, default=1.0, help="factor on the spiral frequency (default 1)")
     p.add_argument("--gamma-scale", type=float, default=1.0, help="switching-gain factor (default 1)")
     p.add_argument("--spiral-freq-hz", type=float, default=1.2, metavar="F", help="spiral turn rate [Hz] (default 1.2)")
