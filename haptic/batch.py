@@ -38,7 +38,6 @@ variant and velocity filter for the whole batch (``haptic.sweep`` groups its poi
 
 from __future__ import annotations
 
-import math
 from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 
@@ -110,7 +109,6 @@ class BatchLoop:
         self.mode = loops[0].law.mode
         self._mode = MODES.index(self.mode)
         lay = [lp.master.layout() for lp in loops]
-        self._lay = lay
         l0 = lay[0]
         for i, la in enumerate(lay):
             for f in ("qpos_index", "dof_index", "dof_start", "ctrl_start", "site", "ft_force_adr", "ft_torque_adr",
@@ -193,15 +191,16 @@ class BatchLoop:
         """(N,) ticks of each environment's path (a run's default length)."""
         self.n_ticks = self.path_ticks.copy()
         nmax = int(self.path_ticks.max())
-        self._drive = np.empty((n, nmax, 6))
-        self._intended = np.empty((n, nmax, 6))
+        # tick-major (n_ticks, N, 6): a tick reads one contiguous block
+        self._drive = np.empty((nmax, n, 6))
+        self._intended = np.empty((nmax, n, 6))
         for i, h in enumerate(hands):
             tr = h.traj
             k = tr.n_steps
-            self._drive[i, :k] = h.km * (tr.pos + h.home) + h.bm * tr.vel + h.m * tr.acc
-            self._intended[i, :k] = tr.pos + h.home
-            self._drive[i, k:] = self._drive[i, k - 1]
-            self._intended[i, k:] = self._intended[i, k - 1]
+            self._drive[:k, i] = h.km * (tr.pos + h.home) + h.bm * tr.vel + h.m * tr.acc
+            self._intended[:k, i] = tr.pos + h.home
+            self._drive[k:, i] = self._drive[k - 1, i]
+            self._intended[k:, i] = self._intended[k - 1, i]
         self._kg = arr([h.kg for h in hands])
         self._bg = arr([h.bg for h in hands])
         self._nkm = -arr([h.km for h in hands])
@@ -211,7 +210,6 @@ class BatchLoop:
         self._pool = ThreadPoolExecutor(threads - 1) if threads > 1 else None
         bounds = np.linspace(0, n, threads + 1).round().astype(int)
         self._chunks = [(int(bounds[j]), int(bounds[j + 1])) for j in range(threads)]
-        self.record_signals: tuple[str, ...] = SIGNALS
         self.reset()
 
     # ------------------------------------------------------------------ lifecycle
@@ -356,13 +354,13 @@ class BatchLoop:
         else:
             hit = self._no_hit
         # 5. hand (Operator.step_l)
-        kk = min(k, self._drive.shape[1] - 1)
+        kk = min(k, self._drive.shape[0] - 1)
         xh, vh = self._xh, self._vh
         grip = self._kg * (xh - x) + (vh - v) * self._bg
-        vh = vh + (self._nkm * xh + self._nbm * vh + self._drive[:, kk] - grip) * self._dtm
+        vh = vh + (self._nkm * xh + self._nbm * vh + self._drive[kk] - grip) * self._dtm
         xh = xh + vh * self._hdt
         self._xh, self._vh = xh, vh
-        xd = self._intended[:, min(k + 1, self._intended.shape[1] - 1)]
+        xd = self._intended[min(k + 1, self._intended.shape[0] - 1)]
         # 6. actuate (MasterSim.actuate): offset, clip, gear
         mot = np.minimum(np.maximum(fmot + self._off, self._nlim), self._lim)
         chk = fmot.sum() + grip.sum()
@@ -513,6 +511,3 @@ class BatchLoop:
 
     def __repr__(self) -> str:
         return f"BatchLoop(n={self.n}, mode={self.mode!r}, threads={self.threads})"
-
-
-_ = math  # math is documented in the module docstring's comparison (np.tanh vs math.tanh)
