@@ -14,8 +14,17 @@ both see the same states and the same machine load (this machine is shared and n
 * ``controller_us_per_step`` / ``axis_controller_us_per_step``: the 6-axis numpy compensator and
   its single-axis float twin alone; ``table1_wall_s``: a whole ``haptic table1`` (three runs).
 
-Targets (issue "one control spine"): ``*_over_physics`` <= 2.0, i.e. the loop's Python overhead no
-more than the physics it drives. ``realtime_factor`` = Ts / pulse-loop tick.
+* ``batch_*`` (``--batch N``): ``haptic.batch.BatchLoop`` over N bilateral loops (the sweep's
+  configuration, recording what a sweep records) against bare ``mj_step`` of the same N datas,
+  per environment step, one thread (``batch_over_physics``) and ``--threads`` physics threads
+  (``batch_threads_*``, over the same one-thread bare physics);
+* ``pacing_floor_*`` (``--pacing-floor S``, instead of the rest): the real-time loop of
+  ``haptic run --realtime`` with an empty tick for S seconds: the deadline misses the machine
+  alone causes.
+
+Targets: ``*_over_physics`` <= 2.0 (issue "one control spine": the loop's Python overhead no more
+than the physics it drives); ``batch_over_physics`` <= 1.3 (issue "robustness at scale").
+``realtime_factor`` = Ts / pulse-loop tick.
 """
 
 from __future__ import annotations

@@ -204,3 +204,18 @@ def test_text_map_is_the_median_per_cell_with_failing_cells_marked():
             if r["params"]["path_frequency_hz"] == 1.2 and r["params"]["friction_scale"] == 1.5]
     assert row_hi[2] == f"{sorted(cell)[0] * 0.5 + sorted(cell)[1] * 0.5:7.3g}".strip() + "!"
     assert not row_lo[1].endswith("!") and not row_hi[1].endswith("!")
+
+
+def test_batched_tasks_give_the_records_of_one_loop_per_point(tmp_path):
+    """run_study with tasks of 2 points (haptic.batch) journals the metrics of tasks of 1."""
+    spec = _spec(runs=1)
+    one = sweep.run_study(spec, tmp_path / "one", workers=1, engine="serial", quiet=True, maps=False, batch_size=1)
+    two = sweep.run_study(spec, tmp_path / "two", workers=1, engine="serial", quiet=True, maps=False, batch_size=2)
+    assert one["complete"] and two["complete"] and len(one["runs"]) == len(two["runs"]) == 2
+
+    def strip(rec):
+        return rec["id"], {k: v for k, v in rec["metrics"].items() if k != "sim_wall_s"}
+
+    assert [strip(r) for r in one["runs"]] == [strip(r) for r in two["runs"]]
+    with pytest.raises(ValueError, match="batch_size"):
+        sweep.run_study(spec, tmp_path / "bad", workers=1, engine="serial", quiet=True, batch_size=0)
