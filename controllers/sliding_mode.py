@@ -391,6 +391,18 @@ class ModelFollowingCompensator:
         for arr in (self.v_meas, self.v_ref, self.s, self.f_sys, self._d, self._v_prev, self._ftot):
             arr[:] = 0.0
 
+    def coefficients(self) -> dict:
+        """Per-axis constants of :meth:`step` (arrays of ``n_axes`` unless scalar), for a compiled
+        twin of it: ``variant``, ``dt_s``, velocity filter ``va``, ``vb_now``, ``vb``, ``stages``,
+        reference ``ra``, ``rb``, switching ``gamma``, ``phi``, ``a``, ``b``, feed-forward
+        ``ff`` (bool) and its rows ``dm, dnu, fc, fs, ivs2, iw, off``."""
+        sw, ref, vel = self.switching, self.reference, self.velocity
+        dm, dnu, fc, fs, ivs2, iw, off = self._ffk_rows
+        return {"variant": sw.variant, "dt_s": self.dt_s, "va": vel.a, "vb_now": vel.b_now, "vb": vel.b,
+                "stages": vel.stages, "ra": ref.a, "rb": ref.b, "gamma": sw.gamma, "phi": sw.phi, "a": sw.a,
+                "b": sw.b, "ff": self._ff, "dob": self._dob, "dm": dm, "dnu": dnu, "fc": fc, "fs": fs,
+                "ivs2": ivs2, "iw": iw, "off": off}
+
     @property
     def f_comp(self) -> np.ndarray:
         """The last compensation force F_comp (n_axes,) [N or N m]: sliding-mode part plus, when

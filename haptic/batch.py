@@ -38,6 +38,7 @@ variant and velocity filter for the whole batch (``haptic.sweep`` groups its poi
 
 from __future__ import annotations
 
+import math
 from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 
@@ -47,7 +48,135 @@ import numpy as np
 from controllers import ModelFollowingCompensator
 from haptic.loop import FLAG_SLAVE_CLAMP, MODES, SIGNALS, RunRecord
 
-__all__ = ["BatchLoop", "batch_key"]
+__all__ = ["BatchLoop", "batch_key", "FUSED_AVAILABLE"]
+
+try:  # optional: the compiled compensator (pip install ".[sweep]")
+    import numba as _numba
+except ImportError:  # pragma: no cover - without the extra the numpy twin runs
+    _numba = None
+
+#: The compiled boundary-layer compensator is available (numba installed).
+FUSED_AVAILABLE: bool = _numba is not None
+
+_SLIDING_WINDOW = 8  # controllers.sliding_mode.SLIDING_WINDOW_STEPS (checked in FusedBoundary)
+
+
+def _boundary_step(fin, pos, first, dt, va, vb_now, vb, ra, rb, gamma, phi, a, b, ff, dm, dnu, fc, fs, ivs2, iw,
+                   off, track, x_prev, vy, vu, f_prev, v_ref, y, f_sm, last_sign, since, sliding, s_out, v_meas,
+                   f_comp, f_sys):
+    """One sample of ``ModelFollowingCompensator.step`` (variant boundary) per axis, in its order of
+    operations: velocity filter stages, reference model, ``s``, boundary layer, feed-forward."""
+    n = fin.shape[0]
+    stages = vy.shape[0]
+    for i in range(n):
+        p = pos[i]
+        if first:
+            x_prev[i] = p
+        u = (p - x_prev[i]) / dt
+        x_prev[i] = p
+        for k in range(stages):
+            yk = vy[k, i] * va + vb * vu[k, i]
+            if vb_now != 0.0:
+                yk = yk + vb_now * u
+            vy[k, i] = yk
+            vu[k, i] = u
+            u = yk
+        v = u
+        vr = v_ref[i] * ra[i] + rb[i] * f_prev[i]
+        f_prev[i] = fin[i]
+        v_ref[i] = vr
+        si = v - vr
+        v_meas[i] = v
+        s_out[i] = si
+        yi = y[i] * a[i] + b[i] * f_sm[i]
+        y[i] = yi
+        r = max(si / phi[i], -1.0)
+        r = min(r, 1.0)
+        f = yi - gamma[i] * r
+        f_sm[i] = f
+        if track:
+            sg = 1.0 if si > 0.0 else (-1.0 if si < 0.0 else 0.0)
+            if sg != last_sign[i] and sg != 0.0:
+                since[i] = 0
+            else:
+                since[i] = since[i] + 1
+            sliding[i] = since[i] < 8 or abs(si) <= phi[i]
+            last_sign[i] = sg
+        if ff:
+            vn = ra[i] * vr + rb[i] * fin[i]
+            vm = 0.5 * (vr + vn)
+            tot = f + (dm[i] * (vn - vr) / dt + dnu[i] * vm - off[i])
+            tot = tot + (fc[i] + fs[i] / (1.0 + vm * vm * ivs2[i])) * math.tanh(vm * iw[i])
+            f = tot
+        f_comp[i] = f
+        f_sys[i] = fin[i] + f
+
+
+_boundary_kernel = _numba.njit(cache=True, fastmath=False)(_boundary_step) if _numba is not None else None
+
+
+class FusedBoundary:
+    """``ModelFollowingCompensator`` (variant ``boundary``, no ``dob``) as one compiled loop per sample.
+
+    The numpy twin's ~40 array operations per sample touch ~30 arrays that the batch's physics steps
+    have evicted from the caches; one pass per axis does the same arithmetic in the same order
+    (tests: bit for bit against the float tick). Same interface as the numpy twin for the batch:
+    :meth:`reset`, :meth:`step`, ``v_ref``, ``s``, ``f_comp``, ``sliding``, ``switching.track_sliding``.
+
+    Args:
+        twin: the numpy ``ModelFollowingCompensator`` whose coefficients it runs.
+    """
+
+    class _Switching:
+        track_sliding = True
+
+    def __init__(self, twin) -> None:
+        from controllers.sliding_mode import SLIDING_WINDOW_STEPS
+
+        if _boundary_kernel is None:
+            raise ValueError("the compiled compensator needs numba (pip install \".[sweep]\")")
+        c = twin.coefficients()
+        if c["variant"] != "boundary" or c["dob"]:
+            raise ValueError(f"FusedBoundary runs the boundary variant only, got {c['variant']!r}")
+        if SLIDING_WINDOW_STEPS != _SLIDING_WINDOW:
+            raise ValueError("SLIDING_WINDOW_STEPS changed: update haptic.batch._boundary_step")
+        n = twin.n_axes
+        self.n_axes = n
+        self._c = c
+        f8 = np.float64
+        self._const = (float(c["dt_s"]), float(c["va"]), float(c["vb_now"]), float(c["vb"]),
+                       *(np.ascontiguousarray(c[k], dtype=f8) for k in ("ra", "rb", "gamma", "phi", "a", "b")),
+                       bool(c["ff"]),
+                       *(np.ascontiguousarray(c[k], dtype=f8) for k in ("dm", "dnu", "fc", "fs", "ivs2", "iw", "off")))
+        self._vy = np.zeros((int(c["stages"]), n))
+        self._vu = np.zeros((int(c["stages"]), n))
+        self._x_prev, self._f_prev, self.v_ref, self._y, self._f_sm = (np.zeros(n) for _ in range(5))
+        self._last_sign = np.zeros(n)
+        self._since = np.full(n, SLIDING_WINDOW_STEPS, dtype=np.int64)
+        self.sliding = np.zeros(n, dtype=np.bool_)
+        self.s, self.v_meas, self.f_comp, self.f_sys = (np.zeros(n) for _ in range(4))
+        self.switching = self._Switching()
+        self.reset()
+
+    def reset(self) -> None:
+        """Every block at rest (the numpy twin's ``reset``)."""
+        from controllers.sliding_mode import SLIDING_WINDOW_STEPS
+
+        for arr in (self._vy, self._vu, self._x_prev, self._f_prev, self.v_ref, self._y, self._f_sm,
+                    self._last_sign, self.s, self.v_meas, self.f_comp, self.f_sys):
+            arr[...] = 0.0
+        self._since[:] = SLIDING_WINDOW_STEPS
+        self.sliding[:] = False
+        self._first = True
+
+    def step(self, force_in_n: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """One sample: F_in (n_axes,) and position (n_axes,) -> F_sys (n_axes,)."""
+        _boundary_kernel(np.ascontiguousarray(force_in_n), np.ascontiguousarray(pos), self._first, *self._const,
+                         bool(self.switching.track_sliding), self._x_prev, self._vy, self._vu, self._f_prev,
+                         self.v_ref, self._y, self._f_sm, self._last_sign, self._since, self.sliding, self.s,
+                         self.v_meas, self.f_comp, self.f_sys)
+        self._first = False
+        return self.f_sys
 
 
 def batch_key(loop) -> tuple:
@@ -95,9 +224,11 @@ class BatchLoop:
         loops: the configurations (``BilateralLoop``-like: ``master``, ``law``, ``hand``,
             ``slave``); they are reset by :meth:`reset` and their MuJoCo data is stepped.
         threads: physics threads (1: the calling thread only).
+        fused: run the boundary-layer compensator compiled (``FusedBoundary``) when numba is
+            installed; False, another variant or no numba: the numpy twin. Same numbers either way.
     """
 
-    def __init__(self, loops: Sequence, *, threads: int = 1) -> None:
+    def __init__(self, loops: Sequence, *, threads: int = 1, fused: bool = True) -> None:
         loops = list(loops)
         _check(loops)
         if not isinstance(threads, int) or threads < 1:
@@ -184,7 +315,11 @@ class BatchLoop:
         self._zeros = np.zeros((n, 6))
         comp = [c for lp in loops for c in lp.law.compensator_params]
         ref = [r for lp in loops for r in lp.law.reference]
-        self.compensator = ModelFollowingCompensator(comp, ref, self.dt_s, n_axes=6 * n, math_tanh=True)
+        twin = ModelFollowingCompensator(comp, ref, self.dt_s, n_axes=6 * n, math_tanh=True)
+        self.fused = bool(fused and FUSED_AVAILABLE and twin.switching.variant == "boundary"
+                          and not twin.coefficients()["dob"])
+        """The compensator runs compiled (``FusedBoundary``) rather than as the numpy twin."""
+        self.compensator = FusedBoundary(twin) if self.fused else twin
         # ---- hands: the intent-dependent muscle drive and the intended pose, padded to the longest path
         hands = [lp.hand for lp in loops]
         self.path_ticks = arr([h.traj.n_steps for h in hands])

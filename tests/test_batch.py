@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from haptic import sweep
-from haptic.batch import BatchLoop, batch_key
+from haptic.batch import FUSED_AVAILABLE, BatchLoop, batch_key
 from haptic.bilateral import FREE_SPACE, BilateralLoop, default_params
 from haptic.loop import SIGNALS
 from haptic.master import MasterSim
@@ -50,12 +50,15 @@ def _same(a, b) -> None:
     assert a.slave_clamps == b.slave_clamps
 
 
-@pytest.mark.parametrize("mode", ["pd_sm", "pd", "none"])
-def test_batch_equals_single_loops(mode):
+@pytest.mark.parametrize("mode, fused", [("pd_sm", True), ("pd_sm", False), ("pd", True), ("none", True)])
+def test_batch_equals_single_loops(mode, fused):
+    if fused and mode == "pd_sm" and not FUSED_AVAILABLE:
+        pytest.skip("numba is not installed: the compiled compensator is not built")
     pts = _points()
     n = 1200
     single = [_loop(p, mode).run(n) for p in pts]
-    batch = BatchLoop([_loop(p, mode) for p in pts])
+    batch = BatchLoop([_loop(p, mode) for p in pts], fused=fused)
+    assert batch.fused == (fused and mode == "pd_sm")  # none / pd run the numpy twin (gain-0 relay)
     for a, b in zip(single, batch.run(n_ticks=n)):
         _same(a, b)
     # a second run from rest repeats the first
@@ -76,6 +79,18 @@ def test_batch_paths_of_different_lengths_and_threads():
                 _same(a, r)
         finally:
             b.close()
+
+
+def test_batch_records_the_sliding_flags_like_the_single_loop():
+    """With ``flags`` recorded the compensator keeps its sliding bookkeeping (compiled or numpy)."""
+    pts = _points()[:2]
+    single = [_loop(p, "pd_sm").run(800) for p in pts]
+    for fused in (True, False):
+        out = BatchLoop([_loop(p, "pd_sm") for p in pts], fused=fused).run(n_ticks=800, signals=("flags", "f_o"))
+        for a, b in zip(single, out):
+            np.testing.assert_array_equal(a.flags, b.flags)
+            np.testing.assert_array_equal(a.f_o, b.f_o)
+            assert (b.flags == 1.0).any()
 
 
 def test_batch_slave_limiter_clamps_like_the_single_loop():
