@@ -608,24 +608,21 @@ class BatchLoop:
         lengths = self.start(sig, n_ticks)
         total = int(lengths.max())
         done = np.zeros(self.n, dtype=np.int64)
-        err = np.errstate(all="ignore")  # a diverging environment must not flood stderr
-        err.__enter__()
         try:
-            for _ in range(total):
-                was = self.active.copy()
-                self.tick()
-                done += was
-                if not self.active.any():
-                    break
+            with np.errstate(all="ignore"):  # a diverging environment must not flood stderr
+                for _ in range(total):
+                    was = self.active.copy()
+                    self.tick()
+                    done += was
+                    if not self.active.any():
+                        break
         finally:
-            err.__exit__(None, None, None)
             rec, self._rec = self._rec, None
             self._stop_at = 1 << 62
         out: list = []
         for i in range(self.n):
-            if self.errors[i] is not None:
-                kind, _, msg = self.errors[i].partition(": ")
-                out.append(ValueError(msg))
+            if self.errors[i] is not None:  # "ValueError: ..." as the single loop's actuate raises it
+                out.append(ValueError(self.errors[i].partition(": ")[2]))
                 continue
             m = int(min(done[i], lengths[i]))
             data = np.stack([rec[s][:m, i] for s in sig], axis=1)
