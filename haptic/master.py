@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import operator
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +43,7 @@ from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S, MASTER_AXES, AxisPlantPa
 __all__ = ["MasterSim", "MasterLayout", "DEFAULT_TIMESTEP_S", "STICTION_SOLIMP"]
 
 _ZERO6 = (0.0,) * 6  # the wrench of an unread grip sensor
+_PACK6 = struct.Struct("6d").pack_into
 
 #: Largest default physics timestep per friction law: 0.1 ms (4 substeps at Ts = 0.4 ms) with
 #: frictionloss, whose result does not depend on h; 40 us (10 substeps) for the explicit smooth law,
@@ -211,6 +213,10 @@ class MasterSim:
         a0 = int(act[0])
         self._ctrl = d.ctrl[a0 : a0 + 6]
         self._ctrl_start = a0
+        # six doubles packed straight into MuJoCo's buffers (the hot path's writes, ~1/3 of a
+        # list assignment through numpy; the same IEEE values)
+        self._ctrl_buf = memoryview(self._ctrl)
+        self._fl_buf = memoryview(self._frictionloss_block)
         self._qpos_index = [q_lo + int(i) for i in self._axis_to_qpos]
         self._qvel_index = [lo + int(i) for i in self._axis_to_dof]
         self._xfrc_grip = d.xfrc_applied[self._grip_id]
@@ -386,11 +392,10 @@ class MasterSim:
             # Plain floats, F_C + (F_S v_s^2) / (v^2 + v_s^2) in numpy's order (bit-identical).
             w0, w1, w2, w3, w4, w5 = self._qvel_block.tolist()
             fc, fsv, vs2 = self._coulomb_l, self._fs_vs2_l, self._vs2_l
-            self._frictionloss_block[:] = [
-                fc[0] + fsv[0] / (w0 * w0 + vs2[0]), fc[1] + fsv[1] / (w1 * w1 + vs2[1]),
-                fc[2] + fsv[2] / (w2 * w2 + vs2[2]), fc[3] + fsv[3] / (w3 * w3 + vs2[3]),
-                fc[4] + fsv[4] / (w4 * w4 + vs2[4]), fc[5] + fsv[5] / (w5 * w5 + vs2[5]),
-            ]
+            _PACK6(self._fl_buf, 0,
+                   fc[0] + fsv[0] / (w0 * w0 + vs2[0]), fc[1] + fsv[1] / (w1 * w1 + vs2[1]),
+                   fc[2] + fsv[2] / (w2 * w2 + vs2[2]), fc[3] + fsv[3] / (w3 * w3 + vs2[3]),
+                   fc[4] + fsv[4] / (w4 * w4 + vs2[4]), fc[5] + fsv[5] / (w5 * w5 + vs2[5]))
             mujoco.mj_step(m, d, self.n_substeps)
         elif law == _LAW_NONE:
             mujoco.mj_step(m, d, self.n_substeps)
@@ -520,7 +525,7 @@ class MasterSim:
         f5 = l5 if f5 > l5 else (-l5 if f5 < -l5 else f5)
         self._motor_l = [f0, f1, f2, f3, f4, f5]
         g0, g1, g2, g3, g4, g5 = self._inv_gear_l
-        self._ctrl[:] = [f0 * g0, f1 * g1, f2 * g2, f3 * g3, f4 * g4, f5 * g5]
+        _PACK6(self._ctrl_buf, 0, f0 * g0, f1 * g1, f2 * g2, f3 * g3, f4 * g4, f5 * g5)
         if hand_wrench is not None:
             t = sum(hand_wrench)
             if t - t != 0.0:
