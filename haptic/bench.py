@@ -250,8 +250,10 @@ def _cmd(args) -> int:
         from haptic.cliutil import check_output_file
 
         check_output_file("--json", args.json)
-    if args.batch < 0 or (args.only_batch and args.batch == 0):
-        raise ValueError(f"--batch must be >= 1 (and given with --only-batch), got {args.batch!r}")
+    if args.batch < 0:
+        raise ValueError(f"--batch must be >= 1 environments (0: no batch figure), got {args.batch!r}")
+    if args.only_batch and args.batch == 0:
+        raise ValueError("--only-batch needs --batch N (N >= 1)")
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads!r}")
     if args.pacing_floor is not None and not (0 < args.pacing_floor <= 3600):

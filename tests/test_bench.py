@@ -18,3 +18,23 @@ def test_bench_json_has_the_keys(tmp_path):
 def test_bench_rejects_bad_arguments(capsys):
     assert main(["bench", "--steps", "5"]) == 2
     assert "--steps" in capsys.readouterr().err
+
+
+def test_bench_batch_and_pacing_floor_keys(tmp_path, capsys):
+    out = tmp_path / "b.json"
+    assert main(["bench", "--batch", "2", "--only-batch", "--threads", "2", "--steps", "300", "--rounds", "1",
+                 "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    for key in ("batch_us_per_env_step", "batch_physics_us_per_env_step", "batch_over_physics",
+                "batch_threads_us_per_env_step", "batch_threads_over_physics", "batch_threads_speedup"):
+        assert data[key] > 0, key
+    assert data["batch_envs"] == 2 and data["batch_threads"] == 2 and "loop_over_physics" not in data
+    assert "per env step" in capsys.readouterr().out
+    assert main(["bench", "--pacing-floor", "0.2", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["pacing_floor_ticks"] >= 400 and 0.0 <= data["pacing_floor_miss_fraction"] <= 1.0
+    assert "empty tick" in capsys.readouterr().out
+    for argv, what in ((["--only-batch"], "--only-batch"), (["--batch", "-1"], "--batch"),
+                       (["--batch", "2", "--threads", "0"], "--threads"), (["--pacing-floor", "0"], "--pacing-floor")):
+        assert main(["bench", *argv]) == 2
+        assert what in capsys.readouterr().err
