@@ -46,7 +46,10 @@ import mujoco
 import numpy as np
 
 from controllers import ModelFollowingCompensator
+from controllers.sliding_mode import SLIDING_WINDOW_STEPS
 from haptic.loop import FLAG_SLAVE_CLAMP, MODES, SIGNALS, RunRecord
+from haptic.operator import BatchOperator
+from haptic.scaling import BatchSafetyLimiter
 
 __all__ = ["BatchLoop", "batch_key", "FUSED_AVAILABLE"]
 
@@ -58,11 +61,8 @@ except ImportError:  # pragma: no cover - without the extra the numpy twin runs
 #: The compiled boundary-layer compensator is available (numba installed).
 FUSED_AVAILABLE: bool = _numba is not None
 
-_SLIDING_WINDOW = 8  # controllers.sliding_mode.SLIDING_WINDOW_STEPS (checked in FusedBoundary)
-
-
 def _boundary_step(fin, pos, first, dt, va, vb_now, vb, ra, rb, gamma, phi, a, b, ff, dm, dnu, fc, fs, ivs2, iw,
-                   off, track, x_prev, vy, vu, f_prev, v_ref, y, f_sm, last_sign, since, sliding, s_out, v_meas,
+                   off, window, track, x_prev, vy, vu, f_prev, v_ref, y, f_sm, last_sign, since, sliding, s_out, v_meas,
                    f_comp, f_sys):
     """One sample of ``ModelFollowingCompensator.step`` (variant boundary) per axis, in its order of
     operations: velocity filter stages, reference model, ``s``, boundary layer, feed-forward."""
@@ -100,7 +100,7 @@ def _boundary_step(fin, pos, first, dt, va, vb_now, vb, ra, rb, gamma, phi, a, b
                 since[i] = 0
             else:
                 since[i] = since[i] + 1
-            sliding[i] = since[i] < 8 or abs(si) <= phi[i]
+            sliding[i] = since[i] < window or abs(si) <= phi[i]
             last_sign[i] = sg
         if ff:
             vn = ra[i] * vr + rb[i] * fin[i]
@@ -131,15 +131,11 @@ class FusedBoundary:
         track_sliding = True
 
     def __init__(self, twin) -> None:
-        from controllers.sliding_mode import SLIDING_WINDOW_STEPS
-
         if _boundary_kernel is None:
             raise ValueError("the compiled compensator needs numba (pip install \".[sweep]\")")
         c = twin.coefficients()
         if c["variant"] != "boundary" or c["dob"]:
             raise ValueError(f"FusedBoundary runs the boundary variant only, got {c['variant']!r}")
-        if SLIDING_WINDOW_STEPS != _SLIDING_WINDOW:
-            raise ValueError("SLIDING_WINDOW_STEPS changed: update haptic.batch._boundary_step")
         n = twin.n_axes
         self.n_axes = n
         self._c = c
@@ -147,7 +143,8 @@ class FusedBoundary:
         self._const = (float(c["dt_s"]), float(c["va"]), float(c["vb_now"]), float(c["vb"]),
                        *(np.ascontiguousarray(c[k], dtype=f8) for k in ("ra", "rb", "gamma", "phi", "a", "b")),
                        bool(c["ff"]),
-                       *(np.ascontiguousarray(c[k], dtype=f8) for k in ("dm", "dnu", "fc", "fs", "ivs2", "iw", "off")))
+                       *(np.ascontiguousarray(c[k], dtype=f8) for k in ("dm", "dnu", "fc", "fs", "ivs2", "iw", "off")),
+                       int(SLIDING_WINDOW_STEPS))
         self._vy = np.zeros((int(c["stages"]), n))
         self._vu = np.zeros((int(c["stages"]), n))
         self._x_prev, self._f_prev, self.v_ref, self._y, self._f_sm = (np.zeros(n) for _ in range(5))
@@ -160,8 +157,6 @@ class FusedBoundary:
 
     def reset(self) -> None:
         """Every block at rest (the numpy twin's ``reset``)."""
-        from controllers.sliding_mode import SLIDING_WINDOW_STEPS
-
         for arr in (self._vy, self._vu, self._x_prev, self._f_prev, self.v_ref, self._y, self._f_sm,
                     self._last_sign, self.s, self.v_meas, self.f_comp, self.f_sys):
             arr[...] = 0.0
@@ -304,14 +299,7 @@ class BatchLoop:
         self._all_pfilt, self._any_pfilt = bool(pfilt.all()), bool(pfilt.any())
         self._none = arr([lp.law.none_output for lp in loops])
         self._pg = arr([sl["position_gain"] for sl in s_lay])
-        b = [sl["limiter"].bounds for sl in s_lay]
-        self._slim = arr([[x[0], x[1]] for x in b])  # (N, 2): translation, rotation group
-        self._sstep = arr([[x[2], x[3]] for x in b])
-        self._srate = arr([x[4] for x in b])
-        self._any_rate = bool(self._srate.any())
-        self._sstep_cols = np.repeat(self._sstep, 3, axis=1)
-        self._slim_cols = np.repeat(self._slim, 3, axis=1)
-        self._no_hit = np.zeros(n, dtype=bool)
+        self._limiter = BatchSafetyLimiter([sl["limiter"] for sl in s_lay])
         self._zeros = np.zeros((n, 6))
         comp = [c for lp in loops for c in lp.law.compensator_params]
         ref = [r for lp in loops for r in lp.law.reference]
@@ -320,28 +308,10 @@ class BatchLoop:
                           and not twin.coefficients()["dob"])
         """The compensator runs compiled (``FusedBoundary``) rather than as the numpy twin."""
         self.compensator = FusedBoundary(twin) if self.fused else twin
-        # ---- hands: the intent-dependent muscle drive and the intended pose, padded to the longest path
-        hands = [lp.hand for lp in loops]
-        self.path_ticks = arr([h.traj.n_steps for h in hands])
+        self._hands = BatchOperator([lp.hand for lp in loops])
+        self.path_ticks = self._hands.n_ticks.copy()
         """(N,) ticks of each environment's path (a run's default length)."""
         self.n_ticks = self.path_ticks.copy()
-        nmax = int(self.path_ticks.max())
-        # tick-major (n_ticks, N, 6): a tick reads one contiguous block
-        self._drive = np.empty((nmax, n, 6))
-        self._intended = np.empty((nmax, n, 6))
-        for i, h in enumerate(hands):
-            tr = h.traj
-            k = tr.n_steps
-            self._drive[:k, i] = h.km * (tr.pos + h.home) + h.bm * tr.vel + h.m * tr.acc
-            self._intended[:k, i] = tr.pos + h.home
-            self._drive[k:, i] = self._drive[k - 1, i]
-            self._intended[k:, i] = self._intended[k - 1, i]
-        self._kg = arr([h.kg for h in hands])
-        self._bg = arr([h.bg for h in hands])
-        self._nkm = -arr([h.km for h in hands])
-        self._nbm = -arr([h.bm for h in hands])
-        self._dtm = arr([h.dt_s / h.m for h in hands])
-        self._hdt = arr([h.dt_s for h in hands])[:, None]
         self._pool = ThreadPoolExecutor(threads - 1) if threads > 1 else None
         bounds = np.linspace(0, n, threads + 1).round().astype(int)
         self._chunks = [(int(bounds[j]), int(bounds[j + 1])) for j in range(threads)]
@@ -386,12 +356,8 @@ class BatchLoop:
         z = np.zeros((n, 6))
         self._ef, self._efp, self._ep, self._pf = z.copy(), z.copy(), z.copy(), z.copy()
         self.compensator.reset()
-        self._ys = z.copy()  # slave limiter output
-        self.slave_clamps = np.zeros(n, dtype=np.int64)
-        """(N,) ticks the slave limiter clamped, rate and magnitude counted apart (``Slave.clamps``)."""
-        h0 = [lp.hand for lp in self.loops]
-        self._xh = np.array([h.traj.pos[0] + h.home for h in h0])
-        self._vh = np.array([h.traj.vel[0] for h in h0])
+        self._limiter.reset()
+        self._hands.reset()
         self.active = np.ones(n, dtype=bool)
         """Environments still stepping (False: finished its path or failed)."""
         self.errors: list[str | None] = [None] * n
@@ -450,52 +416,11 @@ class BatchLoop:
             fmot = self._none
             fsys = fo + fmot
             fcomp = self._zeros
-        # 4. master -> slave: linear scaling, then the limiter per 3-vector group (SafetyLimiter.step)
-        req = (x - self._x0) * self._pg
-        y = self._ys
-        d = req - y
-        ng = y + d
-        if (np.abs(d) / self._sstep_cols).max() <= 1.0 and (np.abs(ng) / self._slim_cols).max() <= 1.0:
-            # no group of any environment reaches a limit (|d_i| / step and |n_i| / limit are the
-            # group maxima's ratios element by element): the output is y + d, as the full path gives
-            groups = ()
-            ynew = ng
-            hit_rate = hit_mag = self._no_hit
-        else:
-            groups = ((0, 0), (3, 1))
-            ynew = np.empty((n, 6))
-            hit_rate = np.zeros(n, dtype=bool)
-            hit_mag = np.zeros(n, dtype=bool)
-        rate_on = self._any_rate
-        for g, grp in groups:
-            dg = d[:, g: g + 3]
-            if rate_on:
-                r = np.abs(dg).max(axis=1) / self._sstep[:, grp]
-                big = (r > 1.0) & self._srate
-                if big.any():
-                    dg = np.where(big[:, None], dg / np.where(big, r, 1.0)[:, None], dg)
-                    hit_rate |= big
-            ng = y[:, g: g + 3] + dg
-            r = np.abs(ng).max(axis=1) / self._slim[:, grp]
-            big = r > 1.0
-            if big.any():
-                ng = np.where(big[:, None], ng / np.where(big, r, 1.0)[:, None], ng)
-                hit_mag |= big
-            ynew[:, g: g + 3] = ng
-        self._ys = ynew
-        if groups:
-            hit = hit_rate | hit_mag
-            self.slave_clamps += (hit_rate.astype(np.int64) + hit_mag) * self.active
-        else:
-            hit = self._no_hit
-        # 5. hand (Operator.step_l)
-        kk = min(k, self._drive.shape[0] - 1)
-        xh, vh = self._xh, self._vh
-        grip = self._kg * (xh - x) + (vh - v) * self._bg
-        vh = vh + (self._nkm * xh + self._nbm * vh + self._drive[kk] - grip) * self._dtm
-        xh = xh + vh * self._hdt
-        self._xh, self._vh = xh, vh
-        xd = self._intended[min(k + 1, self._intended.shape[0] - 1)]
+        # 4. master -> slave: linear scaling, then the limiter (SafetyLimiter.step, batched)
+        ynew, hit = self._limiter.step((x - self._x0) * self._pg, self.active)
+        # 5. hand (Operator.step_l, batched)
+        grip = self._hands.step(k, x, v)
+        xd = self._hands.intended(k + 1)
         # 6. actuate (MasterSim.actuate): offset, clip, gear
         mot = np.minimum(np.maximum(fmot + self._off, self._nlim), self._lim)
         chk = fmot.sum() + grip.sum()
@@ -513,8 +438,11 @@ class BatchLoop:
         # publish (every signal of sample k, before the physics)
         rec = self._rec
         if rec is not None and k < self._rec_len:
-            sliding = comp.sliding.reshape(n, 6).astype(np.float64) if mode == 2 else self._zeros
-            flags = sliding + np.where(hit, FLAG_SLAVE_CLAMP, 0.0)[:, None] if groups and hit.any() else sliding
+            flags = None
+            if "flags" in rec:  # the only signal with work of its own: computed when it is kept
+                flags = comp.sliding.reshape(n, 6).astype(np.float64) if mode == 2 else self._zeros
+                if hit.any():
+                    flags = flags + np.where(hit, FLAG_SLAVE_CLAMP, 0.0)[:, None]
             values = {"f_o": fo, "f_in": fin, "f_rm": 0.0, "f_e": e, "f_comp": fcomp, "f_sys": fsys, "f_mot": fmot,
                       "f_act": mot, "v": v, "v_hat": comp.v_ref.reshape(n, 6), "s": comp.s.reshape(n, 6), "x_m": x,
                       "x_d": xd, "x_s": xs, "x_s_ref": ynew, "f_r": 0.0, "f_ext": 0.0, "f_hand": grip,
@@ -627,7 +555,7 @@ class BatchLoop:
             m = int(min(done[i], lengths[i]))
             data = np.stack([rec[s][:m, i] for s in sig], axis=1)
             r = RunRecord(self.dt_s, data, tuple(range(6)), n_ticks=m, signals=sig)
-            r.slave_clamps = int(self.slave_clamps[i])
+            r.slave_clamps = int(self._limiter.clamps[i])
             checks = [s for s in ("f_o", "x_m") if s in sig]
             if any(not np.isfinite(r.signal(s)).all() for s in checks):
                 out.append(FloatingPointError("bilateral run produced NaN/inf (unstable configuration)"))

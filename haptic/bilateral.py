@@ -313,11 +313,9 @@ class Slave:
     def layout(self) -> dict:
         """Where the slave lives in its ``data`` and the constants of :meth:`command` (``haptic.batch``):
         ``qpos_start``, ``ctrl_start`` (absolute indices of its six joints / servos),
-        ``position_linear``, ``position_gain`` (six floats), ``limiter`` (the position limiter)
-        and ``force_limiter``."""
+        ``position_linear``, ``position_gain`` (six floats) and ``limiter`` (the position limiter)."""
         return {"qpos_start": self._iqx, "ctrl_start": self._ctrl_start, "position_linear": self._pos_linear,
-                "position_gain": tuple(self._pos_gain_l), "limiter": self._slave_limiter,
-                "force_limiter": self._force_limiter}
+                "position_gain": tuple(self._pos_gain_l), "limiter": self._slave_limiter}
 
     @property
     def clamps(self) -> int:

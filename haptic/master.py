@@ -95,7 +95,6 @@ class MasterLayout:
     site: int
     ft_force_adr: int
     ft_torque_adr: int
-    use_grip_sensor: bool
     offset_n: tuple
     motor_limit: tuple
     inv_gear: tuple
@@ -481,7 +480,6 @@ class MasterSim:
             site=self._site_id,
             ft_force_adr=self._ft_adr[0],
             ft_torque_adr=self._ft_adr[1],
-            use_grip_sensor=bool(self.use_grip_sensor),
             offset_n=tuple(self._offset_l),
             motor_limit=tuple(self._lim_l),
             inv_gear=tuple(self._inv_gear_l),

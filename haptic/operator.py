@@ -37,6 +37,7 @@ import numpy as np
 from controllers._checks import check_finite, check_positive
 
 __all__ = [
+    "BatchOperator",
     "HandParams",
     "Trajectory",
     "SpiralPath",
@@ -521,6 +522,59 @@ class Operator:
         """``step_l`` for (6,) arrays; returns ``self.force`` (updated in place)."""
         self.force[:] = self.step_l(np.asarray(pos, dtype=np.float64).tolist(), np.asarray(vel, dtype=np.float64).tolist())
         return self.force
+
+
+class BatchOperator:
+    """N ``Operator``s stepped together on (N, 6) arrays: :meth:`Operator.step_l`'s arithmetic in
+    its order (``haptic.batch``; tests compare the two bit for bit). Paths of different lengths
+    hold their last sample, as ``Operator`` does.
+
+    Args:
+        operators: the N hands (their paths, impedances and homes; their own state is not used).
+    """
+
+    def __init__(self, operators) -> None:
+        hands = list(operators)
+        n = len(hands)
+        self.n = n
+        self.n_ticks = np.array([h.traj.n_steps for h in hands])
+        """(N,) samples of each path."""
+        nmax = int(self.n_ticks.max())
+        # tick-major (n_ticks, N, 6): a tick reads one contiguous block
+        self._drive = np.empty((nmax, n, 6))
+        self._intended = np.empty((nmax, n, 6))
+        for i, h in enumerate(hands):
+            tr, k = h.traj, h.traj.n_steps
+            self._drive[:k, i] = h.km * (tr.pos + h.home) + h.bm * tr.vel + h.m * tr.acc
+            self._intended[:k, i] = tr.pos + h.home
+            self._drive[k:, i] = self._drive[k - 1, i]
+            self._intended[k:, i] = self._intended[k - 1, i]
+        self._x0 = np.array([h.traj.pos[0] + h.home for h in hands])
+        self._v0 = np.array([h.traj.vel[0] for h in hands])
+        self._kg = np.array([h.kg for h in hands])
+        self._bg = np.array([h.bg for h in hands])
+        self._nkm = -np.array([h.km for h in hands])
+        self._nbm = -np.array([h.bm for h in hands])
+        self._dtm = np.array([h.dt_s / h.m for h in hands])
+        self._dt = np.array([h.dt_s for h in hands])[:, None]
+        self.reset()
+
+    def reset(self) -> None:
+        """Every hand at its path's first point, at rest."""
+        self._xh = self._x0.copy()
+        self._vh = self._v0.copy()
+
+    def step(self, k: int, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        """Sample ``k``: handle poses and velocities (N, 6) -> grip forces (N, 6) on the handles."""
+        xh, vh = self._xh, self._vh
+        f = self._kg * (xh - pos) + (vh - vel) * self._bg
+        vh = vh + (self._nkm * xh + self._nbm * vh + self._drive[min(k, self._drive.shape[0] - 1)] - f) * self._dtm
+        self._xh, self._vh = xh + vh * self._dt, vh
+        return f
+
+    def intended(self, k: int) -> np.ndarray:
+        """(N, 6) intended poses of sample ``k`` (``Operator.intended_l`` after ``k`` steps)."""
+        return self._intended[min(k, self._intended.shape[0] - 1)]
 
 
 #: Operators a simulated device can carry on its grip (``haptic device-emulator --operator``).

@@ -37,6 +37,7 @@ import numpy as np
 from controllers._checks import check_finite, check_positive
 
 __all__ = [
+    "BatchSafetyLimiter",
     "Scale",
     "LinearScale",
     "PiecewiseLinearScale",
@@ -338,3 +339,67 @@ class SafetyLimiter:
         self.clamped = hit_rate or hit_mag
         self.y[:] = y
         return self.y
+
+
+class BatchSafetyLimiter:
+    """N ``SafetyLimiter``s stepped together on (N, 6) arrays: :meth:`SafetyLimiter.step`'s
+    arithmetic in its order (``haptic.batch``; tests compare the two bit for bit).
+
+    Args:
+        limiters: the N limiters whose limits (and period) it runs; their own state is not used.
+    """
+
+    def __init__(self, limiters) -> None:
+        b = [lim.bounds for lim in limiters]
+        n = len(b)
+        self._lim = np.array([[x[0], x[1]] for x in b])  # (N, 2): translation, rotation group
+        self._step = np.array([[x[2], x[3]] for x in b])
+        self._rate = np.array([x[4] for x in b])
+        self._any_rate = bool(self._rate.any())
+        self._step_cols = np.repeat(self._step, 3, axis=1)
+        self._lim_cols = np.repeat(self._lim, 3, axis=1)
+        self._no_hit = np.zeros(n, dtype=bool)
+        self.n = n
+        self.reset()
+
+    def reset(self) -> None:
+        """Outputs zero, counters zero."""
+        self.y = np.zeros((self.n, 6))
+        """(N, 6) the last outputs."""
+        self.clamps = np.zeros(self.n, dtype=np.int64)
+        """(N,) rate plus magnitude clamps (``SafetyLimiter.rate_clamps + magnitude_clamps``)."""
+
+    def step(self, u: np.ndarray, count: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Limit the (N, 6) requests ``u``; return (outputs, clamped per row). ``count`` (N,) bools:
+        which rows' clamps are counted (default all)."""
+        y = self.y
+        d = u - y
+        ng = y + d
+        if (np.abs(d) / self._step_cols).max() <= 1.0 and (np.abs(ng) / self._lim_cols).max() <= 1.0:
+            # no group reaches a limit (|d_i| / step and |n_i| / limit are the group maxima's ratios
+            # element by element): the output is y + d, as the full path gives
+            self.y = ng
+            return ng, self._no_hit
+        n = self.n
+        ynew = np.empty((n, 6))
+        hit_rate = np.zeros(n, dtype=bool)
+        hit_mag = np.zeros(n, dtype=bool)
+        for g, grp in ((0, 0), (3, 1)):
+            dg = d[:, g: g + 3]
+            if self._any_rate:
+                r = np.abs(dg).max(axis=1) / self._step[:, grp]
+                big = (r > 1.0) & self._rate
+                if big.any():
+                    dg = np.where(big[:, None], dg / np.where(big, r, 1.0)[:, None], dg)
+                    hit_rate |= big
+            ng = y[:, g: g + 3] + dg
+            r = np.abs(ng).max(axis=1) / self._lim[:, grp]
+            big = r > 1.0
+            if big.any():
+                ng = np.where(big[:, None], ng / np.where(big, r, 1.0)[:, None], ng)
+                hit_mag |= big
+            ynew[:, g: g + 3] = ng
+        self.y = ynew
+        inc = hit_rate.astype(np.int64) + hit_mag
+        self.clamps += inc if count is None else inc * count
+        return ynew, hit_rate | hit_mag
