@@ -250,8 +250,8 @@ def _cmd(args) -> int:
         from haptic.cliutil import check_output_file
 
         check_output_file("--json", args.json)
-    if args.batch < 0:
-        raise ValueError(f"--batch must be >= 1 environments (0: no batch figure), got {args.batch!r}")
+    if not 0 <= args.batch <= 1024:
+        raise ValueError(f"--batch must be 1-1024 environments (0: no batch figure), got {args.batch!r}")
     if args.only_batch and args.batch == 0:
         raise ValueError("--only-batch needs --batch N (N >= 1)")
     if args.threads is not None and args.threads < 1:
