@@ -7,7 +7,10 @@ steps continuing from the same state, and the ratio is the median of the per-chu
 both see the same states and the same machine load (this machine is shared and noisy).
 
 * ``loop_*``: the pulse configuration (``haptic pulses`` on the MuJoCo master: F_ext a square
-  wave on x, no hand, no slave; one 0.4 ms physics step per tick, as the pulse runs use);
+  wave on x, no hand, no slave; one 0.4 ms physics step per tick, as the pulse runs use), the
+  tick alone (nobody reads its signals: a real-time loop between two reads);
+  ``loop_recording_*`` the same with every tick appended to a record of x, as ``haptic pulses``
+  and ``haptic run`` run it;
 * ``master_loop_*``: the master alone with the simulated hand on the Table 1 spiral (the
   ``serve --backend master`` configuration; 4 substeps of 0.1 ms);
 * ``bilateral_*``: master + slave on ``scene.xml`` with the hand (``haptic table1``, ``serve``);
@@ -57,14 +60,20 @@ def interleaved(tick, model, data, n_substeps: int, n_steps: int, *, chunk: int 
     return _interleaved_fn(tick, lambda: mujoco.mj_step(model, data, n_substeps), n_steps, chunk=chunk)
 
 
-def _pulse_config(n_steps: int) -> dict:
+def _pulse_config(n_steps: int, *, recording: bool = False) -> dict:
     from haptic.experiments.pulses import make_plant, pulse_loop
+    from haptic.loop import RunRecord
 
     sim = make_plant("mujoco", friction="stiction")
     # long enough that the handle never reaches the workspace limit: a 0.01 N square wave
     loop = pulse_loop(sim, 0.01, compensator=ROBUST_COMPENSATOR, period_s=2.0)
     loop.reset()
-    return interleaved(loop.tick, sim.model, sim.data, sim.n_substeps, n_steps)
+    if recording:  # as ``haptic pulses`` runs it: every tick appended to a record of axis x
+        loop.record = RunRecord.allocate(max(CHUNK, int(n_steps)), loop.dt_s, loop.axes)
+    try:
+        return interleaved(loop.tick, sim.model, sim.data, sim.n_substeps, n_steps)
+    finally:
+        loop.record = None
 
 
 def _master_config(n_steps: int) -> dict:
@@ -177,7 +186,7 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
               batch: int = 0, threads: int | None = None, only_batch: bool = False) -> dict:
     """Measure the figures of the module docstring; returns a dict with the JSON keys."""
     med = statistics.median
-    ctrl, actrl, pulse, master, bil, bat, bat_t = [], [], [], [], [], [], []
+    ctrl, actrl, pulse, pulse_rec, master, bil, bat, bat_t = [], [], [], [], [], [], [], []
     n_threads = threads if threads is not None else (os.cpu_count() or 1)
     for _ in range(rounds):
         if batch:
@@ -190,6 +199,7 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
         ctrl.append(c)
         actrl.append(a)
         pulse.append(_pulse_config(n_steps))
+        pulse_rec.append(_pulse_config(n_steps, recording=True))
         master.append(_master_config(n_steps))
         if with_bilateral:
             bil.append(_bilateral_config(n_steps))
@@ -219,6 +229,9 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
         "physics_us_per_step": pick(pulse, "physics_us"),
         "loop_us_per_step": pick(pulse, "tick_us"),
         "loop_over_physics": pick(pulse, "ratio"),
+        "loop_recording_us_per_step": pick(pulse_rec, "tick_us"),
+        "loop_recording_physics_us_per_step": pick(pulse_rec, "physics_us"),
+        "loop_recording_over_physics": pick(pulse_rec, "ratio"),
         "master_physics_us_per_step": pick(master, "physics_us"),
         "master_loop_us_per_step": pick(master, "tick_us"),
         "master_loop_over_physics": pick(master, "ratio"),
@@ -318,6 +331,9 @@ def _pacing_floor(args, r: dict, say) -> None:
 def _say_spine(r: dict, say, verdict) -> None:
     say(f"  pulse loop (MuJoCo X, 1 physics step)   {r['loop_us_per_step']:8.2f} us, bare mj_step "
         f"{r['physics_us_per_step']:6.2f} us, ratio {r['loop_over_physics']:5.2f}  ({verdict(r['loop_over_physics'])})")
+    say(f"    the same, recording every tick (haptic pulses) {r['loop_recording_us_per_step']:5.2f} us, bare mj_step "
+        f"{r['loop_recording_physics_us_per_step']:6.2f} us, ratio {r['loop_recording_over_physics']:5.2f}  "
+        f"({verdict(r['loop_recording_over_physics'])})")
     say(f"  master + hand (4 substeps)              {r['master_loop_us_per_step']:8.2f} us, bare mj_step "
         f"{r['master_physics_us_per_step']:6.2f} us, ratio {r['master_loop_over_physics']:5.2f}  "
         f"({verdict(r['master_loop_over_physics'])})")

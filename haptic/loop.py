@@ -43,7 +43,9 @@ those. :class:`RunRecord` is the one record type of a run.
 
 from __future__ import annotations
 
+import itertools
 import math
+import operator
 import struct
 import time
 from dataclasses import dataclass, field
@@ -110,19 +112,58 @@ FLAG_SLIDING, FLAG_SLAVE_CLAMP, FLAG_FORCE_CLAMP, FLAG_INVALID = 1.0, 2.0, 4.0, 
  _FHAND, _FLAGS) = range(N_SIGNALS)
 
 _NAN6 = [math.nan] * 6
+_INVALID6 = [FLAG_INVALID] * 6
+_PACK_ROW = struct.Struct(f"{N_SIGNALS * 6}d").pack_into
+_PACK_ONE = struct.Struct(f"{N_SIGNALS}d").pack_into
+_chain = itertools.chain.from_iterable
+
+
+# The tick's 19 lists into a buffer, written out: unpacking each list is half the cost of chaining
+# them (2 us); ``ControlLoop._record`` indexes one entry of each (a third of ``map(itemgetter)``).
+def _pack_all(buf, offset: int, src: tuple) -> None:
+    """All six entries of the 19 lists of ``src`` (``SIGNALS`` order) at byte ``offset``."""
+    a, b, c, d, e, f, g, h, i, j, k, l, m, n, o, p, q, r, s = src
+    _PACK_ROW(buf, offset, *a, *b, *c, *d, *e, *f, *g, *h, *i, *j, *k, *l, *m, *n, *o, *p, *q, *r, *s)
+
 
 
 class TickSignals:
     """Every signal of the last tick: a named view of one ``(K, 6)`` array (``SIGNALS`` order).
 
     ``signals.f_o`` etc. are (6,) views (valid until the next tick); ``signals.array`` is the
-    whole (K, 6) block (what recordings copy). The documentation of each name is ``SIGNAL_DOCS``.
+    whole (K, 6) block and ``signals.flat`` its (6K,) flat view (what recordings and the viewer's
+    rings read). The documentation of each name is ``SIGNAL_DOCS``.
+
+    The tick publishes its signals as references to the 19 six-float lists it computed (one
+    tuple, ~0.15 us); the array is filled from them when it is first read after the tick (one
+    ``struct`` pack, ~1 us) and a recording packs them straight into its own buffer. A loop
+    nobody reads between ticks (a real-time device loop, the bench) pays for neither. The lists
+    are never mutated before the next tick, so a late read sees sample k's values.
     """
 
-    __slots__ = ("array",)
+    __slots__ = ("_array", "_flat", "_buf", "_src")
 
     def __init__(self) -> None:
-        self.array = np.full((N_SIGNALS, 6), np.nan)
+        self._array = np.full((N_SIGNALS, 6), np.nan)
+        self._flat = self._array.reshape(-1)
+        self._buf = memoryview(self._flat)
+        self._src: tuple | None = None  # the tick's 19 lists, not yet packed into the array
+
+    @property
+    def array(self) -> np.ndarray:
+        """(K, 6) signals of the last tick (``SIGNALS`` order)."""
+        src = self._src
+        if src is not None:
+            _pack_all(self._buf, 0, src)
+            self._src = None
+        return self._array
+
+    @property
+    def flat(self) -> np.ndarray:
+        """(6K,) flat view of :attr:`array` (row-major: signal, then axis)."""
+        if self._src is not None:
+            self.array  # noqa: B018 -- fills the array
+        return self._flat
 
     def __getattr__(self, name: str) -> np.ndarray:
         i = _IDX.get(name)
@@ -132,7 +173,8 @@ class TickSignals:
 
     def as_dict(self) -> dict[str, np.ndarray]:
         """Copies of all signals by name."""
-        return {n: self.array[i].copy() for i, n in enumerate(SIGNALS)}
+        arr = self.array
+        return {n: arr[i].copy() for i, n in enumerate(SIGNALS)}
 
 
 #: Names of the earlier record type (``RunLog``) -> the signal they read, kept for the reader.
@@ -301,6 +343,12 @@ class ForceLaw:
         """Sliding variable per axis [m/s, rad/s] (NaN on axes the law does not run)."""
         self.sliding = [0.0] * 6
         """1.0 where the compensator is in sliding mode (pd_sm), else 0.0."""
+        # The references step() works with, in one tuple (one attribute load instead of ~20 per
+        # tick). The lists are changed in place only; a rebound attribute counts from the next reset.
+        self._hot = (self._mode, self.kp, self.kd, self.f_e, self.f_in, self.f_mot, self.f_comp, self.f_sys,
+                     self.v_hat, self.s, self.sliding, self.compensators, self._ef, self._ef_prev, self._e_prev,
+                     self._da, self._db, self.dt_s, self._pf, self._pa, self._kp_only, self._pfilt,
+                     self.none_output, self.axes)
 
     def step(self, f_o: list, f_rm: list, f_ext: list, x_m: list) -> list:
         """One period: measured F_o, scaled slave force F_rm, input force F_ext and pose x_m -> F_mot.
@@ -310,18 +358,11 @@ class ForceLaw:
         sample); the per-axis results (``f_e``, ``f_in``, ``f_comp``, ``f_sys``, ``v_hat``, ``s``,
         ``sliding``) stay readable until the next step.
         """
-        mode = self._mode
-        kp, kd, fe_l, fin_l, fmot = self.kp, self.kd, self.f_e, self.f_in, self.f_mot
-        fc_l, fs_l, vh_l, s_l, sl_l = self.f_comp, self.f_sys, self.v_hat, self.s, self.sliding
-        comps = self.compensators
+        (mode, kp, kd, fe_l, fin_l, fmot, fc_l, fs_l, vh_l, s_l, sl_l, comps, ef, efp, ep, da, db, dt, pf, pa,
+         kp_only, pfilt, none, axes) = self._hot
         first = not self._started
         self._started = True
-        ef, efp, ep, da, db, dt = self._ef, self._ef_prev, self._e_prev, self._da, self._db, self.dt_s
-        pf, pa = self._pf, self._pa
-        kp_only = self._kp_only
-        pfilt = self._pfilt
-        none = self.none_output
-        for i in self.axes:
+        for i in axes:
             fo = f_o[i]
             e = fo - f_rm[i]
             if kp_only:
@@ -573,9 +614,6 @@ class ControlLoop:
         self.axes = tuple(law.axes) if axes is None else tuple(axes)
         self.signals = TickSignals()
         """Every signal of the last tick (:class:`TickSignals`)."""
-        self._flat = self.signals.array.reshape(-1)
-        self._buf = memoryview(self._flat)
-        self._pack = struct.Struct(f"{self._flat.size}d").pack_into
         self.k = 0
         """Ticks since the last reset."""
         self.record: RunRecord | None = None
@@ -587,6 +625,14 @@ class ControlLoop:
         # which columns a record keeps: all, a contiguous slice (a view, no gather), or a gather
         self._rec_axes = (None if ax == tuple(range(6)) else
                           slice(ax[0], ax[0] + len(ax)) if contiguous else list(ax))
+        # a record of some axes packs only those entries of each list (the pulse runs keep x)
+        self._rec_stride = N_SIGNALS * len(ax) * 8
+        self._rec_pack = struct.Struct(f"{N_SIGNALS * len(ax)}d").pack_into
+        self._rec_one = ax[0] if len(ax) == 1 else None
+        self._rec_get = operator.itemgetter(*ax) if len(ax) > 1 else None
+        self._rec_seen: RunRecord | None = None
+        self._rec_capacity = 0
+        self._rec_buf: memoryview | None = None
         self.invalid_samples = 0
 
     # ------------------------------------------------------------------ lifecycle
@@ -620,7 +666,6 @@ class ControlLoop:
         """One control period (module docstring); returns whether the master sample was valid."""
         m = self.master
         k = self.k
-        row = self.signals.array
         valid = m.sense()
         fext = self.input_force.value_l(k) if self.input_force is not None else self._zero
         slave = self.slave
@@ -628,15 +673,15 @@ class ControlLoop:
             # No trustworthy pose: command nothing new (a device's TTL zeroes the force and its
             # safety layer latches the fault); publish NaN, never zeros, as data.
             self.invalid_samples += 1
-            row[:] = math.nan
-            row[_FLAGS] = FLAG_INVALID
-            row[_FEXT] = fext
             m.advance()
-            row[_FACT] = m.applied()  # what the actuators did meanwhile (a device: zero once faulted)
             if slave is not None:
                 slave.advance()
+            # what the actuators did meanwhile (a device: zero once faulted)
+            self.signals._src = (_NAN6,) * _FACT + (m.applied(),) + (_NAN6,) * (_FEXT - _FACT - 1) + \
+                (fext, _NAN6, _INVALID6)
             self.k = k + 1
-            self._record(row)
+            if self.record is not None:
+                self._record(self.signals._src)
             return False
         x, v, fo = m.pos_l, m.vel_l, m.wrench_l
         # 2. slave -> master
@@ -654,7 +699,11 @@ class ControlLoop:
         grip = hand.step_l(x, v) if hand is not None else None
         # 6. actuate and advance
         m.actuate(fmot, grip)
-        # publish (before advancing: every signal belongs to sample k), one flat assignment
+        m.advance()
+        if slave is not None:
+            slave.advance()
+        # publish: references to this tick's lists, which nothing changes before the next tick
+        # (TickSignals fills its array from them when read; a record packs them itself)
         flags = law.sliding
         if slave is not None:
             xs, fr = slave.pos_l, slave.f_r_l
@@ -668,30 +717,39 @@ class ControlLoop:
             xd = hand.intended_l()
         else:
             xd = grip = _NAN6
-        # A simulated master's applied effort is fixed at actuation; a device's safety layer decides
-        # it during the tick (read after advancing).
-        act = m.applied() if m.simulated else _NAN6
-        # one struct pack of the 19 six-float lists straight into the signal array's buffer: ~1 us,
-        # a quarter of concatenating them and assigning the list through numpy
-        self._pack(self._buf, 0, *fo, *law.f_in, *frm, *law.f_e, *law.f_comp, *law.f_sys, *fmot, *act, *v,
-                   *law.v_hat, *law.s, *x, *xd, *xs, *xref, *fr, *fext, *grip, *flags)
-        m.advance()
-        if not m.simulated:
-            row[_FACT] = m.applied()
-        if slave is not None:
-            slave.advance()
+        # the effort applied over the period: a simulated master's is fixed at actuation, a
+        # device's safety layer decides it during the tick
+        self.signals._src = src = (fo, law.f_in, frm, law.f_e, law.f_comp, law.f_sys, fmot, m.applied(), v,
+                                   law.v_hat, law.s, x, xd, xs, xref, fr, fext, grip, flags)
         self.k = k + 1
-        self._record(row)
+        if self.record is not None:
+            self._record(src)
         return True
 
-    def _record(self, row: np.ndarray) -> None:
+    def _record(self, src: tuple) -> None:
+        """Append the last tick (its 19 lists ``src``) to :attr:`record`, packed straight into its buffer."""
         rec = self.record
-        if rec is not None and rec.n_ticks < rec.data.shape[0]:
-            if self._rec_axes is None:
-                rec.data[rec.n_ticks] = row
-            else:
-                rec.data[rec.n_ticks] = row[:, self._rec_axes]
-            rec.n_ticks += 1
+        if rec is not self._rec_seen:
+            self._rec_seen = rec
+            self._rec_capacity = rec.data.shape[0]
+            d = rec.data
+            if d.dtype != np.float64 or not d.flags.c_contiguous or d.shape[1:] != (N_SIGNALS, len(self.axes)):
+                raise ValueError(f"record data must be a C-contiguous float64 (n, {N_SIGNALS}, {len(self.axes)}) "
+                                 f"array, got {d.dtype} {d.shape}")
+            self._rec_buf = memoryview(d.reshape(-1))
+        n = rec.n_ticks
+        if n >= self._rec_capacity:
+            return
+        if self._rec_axes is None:
+            _pack_all(self._rec_buf, n * self._rec_stride, src)
+        elif self._rec_one is not None:  # one axis (the pulse runs)
+            x = self._rec_one
+            a, b, c, d, e, f, g, h, i, j, k, l, m, n_, o, p, q, r, s = src
+            _PACK_ONE(self._rec_buf, n * self._rec_stride, a[x], b[x], c[x], d[x], e[x], f[x], g[x], h[x], i[x], j[x],
+                      k[x], l[x], m[x], n_[x], o[x], p[x], q[x], r[x], s[x])
+        else:
+            self._rec_pack(self._rec_buf, n * self._rec_stride, *_chain(map(self._rec_get, src)))
+        rec.n_ticks = n + 1
 
     # ------------------------------------------------------------------ runs
     def run(self, n_ticks: int, *, record: bool = True, reset: bool = True, stop_on_fault: bool = True,

@@ -530,9 +530,8 @@ class MasterSim:
                 raise ValueError(f"wrench must be finite, got {hand_wrench!r}")
             self._xfrc_grip[:] = hand_wrench
 
-    def advance(self) -> None:
-        """One control period (:meth:`step`)."""
-        self.step()
+    advance = step
+    """One control period (``haptic.loop.MasterSide.advance``): :meth:`step` itself, one call less per tick."""
 
     def applied(self) -> list:
         """Motor force applied over the last period, after F_off and clipping (six floats; read only)."""

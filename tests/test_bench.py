@@ -10,7 +10,7 @@ def test_bench_json_has_the_keys(tmp_path):
     assert main(["bench", "--steps", "300", "--rounds", "1", "--no-table1", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     for key in ("physics_us_per_step", "controller_us_per_step", "loop_us_per_step", "loop_over_physics",
-                "realtime_factor", "bilateral_us_per_step", "bilateral_over_physics"):
+                "realtime_factor", "loop_recording_over_physics", "bilateral_us_per_step", "bilateral_over_physics"):
         assert data[key] > 0, key
     assert data["n_steps"] == 300
 

@@ -250,7 +250,7 @@ class DeviceSession(_DisplayMixin, _LoopThread):
         self.pulses = SquareWave(c.pulse_amplitude_n, c.pulse_period_s, self.dt_s, axis=c.pulse_axis)
         self.pulses.active = False
         self.loop = ControlLoop(self.master, c.law(self.dt_s), input_force=self.pulses)
-        self._flat = self.loop.signals.array.reshape(-1)
+        self._signals = self.loop.signals
         self._row = np.zeros(DEVICE_ROW_WIDTH)
         self.has_sensor = bool(dev.spec.has_force_sensor)
         """Whether the device declares an F/T sensor (its samples may still be NaN)."""
@@ -351,7 +351,7 @@ class DeviceSession(_DisplayMixin, _LoopThread):
         enabled = dev.state.value == "enabled"
         self.loop.tick()
         row = self._row
-        row[:-3] = self._flat[_DEVICE_RING_INDEX]
+        row[:-3] = self._signals.flat[_DEVICE_RING_INDEX]
         if not enabled:
             row[_DCOL["f_cmd_n"]] = np.nan  # nothing commanded: the safety layer holds zero
         if not self.master.sensor_valid:

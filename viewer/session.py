@@ -385,7 +385,7 @@ class Session(_LoopThread):
         self._pending_reset = False
         self._pending_script: tuple | None = None
         self._thread: threading.Thread | None = None
-        self._flat = self.loop.signals.array.reshape(-1)
+        self._signals = self.loop.signals
         batch = max(1, int(round(batch_s / self.dt_s)))
         self._pacer = RealtimeLoop(self._tick, 1.0 / self.dt_s, batch_ticks=batch, spin_s=0.0,
                                    deadline_s=deadline_s, max_lag_s=max_lag_s, on_batch=self._batch_hook,
@@ -470,7 +470,7 @@ class Session(_LoopThread):
     def _tick(self) -> None:
         self.loop.tick()
         self.session_time_s += self.dt_s
-        self.ring.append(self.session_time_s, self._flat[_RING_INDEX])
+        self.ring.append(self.session_time_s, self._signals.flat[_RING_INDEX])
 
     def step(self) -> None:
         """One control period (pending inputs first)."""
