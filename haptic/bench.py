@@ -320,8 +320,8 @@ def _pacing_floor(args, r: dict, say) -> None:
         "pacing_floor_worst_lateness_s": st.worst_lateness_s,
         "pacing_floor_load_average": [load0, os.getloadavg()[0]],
     })
-    say(f"pacing floor: haptic.pacing.RealtimeLoop at 2500 Hz (batches of 8, 1 ms spin) with an empty tick, "
-        f"{st.duration_s:.1f} s:")
+    say(f"pacing floor: haptic.pacing.RealtimeLoop at 2500 Hz with haptic run --realtime's defaults (batches of "
+        f"{st.batch_ticks}{st.spin_description()}) and an empty tick, {st.duration_s:.1f} s:")
     say(f"  deadline misses {st.deadline_misses} of {st.ticks} ({100 * st.miss_fraction:.3f} %) of 400 us deadlines; "
         f"wake-up jitter p99 {st.jitter_p99_s * 1e6:.1f} us, max {st.jitter_max_s * 1e3:.2f} ms; worst lateness "
         f"{st.worst_lateness_s * 1e3:.2f} ms (1-min load {load0:.2f} -> {os.getloadavg()[0]:.2f})")

@@ -88,6 +88,16 @@ def nonnegative_float(text: str) -> float:
     return v
 
 
+def spin_ms(text: str) -> float:
+    """argparse type of ``--spin-ms``: ``all`` (spin the whole wait, never sleep: inf) or a finite number >= 0 [ms]."""
+    if text.strip().lower() == "all":
+        return math.inf
+    try:
+        return nonnegative_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"must be 'all' or a number of milliseconds >= 0, got {text!r}") from None
+
+
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
     try:

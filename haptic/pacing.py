@@ -1,9 +1,15 @@
 """Wall-clock pacing of a tick function, with statistics: the one real-time loop of the project.
 
-``RealtimeLoop`` paces ``tick()`` at ``rate_hz`` in **batches**: it sleeps (``time.sleep``) until
-``spin_s`` before the batch's release time, busy-waits on ``time.perf_counter`` for the rest
-(sleep has a ~0.1-1 ms granularity with millisecond spikes, a spin is exact), then runs
-``batch_ticks`` ticks back to back. Tick ``k`` is released at ``t0 + k/rate`` and its deadline is
+``RealtimeLoop`` paces ``tick()`` at ``rate_hz`` in **batches**: it busy-waits on
+``time.perf_counter`` until the batch's release time, then runs ``batch_ticks`` ticks back to back.
+By default it spins for the whole wait (``SPIN_WHOLE_WAIT``), as the servo threads of haptic
+SDKs do: one core stays busy, and the tick's caches stay warm. With a finite ``spin_s`` it sleeps
+(``time.sleep``) until ``spin_s`` before the release and spins the rest, giving the core back;
+then the first tick after each sleep runs cold. Measured on this shared 2-core VM (load 0.2-0.8,
+one minute each, SafeDevice + ``sim://`` tick): sleeping with a 1 ms spin, the first tick of a
+batch took p50 75 / p99 316 us against 52 / 85 us for the others and 0.14-0.18 % of deadlines
+were missed, most of them one-tick near misses on that first tick; spinning the whole wait missed
+0.025 %. Tick ``k`` is released at ``t0 + k/rate`` and its deadline is
 ``deadline_s`` later (default one period); it misses if it *completes* after its deadline. The
 release times never drift: a late batch is followed by catch-up ticks, not a shifted schedule,
 unless the loop falls more than ``max_lag_s`` behind, when it skips the ticks it cannot make up
@@ -32,7 +38,11 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["LoopStats", "LiveStats", "RealtimeLoop", "run_lockstep", "pacing_floor", "LATE_EDGES_S"]
+__all__ = ["LoopStats", "LiveStats", "RealtimeLoop", "run_lockstep", "pacing_floor", "LATE_EDGES_S",
+           "SPIN_WHOLE_WAIT"]
+
+#: ``spin_s`` that never sleeps: the loop busy-waits for the whole of every wait (the default).
+SPIN_WHOLE_WAIT = math.inf
 
 #: Lateness histogram bin edges [s]: < 0.5, 1, 2, 5, 10, 20, 50 ms, more.
 LATE_EDGES_S: tuple[float, ...] = (0.5e-3, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3)
@@ -76,6 +86,8 @@ class LoopStats:
     """The deadline after each tick's release [s]."""
     skipped: int = 0
     """Ticks skipped to resync after falling more than ``max_lag_s`` behind."""
+    spin_s: float = math.nan
+    """The loop's ``spin_s`` (inf: it spun the whole wait, never slept) [s]; NaN in lockstep."""
 
     def format(self) -> str:
         """Human-readable multi-line report."""
@@ -90,7 +102,8 @@ class LoopStats:
             )
         return (
             f"{self.mode} loop: {self.ticks} ticks in {self.duration_s:.3f} s, "
-            f"achieved {self.achieved_rate_hz:.1f} Hz (target {self.target_rate_hz:.1f} Hz, batch {self.batch_ticks})\n"
+            f"achieved {self.achieved_rate_hz:.1f} Hz (target {self.target_rate_hz:.1f} Hz, batch {self.batch_ticks}"
+            f"{self.spin_description()})\n"
             f"  deadline misses: {self.deadline_misses} ({100.0 * self.miss_fraction:.4f} %) of "
             f"{self.deadline_s * us:.0f} us deadlines" + (f", {self.skipped} ticks skipped to resync" if self.skipped else "")
             + "\n"
@@ -100,9 +113,19 @@ class LoopStats:
             f"{self.tick_max_s * us:.1f} us; worst lateness {self.worst_lateness_s * us:.1f} us"
         )
 
+    def spin_description(self) -> str:
+        """How the loop waited, for a report (", spinning the whole wait", ...; "" in lockstep)."""
+        if self.spin_s == math.inf:
+            return ", spinning the whole wait"
+        if self.spin_s >= 0:
+            return f", sleeping until {self.spin_s * 1e3:g} ms before each release, then spinning"
+        return ""
+
     def as_dict(self) -> dict:
-        """Plain dict (JSON-ready)."""
-        return {f: getattr(self, f) for f in self.__dataclass_fields__}
+        """Plain dict (JSON-ready; ``spin_whole_wait`` says what an infinite ``spin_s`` means)."""
+        d = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        d["spin_whole_wait"] = self.spin_s == math.inf
+        return d
 
 
 @dataclass(slots=True)
@@ -150,7 +173,8 @@ class RealtimeLoop:
         tick: called once per period with no arguments; its return value is ignored.
         rate_hz: tick rate [Hz] (2500 for the paper's Ts = 0.4 ms).
         batch_ticks: ticks per batch (>= 1); larger batches sleep longer and more reliably.
-        spin_s: the last part of each wait spent spinning instead of sleeping [s].
+        spin_s: the last part of each wait spent spinning instead of sleeping [s]; the default
+            ``SPIN_WHOLE_WAIT`` (inf) never sleeps (module docstring), 0 never spins.
         deadline_s: a tick misses when it completes this long after its release [s] (default
             one period).
         max_lag_s: falling further behind than this skips ticks and resyncs [s] (default never).
@@ -166,15 +190,15 @@ class RealtimeLoop:
     """
 
     def __init__(self, tick: Callable[[], object], rate_hz: float = 2500.0, *, batch_ticks: int = 8,
-                 spin_s: float = 1.0e-3, deadline_s: float | None = None, max_lag_s: float = math.inf,
+                 spin_s: float = SPIN_WHOLE_WAIT, deadline_s: float | None = None, max_lag_s: float = math.inf,
                  on_batch: Callable[[], object] | None = None, switch_interval_s: float = 5.0e-4,
                  pause_gc: bool = True, rt_priority: int | None = None, paced: bool = True) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be finite and > 0, got {rate_hz!r}")
         if not isinstance(batch_ticks, int) or batch_ticks < 1:
             raise ValueError(f"batch_ticks must be an int >= 1, got {batch_ticks!r}")
-        if not (math.isfinite(spin_s) and spin_s >= 0):
-            raise ValueError(f"spin_s must be finite and >= 0, got {spin_s!r}")
+        if not spin_s >= 0:  # NaN fails too; inf is SPIN_WHOLE_WAIT
+            raise ValueError(f"spin_s must be >= 0 (inf: spin the whole wait), got {spin_s!r}")
         self.tick = tick
         self.rate_hz = float(rate_hz)
         self.period_s = 1.0 / self.rate_hz
@@ -372,14 +396,14 @@ class RealtimeLoop:
             jitter_p50_s=_pct(wk, 50), jitter_p99_s=_pct(wk, 99), jitter_max_s=float(wk.max()) if wk.size else math.nan,
             tick_p50_s=_pct(tt, 50), tick_p99_s=_pct(tt, 99), tick_max_s=float(tt.max()) if tt.size else math.nan,
             worst_lateness_s=float(lt.max()) if lt.size else math.nan, batch_ticks=batch,
-            deadline_s=deadline, skipped=skipped,
+            deadline_s=deadline, skipped=skipped, spin_s=spin,
         )
         self.last_stats = stats
         return stats
 
 
 def pacing_floor(duration_s: float, rate_hz: float = 2500.0, *, batch_ticks: int = 8,
-                 spin_s: float = 1.0e-3) -> LoopStats:
+                 spin_s: float = SPIN_WHOLE_WAIT) -> LoopStats:
     """``RealtimeLoop`` (the defaults of ``haptic run --realtime``) with a tick that does nothing.
 
     Its deadline misses are what this machine's scheduler imposes on *any* loop at ``rate_hz``

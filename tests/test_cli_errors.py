@@ -92,6 +92,8 @@ def _cases(afile: Path, tmp: Path) -> list[tuple[list[str], str]]:
         # run
         (["run", "--amplitude-n", "inf"], "--amplitude-n"),
         (["run", "--duration-s", "0"], "--duration-s"),
+        (["run", "--spin-ms", "-1"], "--spin-ms"),
+        (["run", "--spin-ms", "some"], "--spin-ms"),
         (["run", "--period-s", "nan"], "--period-s"),
         (["run", "--rate-hz", "-1"], "--rate-hz"),
         (["run", "--batch-ticks", "0"], "--batch-ticks"),

@@ -144,6 +144,23 @@ def test_realtime_loop_counts_ticks_and_reports():
         RealtimeLoop(tick, 0.0)
     with pytest.raises(ValueError):
         RealtimeLoop(tick, 100.0, batch_ticks=0)
+    for bad in (math.nan, -1e-3):
+        with pytest.raises(ValueError, match="spin_s"):
+            RealtimeLoop(tick, 100.0, spin_s=bad)
+
+
+def test_realtime_loop_spins_the_whole_wait_by_default_or_sleeps_when_told():
+    n = [0]
+
+    def tick():
+        n[0] += 1
+
+    spun = RealtimeLoop(tick, 2500.0).run(n_ticks=100)
+    assert spun.spin_s == math.inf and spun.as_dict()["spin_whole_wait"] is True
+    assert "spinning the whole wait" in spun.format()
+    slept = RealtimeLoop(tick, 2500.0, spin_s=1e-3).run(n_ticks=100)
+    assert slept.as_dict()["spin_whole_wait"] is False and "sleeping until 1 ms" in slept.format()
+    assert n[0] == 200
 
 
 def test_realtime_sim_device_in_a_background_thread():

@@ -297,6 +297,7 @@ def register(sub) -> None:
         port,
         positive_float,
         positive_int,
+        spin_ms,
     )
 
     p = sub.add_parser("device-emulator", help="serve the MuJoCo master over UDP as if it were hardware",
@@ -335,8 +336,9 @@ def register(sub) -> None:
     r.add_argument("--duration-s", type=positive_float, default=10.0, help="run length [s] (default 10)")
     r.add_argument("--rate-hz", type=positive_float, default=None, help="servo rate (default: the device's, 2500 Hz)")
     r.add_argument("--batch-ticks", type=positive_int, default=8, help="ticks per real-time batch (default 8 = 3.2 ms)")
-    r.add_argument("--spin-ms", type=nonnegative_float, default=1.0,
-                   help="spin instead of sleeping for the last MS of a wait")
+    r.add_argument("--spin-ms", type=spin_ms, default="all",
+                   help="busy-wait the last MS of each wait instead of sleeping; 'all' (default) never sleeps: one "
+                        "core stays busy and the first tick of a batch does not run cold (haptic.pacing)")
     r.add_argument("--rt-priority", type=positive_int, default=None, metavar="N",
                    help="run the servo loop under SCHED_FIFO priority N (Linux, root/CAP_SYS_NICE; default off)")
     r.add_argument("--axis", default="x", help="axis the pulses drive: x, y, z, roll, pitch or yaw (default x)")
