@@ -88,6 +88,11 @@ class LoopStats:
     """Ticks skipped to resync after falling more than ``max_lag_s`` behind."""
     spin_s: float = math.nan
     """The loop's ``spin_s`` (inf: it spun the whole wait, never slept) [s]; NaN in lockstep."""
+    first_tick_p50_s: float = math.nan
+    """Median compute time of the first tick of each batch [s] (the one with the least slack; after a
+    sleep it runs with cold caches); NaN in lockstep."""
+    first_tick_p99_s: float = math.nan
+    """99th percentile compute time of the first tick of each batch [s]."""
 
     def format(self) -> str:
         """Human-readable multi-line report."""
@@ -110,14 +115,17 @@ class LoopStats:
             f"  wake-up jitter p50/p99/max: {self.jitter_p50_s * us:.1f} / {self.jitter_p99_s * us:.1f} / "
             f"{self.jitter_max_s * us:.1f} us\n"
             f"  tick time p50/p99/max: {self.tick_p50_s * us:.1f} / {self.tick_p99_s * us:.1f} / "
-            f"{self.tick_max_s * us:.1f} us; worst lateness {self.worst_lateness_s * us:.1f} us"
+            f"{self.tick_max_s * us:.1f} us (first of each batch p50/p99: {self.first_tick_p50_s * us:.1f} / "
+            f"{self.first_tick_p99_s * us:.1f} us); worst lateness {self.worst_lateness_s * us:.1f} us"
         )
 
     def spin_description(self) -> str:
         """How the loop waited, for a report (", spinning the whole wait", ...; "" in lockstep)."""
         if self.spin_s == math.inf:
             return ", spinning the whole wait"
-        if self.spin_s >= 0:
+        if self.spin_s == 0:
+            return ", sleeping until each release (no spin)"
+        if self.spin_s > 0:
             return f", sleeping until {self.spin_s * 1e3:g} ms before each release, then spinning"
         return ""
 
@@ -282,6 +290,7 @@ class RealtimeLoop:
         lateness = np.empty(store)
         n_batches = (store + self.batch_ticks - 1) // self.batch_ticks
         wake = np.empty(n_batches)
+        first = np.empty(n_batches, dtype=np.int64)  # index of each batch's first tick
         period, batch, spin, deadline = self.period_s, self.batch_ticks, self.spin_s, self.deadline_s
         max_lag = self.max_lag_s
         tick = self.tick
@@ -347,6 +356,7 @@ class RealtimeLoop:
                 start = clock()
                 if b < n_batches:
                     wake[b] = start - release
+                    first[b] = ran
                 b += 1
                 b0 = start
                 for _ in range(min(batch, n_ticks - k)):
@@ -390,13 +400,16 @@ class RealtimeLoop:
         duration = max(clock() - t_start, 1e-12)
         m = min(ran, store)
         tt, lt, wk = tick_time[:m], lateness[:m], wake[: min(b, n_batches)]
+        ft = first[: min(b, n_batches)]
+        ft = tt[ft[ft < m]]
         stats = LoopStats(
             mode="realtime", ticks=ran, duration_s=duration, target_rate_hz=self.rate_hz,
             achieved_rate_hz=ran / duration, deadline_misses=misses, miss_fraction=misses / ran if ran else 0.0,
             jitter_p50_s=_pct(wk, 50), jitter_p99_s=_pct(wk, 99), jitter_max_s=float(wk.max()) if wk.size else math.nan,
             tick_p50_s=_pct(tt, 50), tick_p99_s=_pct(tt, 99), tick_max_s=float(tt.max()) if tt.size else math.nan,
             worst_lateness_s=float(lt.max()) if lt.size else math.nan, batch_ticks=batch,
-            deadline_s=deadline, skipped=skipped, spin_s=spin,
+            deadline_s=deadline, skipped=skipped, spin_s=spin, first_tick_p50_s=_pct(ft, 50),
+            first_tick_p99_s=_pct(ft, 99),
         )
         self.last_stats = stats
         return stats

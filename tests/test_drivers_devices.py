@@ -158,6 +158,8 @@ def test_realtime_loop_spins_the_whole_wait_by_default_or_sleeps_when_told():
     spun = RealtimeLoop(tick, 2500.0).run(n_ticks=100)
     assert spun.spin_s == math.inf and spun.as_dict()["spin_whole_wait"] is True
     assert "spinning the whole wait" in spun.format()
+    # the first tick of each batch is timed on its own (the one with the least slack)
+    assert 0.0 <= spun.first_tick_p50_s <= spun.first_tick_p99_s and "first of each batch" in spun.format()
     slept = RealtimeLoop(tick, 2500.0, spin_s=1e-3).run(n_ticks=100)
     assert slept.as_dict()["spin_whole_wait"] is False and "sleeping until 1 ms" in slept.format()
     assert n[0] == 200
