@@ -260,6 +260,8 @@ class MasterSim:
         self._neg_fs_vs2 = -self._fs_vs2
         self._coulomb_l, self._fs_vs2_l, self._vs2_l = (self._coulomb_n.tolist(), self._fs_vs2.tolist(),
                                                         self._vs2.tolist())
+        # F_C, F_S v_s^2 and v_s^2 per dof in one tuple: step() unpacks it once (18 indexings less)
+        self._stribeck_k = tuple(self._coulomb_l + self._fs_vs2_l + self._vs2_l)
         model.dof_damping[lo : lo + 6] = per_dof([p.damping_n_s_per_m for p in axes])
         self._law = _LAW_CODE[friction]
         if self._law == _LAW_STICTION:
@@ -390,11 +392,9 @@ class MasterSim:
             # (once per control step; the notes' breakaway/creep numbers were measured this way).
             # Plain floats, F_C + (F_S v_s^2) / (v^2 + v_s^2) in numpy's order (bit-identical).
             w0, w1, w2, w3, w4, w5 = self._qvel_block.tolist()
-            fc, fsv, vs2 = self._coulomb_l, self._fs_vs2_l, self._vs2_l
-            _PACK6(self._fl_buf, 0,
-                   fc[0] + fsv[0] / (w0 * w0 + vs2[0]), fc[1] + fsv[1] / (w1 * w1 + vs2[1]),
-                   fc[2] + fsv[2] / (w2 * w2 + vs2[2]), fc[3] + fsv[3] / (w3 * w3 + vs2[3]),
-                   fc[4] + fsv[4] / (w4 * w4 + vs2[4]), fc[5] + fsv[5] / (w5 * w5 + vs2[5]))
+            c0, c1, c2, c3, c4, c5, f0, f1, f2, f3, f4, f5, s0, s1, s2, s3, s4, s5 = self._stribeck_k
+            _PACK6(self._fl_buf, 0, c0 + f0 / (w0 * w0 + s0), c1 + f1 / (w1 * w1 + s1), c2 + f2 / (w2 * w2 + s2),
+                   c3 + f3 / (w3 * w3 + s3), c4 + f4 / (w4 * w4 + s4), c5 + f5 / (w5 * w5 + s5))
             mujoco.mj_step(m, d, self.n_substeps)
         elif law == _LAW_NONE:
             mujoco.mj_step(m, d, self.n_substeps)
