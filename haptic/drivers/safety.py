@@ -297,6 +297,7 @@ class SafeDevice:
         """(6,) effort written to the backend on the last tick, after ramp-in [N, N m]."""
         self._last_valid: Sample | None = None
         self._plaus_prev: Sample | None = None
+        self._plaus_prev_l: tuple = ((), ())  # its positions and velocities as lists
         self.sample: Sample = invalid_sample(math.nan)
         """The newest sample (invalid until the first tick)."""
         self._configure(backend.spec)
@@ -332,6 +333,8 @@ class SafeDevice:
         self.workspace_hi = np.minimum(spec.workspace_hi, lim.host_workspace_hi)
         self._wall_lo = self.workspace_lo + lim.wall_margin
         self._wall_hi = self.workspace_hi - lim.wall_margin
+        self._wall_lo_l = self._wall_lo.tolist()
+        self._wall_hi_l = self._wall_hi.tolist()
         self._pos_lo = tuple((self.workspace_lo - lim.position_tolerance).tolist())
         self._pos_hi = tuple((self.workspace_hi + lim.position_tolerance).tolist())
         self._jump_tol = tuple(lim.jump_tolerance.tolist())
@@ -482,7 +485,8 @@ class SafeDevice:
         if arr.shape != (N_AXES,):
             return self._reject(f"effort must have shape ({N_AXES},), got {arr.shape}")
         ttl = self.limits.command_ttl_s if ttl_s is None else ttl_s
-        if not (np.isfinite(arr).all() and math.isfinite(ttl) and ttl > 0):
+        # math.isfinite per entry: a third of np.isfinite(...).all() on six values
+        if not (all(map(math.isfinite, arr.tolist())) and math.isfinite(ttl) and ttl > 0):
             return self._reject("non-finite effort or ttl")
         self._nan_run = 0
         self._mailbox = (arr, self._clock(), ttl)
@@ -539,10 +543,16 @@ class SafeDevice:
             if self._state is DeviceState.ENABLED and s is not None and self.sample.valid:
                 # 4. soft workspace walls
                 x = s.joint_pos
-                over = x - self._wall_hi
-                under = self._wall_lo - x
-                if over.max() > 0.0 or under.max() > 0.0:
+                # inside every wall? (plain floats: four numpy calls cost more than six comparisons;
+                # a NaN position cannot get here, the sample would be invalid)
+                x0, x1, x2, x3, x4, x5 = x.tolist()
+                l0, l1, l2, l3, l4, l5 = self._wall_lo_l
+                h0, h1, h2, h3, h4, h5 = self._wall_hi_l
+                if not (l0 <= x0 <= h0 and l1 <= x1 <= h1 and l2 <= x2 <= h2 and l3 <= x3 <= h3 and l4 <= x4 <= h4
+                        and l5 <= x5 <= h5):
                     flags |= _WALL
+                    over = x - self._wall_hi
+                    under = self._wall_lo - x
                     v = s.joint_vel
                     pen = np.maximum(over, 0.0) - np.maximum(under, 0.0)  # signed penetration
                     outward = (pen * v) > 0.0
@@ -592,12 +602,13 @@ class SafeDevice:
         c = self.counters
         c["ticks"] += 1
         if sample.valid:
+            pl = sample.joint_pos.tolist()
             vl = sample.joint_vel.tolist()
-            total = sum(sample.joint_pos.tolist()) + sum(vl)  # NaN or Inf anywhere makes it non-finite
+            total = sum(pl) + sum(vl)  # NaN or Inf anywhere makes it non-finite
             if total - total != 0.0:
                 sample = invalid_sample(sample.t_host_s, sample.seq)
         if sample.valid and lim.plausibility_checks:
-            why = self._implausible(sample, vl)
+            why = self._implausible(sample, pl, vl)
             if why:
                 self._fault(FaultCause.IMPLAUSIBLE, why)
         if sample.valid:
@@ -625,11 +636,11 @@ class SafeDevice:
         self.sample = sample
         return sample
 
-    def _implausible(self, s: Sample, vl: list) -> str:
-        """Why sample ``s`` cannot be true ("" when plausible): a position beyond the workspace plus
-        ``position_tolerance``, device time running backwards, or (while ENABLED, against the
-        previous sample) a jump the reported velocities cannot explain."""
-        pl = s.joint_pos.tolist()
+    def _implausible(self, s: Sample, pl: list, vl: list) -> str:
+        """Why sample ``s`` (positions ``pl``, velocities ``vl`` as lists) cannot be true ("" when
+        plausible): a position beyond the workspace plus ``position_tolerance``, device time
+        running backwards, or (while ENABLED, against the previous sample) a jump the reported
+        velocities cannot explain."""
         lo, hi = self._pos_lo, self._pos_hi
         for i in range(6):
             if not lo[i] <= pl[i] <= hi[i]:
@@ -639,7 +650,9 @@ class SafeDevice:
             self._plaus_prev = None
             return ""
         prev = self._plaus_prev
+        ppl, pvl = self._plaus_prev_l
         self._plaus_prev = s
+        self._plaus_prev_l = (pl, vl)
         if prev is None or prev.seq == s.seq and prev.t_device_s == s.t_device_s:
             return ""
         dt = s.t_device_s - prev.t_device_s
@@ -648,13 +661,13 @@ class SafeDevice:
         if not math.isfinite(dt):
             dt = self.period_s
         dt = min(dt, 1.0)
-        ppl = prev.joint_pos.tolist()
-        pvl = prev.joint_vel.tolist()
         tol = self._jump_tol
-        for i in range(6):
-            allowed = 1.5 * max(abs(pvl[i]), abs(vl[i])) * dt + tol[i]
-            if abs(pl[i] - ppl[i]) > allowed:
-                return (f"axis {i} jumped {pl[i] - ppl[i]:+.6g} in {dt * 1e3:.3g} ms; the reported velocity "
+        # zip instead of indexing: the check runs every tick
+        for i, (p, pp, v, pv, t) in enumerate(zip(pl, ppl, vl, pvl, tol)):
+            va, pva = abs(v), abs(pv)
+            allowed = 1.5 * (pva if pva > va else va) * dt + t
+            if abs(p - pp) > allowed:
+                return (f"axis {i} jumped {p - pp:+.6g} in {dt * 1e3:.3g} ms; the reported velocity "
                         f"allows at most {allowed:.3g}")
         return ""
 

@@ -36,6 +36,8 @@ from haptic.drivers.types import (
 )
 from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S
 
+_ZERO_L = [0.0] * 6
+
 __all__ = ["SimBackend"]
 
 
@@ -141,7 +143,9 @@ class SimBackend(DeviceBackend):
     def write(self, effort: np.ndarray) -> None:
         """Apply ``effort`` for one control period and advance the simulation by that period."""
         sim = self.sim
-        sim.set_motor_force(effort if self._powered else self._zero)
+        # MasterSim.actuate: set_motor_force's arithmetic in plain floats (the same values, a third
+        # of the cost); it raises on a non-finite entry as set_motor_force does
+        sim.actuate(np.asarray(effort, dtype=np.float64).tolist() if self._powered else _ZERO_L, None)
         op = self.operator
         if op is not None:
             sim.set_operator_wrench(op.step(sim.pos, sim.vel))  # the hand reacts to x_m[k], v_m[k]
@@ -151,8 +155,8 @@ class SimBackend(DeviceBackend):
         sim = self.sim
         self._seq += 1
         t_host = time.monotonic() if self.realtime else sim.time_s
-        return Sample(self._seq, sim.time_s, t_host, True, sim.pos.copy(), sim.vel.copy(),
-                      np.array(sim.handle_wrench(), dtype=np.float64), np.array(sim.motor_force(), dtype=np.float64))
+        # pos, vel, handle_wrench() and motor_force() are new float64 arrays already
+        return Sample(self._seq, sim.time_s, t_host, True, sim.pos, sim.vel, sim.handle_wrench(), sim.motor_force())
 
     def stats(self) -> dict:
         return {"sim_time_s": float(self.sim.time_s) if self.sim is not None else 0.0}
