@@ -730,13 +730,13 @@ class ControlLoop:
         """Append the last tick (its 19 lists ``src``) to :attr:`record`, packed straight into its buffer."""
         rec = self.record
         if rec is not self._rec_seen:
-            self._rec_seen = rec
-            self._rec_capacity = rec.data.shape[0]
             d = rec.data
             if d.dtype != np.float64 or not d.flags.c_contiguous or d.shape[1:] != (N_SIGNALS, len(self.axes)):
                 raise ValueError(f"record data must be a C-contiguous float64 (n, {N_SIGNALS}, {len(self.axes)}) "
                                  f"array, got {d.dtype} {d.shape}")
             self._rec_buf = memoryview(d.reshape(-1))
+            self._rec_capacity = d.shape[0]
+            self._rec_seen = rec
         n = rec.n_ticks
         if n >= self._rec_capacity:
             return

@@ -149,6 +149,38 @@ def test_tick_signals_are_public_named_and_documented():
     np.testing.assert_array_equal(loop.signals.x_m, rec.x_m[-1])
 
 
+def test_signals_read_after_a_tick_equal_what_the_record_packed():
+    """The tick publishes references and packs lazily: a read between ticks, a full record and a
+    gathered record of some axes must all hold sample k's values, every tick."""
+    from haptic.bilateral import BilateralLoop, default_params
+    from haptic.operator import SpiralPath
+
+    traj = SpiralPath(turns=1.0, ramp_s=0.3).sample(4e-4)
+    full = BilateralLoop(default_params("pd_sm"), traj)
+    twin = BilateralLoop(default_params("pd_sm"), traj)
+    some_axes = (0, 2, 4)  # a gather, not a slice
+    some = ControlLoop(twin.master, twin.law, hand=twin.hand, slave=twin.slave, axes=some_axes)
+    some.reset()
+    some.record = RunRecord.allocate(300, some.dt_s)  # six columns for a three-axis loop
+    for _ in range(2):  # refused every time, not only the first
+        with pytest.raises(ValueError, match="record data"):
+            some.tick()
+    full.reset()
+    some.reset()
+    full.record = RunRecord.allocate(300, full.dt_s)
+    some.record = RunRecord.allocate(300, some.dt_s, some_axes)
+    for k in range(300):
+        full.tick()
+        some.tick()
+        if k % 7 == 0:  # read only now and then: a read must not change what the next record holds
+            np.testing.assert_array_equal(full.signals.array, full.record.data[k])
+            np.testing.assert_array_equal(full.signals.flat, full.record.data[k].reshape(-1))
+    np.testing.assert_array_equal(some.record.data, full.record.data[:, :, list(some_axes)])
+    assert full.record.n_ticks == some.record.n_ticks == 300
+    full.tick()  # a full record stops filling, the signals go on
+    assert full.record.n_ticks == 300 and np.isfinite(full.signals.x_m).all()
+
+
 # ------------------------------------------------------------------------------ layering
 def _module_imports(path: Path) -> set[str]:
     """Modules imported at module level (not inside functions: the documented lazy imports)."""
