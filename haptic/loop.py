@@ -126,7 +126,6 @@ def _pack_all(buf, offset: int, src: tuple) -> None:
     _PACK_ROW(buf, offset, *a, *b, *c, *d, *e, *f, *g, *h, *i, *j, *k, *l, *m, *n, *o, *p, *q, *r, *s)
 
 
-
 class TickSignals:
     """Every signal of the last tick: a named view of one ``(K, 6)`` array (``SIGNALS`` order).
 
@@ -801,6 +800,7 @@ class ControlLoop:
             rec.interrupted = True
         finally:
             self.record = None
+            self._rec_seen = self._rec_buf = None  # do not keep the finished record's memory alive
             rec.wall_s = time.perf_counter() - t0
         if self.slave is not None:
             rec.slave_clamps = self.slave.clamps
