@@ -89,8 +89,9 @@ def nonnegative_float(text: str) -> float:
 
 
 def spin_ms(text: str) -> float:
-    """argparse type of ``--spin-ms``: ``all`` (spin the whole wait, never sleep: inf) or a finite number >= 0 [ms]."""
-    if text.strip().lower() == "all":
+    """argparse type of ``--spin-ms``: ``all`` (spin the whole wait, never sleep: inf; ``inf`` too,
+    as ``--json`` records it) or a finite number >= 0 [ms]."""
+    if text.strip().lower() in ("all", "inf"):
         return math.inf
     try:
         return nonnegative_float(text)
@@ -320,6 +321,8 @@ def record_params(args, *, exclude: tuple[str, ...] = ()) -> dict:
     for k, v in sorted(vars(args).items()):
         if k in OUTPUT_OPTIONS or k in exclude or k.startswith("_") or callable(v):
             continue
+        if isinstance(v, float) and math.isinf(v):
+            v = "inf" if v > 0 else "-inf"  # JSON has no infinity; the option's type parses the string back
         out[k] = list(v) if isinstance(v, tuple) else v
     return out
 

@@ -192,3 +192,14 @@ def test_device_emulator_and_run_have_their_own_descriptions(capsys):
     run = capsys.readouterr().out
     assert "Serve the MuJoCo master over UDP" in emu and "Serve the MuJoCo master over UDP" not in run
     assert "Drive a device with the paper's loop" in run
+
+
+def test_run_config_keeps_an_infinite_spin(tmp_path, capsys):
+    """``--spin-ms all`` is inf, which JSON cannot hold: the record keeps "inf" and reruns it."""
+    rec = tmp_path / "run.json"
+    assert main(["run", "--realtime", "--duration-s", "0.05", "--json", str(rec)]) == 0
+    data = json.loads(rec.read_text())
+    assert data["config"]["params"]["spin_ms"] == "inf" and data["loop"]["spin_whole_wait"] is True
+    capsys.readouterr()
+    assert main(["run", "--config", str(rec)]) == 0
+    assert "spinning the whole wait" in capsys.readouterr().out
