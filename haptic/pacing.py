@@ -39,10 +39,12 @@ from typing import Callable
 import numpy as np
 
 __all__ = ["LoopStats", "LiveStats", "RealtimeLoop", "run_lockstep", "pacing_floor", "LATE_EDGES_S",
-           "SPIN_WHOLE_WAIT"]
+           "SPIN_WHOLE_WAIT", "RT_SPIN_S"]
 
 #: ``spin_s`` that never sleeps: the loop busy-waits for the whole of every wait (the default).
 SPIN_WHOLE_WAIT = math.inf
+#: The spin that replaces ``SPIN_WHOLE_WAIT`` once SCHED_FIFO is granted (see ``RealtimeLoop.run``) [s].
+RT_SPIN_S = 1.0e-3
 
 #: Lateness histogram bin edges [s]: < 0.5, 1, 2, 5, 10, 20, 50 ms, more.
 LATE_EDGES_S: tuple[float, ...] = (0.5e-3, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3)
@@ -182,7 +184,9 @@ class RealtimeLoop:
         rate_hz: tick rate [Hz] (2500 for the paper's Ts = 0.4 ms).
         batch_ticks: ticks per batch (>= 1); larger batches sleep longer and more reliably.
         spin_s: the last part of each wait spent spinning instead of sleeping [s]; the default
-            ``SPIN_WHOLE_WAIT`` (inf) never sleeps (module docstring), 0 never spins.
+            ``SPIN_WHOLE_WAIT`` (inf) never sleeps (module docstring), 0 never spins. Under a
+            granted SCHED_FIFO the whole-wait spin becomes ``RT_SPIN_S`` (the kernel throttles a
+            real-time task that never sleeps).
         deadline_s: a tick misses when it completes this long after its release [s] (default
             one period).
         max_lag_s: falling further behind than this skips ticks and resyncs [s] (default never).
@@ -303,6 +307,11 @@ class RealtimeLoop:
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(self.switch_interval_s)
         old_sched = self._enter_rt()
+        if self.rt_applied and spin == SPIN_WHOLE_WAIT:
+            # A SCHED_FIFO task that never sleeps is throttled by the kernel (sched_rt_runtime_us:
+            # by default 50 ms off the CPU in every second, 5 % of the deadlines at once): under
+            # FIFO the loop sleeps until RT_SPIN_S before each release instead.
+            spin = RT_SPIN_S
         gc_was_enabled = gc.isenabled()
         if self.pause_gc:
             gc.collect()

@@ -23,6 +23,7 @@ from haptic.drivers import (
     pulse_plant_from_url,
     run_lockstep,
 )
+from haptic.pacing import RT_SPIN_S
 from haptic.params import ROBUST_COMPENSATOR
 
 
@@ -160,6 +161,12 @@ def test_realtime_loop_spins_the_whole_wait_by_default_or_sleeps_when_told():
     assert "spinning the whole wait" in spun.format()
     # the first tick of each batch is timed on its own (the one with the least slack)
     assert 0.0 <= spun.first_tick_p50_s <= spun.first_tick_p99_s and "first of each batch" in spun.format()
+    # under a granted SCHED_FIFO the loop must sleep each batch: the kernel throttles an RT task
+    # that never does (where FIFO is refused, the whole-wait spin stays)
+    rt = RealtimeLoop(tick, 2500.0, rt_priority=1)
+    fifo = rt.run(n_ticks=100)
+    assert fifo.spin_s == (RT_SPIN_S if rt.rt_applied else math.inf)
+    n[0] -= 100
     slept = RealtimeLoop(tick, 2500.0, spin_s=1e-3).run(n_ticks=100)
     assert slept.as_dict()["spin_whole_wait"] is False and "sleeping until 1 ms" in slept.format()
     assert n[0] == 200
