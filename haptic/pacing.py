@@ -39,12 +39,13 @@ from typing import Callable
 import numpy as np
 
 __all__ = ["LoopStats", "LiveStats", "RealtimeLoop", "run_lockstep", "pacing_floor", "LATE_EDGES_S",
-           "SPIN_WHOLE_WAIT", "RT_SPIN_S"]
+           "SPIN_WHOLE_WAIT", "RT_NAP_S"]
 
 #: ``spin_s`` that never sleeps: the loop busy-waits for the whole of every wait (the default).
 SPIN_WHOLE_WAIT = math.inf
-#: The spin that replaces ``SPIN_WHOLE_WAIT`` once SCHED_FIFO is granted (see ``RealtimeLoop.run``) [s].
-RT_SPIN_S = 1.0e-3
+#: Under a granted SCHED_FIFO the whole-wait spin naps this long once per batch (see
+#: ``RealtimeLoop.run``): the kernel throttles a real-time task that never sleeps [s].
+RT_NAP_S = 0.4e-3
 
 #: Lateness histogram bin edges [s]: < 0.5, 1, 2, 5, 10, 20, 50 ms, more.
 LATE_EDGES_S: tuple[float, ...] = (0.5e-3, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3)
@@ -90,6 +91,8 @@ class LoopStats:
     """Ticks skipped to resync after falling more than ``max_lag_s`` behind."""
     spin_s: float = math.nan
     """The loop's ``spin_s`` (inf: it spun the whole wait, never slept) [s]; NaN in lockstep."""
+    nap_s: float = 0.0
+    """The nap per batch that replaced part of a whole-wait spin under SCHED_FIFO [s] (0: none)."""
     first_tick_p50_s: float = math.nan
     """Median compute time of the first tick of each batch [s] (the one with the least slack; after a
     sleep it runs with cold caches); NaN in lockstep."""
@@ -124,6 +127,8 @@ class LoopStats:
     def spin_description(self) -> str:
         """How the loop waited, for a report (", spinning the whole wait", ...; "" in lockstep)."""
         if self.spin_s == math.inf:
+            if self.nap_s > 0:
+                return f", spinning the whole wait but a {self.nap_s * 1e3:g} ms nap per batch (SCHED_FIFO)"
             return ", spinning the whole wait"
         if self.spin_s == 0:
             return ", sleeping until each release (no spin)"
@@ -185,8 +190,8 @@ class RealtimeLoop:
         batch_ticks: ticks per batch (>= 1); larger batches sleep longer and more reliably.
         spin_s: the last part of each wait spent spinning instead of sleeping [s]; the default
             ``SPIN_WHOLE_WAIT`` (inf) never sleeps (module docstring), 0 never spins. Under a
-            granted SCHED_FIFO the whole-wait spin becomes ``RT_SPIN_S`` (the kernel throttles a
-            real-time task that never sleeps).
+            granted SCHED_FIFO the whole-wait spin naps ``RT_NAP_S`` once per batch (the kernel
+            throttles a real-time task that never sleeps).
         deadline_s: a tick misses when it completes this long after its release [s] (default
             one period).
         max_lag_s: falling further behind than this skips ticks and resyncs [s] (default never).
@@ -307,11 +312,12 @@ class RealtimeLoop:
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(self.switch_interval_s)
         old_sched = self._enter_rt()
+        rt_nap = 0.0
         if self.rt_applied and spin == SPIN_WHOLE_WAIT:
             # A SCHED_FIFO task that never sleeps is throttled by the kernel (sched_rt_runtime_us:
             # by default 50 ms off the CPU in every second, 5 % of the deadlines at once): under
-            # FIFO the loop sleeps until RT_SPIN_S before each release instead.
-            spin = RT_SPIN_S
+            # FIFO the loop naps RT_NAP_S once per batch (if the wait allows) and spins the rest.
+            rt_nap = RT_NAP_S
         gc_was_enabled = gc.isenabled()
         if self.pause_gc:
             gc.collect()
@@ -358,7 +364,10 @@ class RealtimeLoop:
                         k += lag
                         release = t0 + k * period
                     rem = release - clock()
-                    if rem > spin:
+                    if rt_nap:
+                        if rem > 2.0 * rt_nap:
+                            sleep(rt_nap)
+                    elif rem > spin:
                         sleep(rem - spin)
                     while clock() < release:
                         pass
@@ -417,7 +426,7 @@ class RealtimeLoop:
             jitter_p50_s=_pct(wk, 50), jitter_p99_s=_pct(wk, 99), jitter_max_s=float(wk.max()) if wk.size else math.nan,
             tick_p50_s=_pct(tt, 50), tick_p99_s=_pct(tt, 99), tick_max_s=float(tt.max()) if tt.size else math.nan,
             worst_lateness_s=float(lt.max()) if lt.size else math.nan, batch_ticks=batch,
-            deadline_s=deadline, skipped=skipped, spin_s=spin, first_tick_p50_s=_pct(ft, 50),
+            deadline_s=deadline, skipped=skipped, spin_s=spin, nap_s=rt_nap, first_tick_p50_s=_pct(ft, 50),
             first_tick_p99_s=_pct(ft, 99),
         )
         self.last_stats = stats

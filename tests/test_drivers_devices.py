@@ -23,7 +23,7 @@ from haptic.drivers import (
     pulse_plant_from_url,
     run_lockstep,
 )
-from haptic.pacing import RT_SPIN_S
+from haptic.pacing import RT_NAP_S
 from haptic.params import ROBUST_COMPENSATOR
 
 
@@ -165,7 +165,7 @@ def test_realtime_loop_spins_the_whole_wait_by_default_or_sleeps_when_told():
     # that never does (where FIFO is refused, the whole-wait spin stays)
     rt = RealtimeLoop(tick, 2500.0, rt_priority=1)
     fifo = rt.run(n_ticks=100)
-    assert fifo.spin_s == (RT_SPIN_S if rt.rt_applied else math.inf)
+    assert fifo.spin_s == math.inf and fifo.nap_s == (RT_NAP_S if rt.rt_applied else 0.0)
     n[0] -= 100
     slept = RealtimeLoop(tick, 2500.0, spin_s=1e-3).run(n_ticks=100)
     assert slept.as_dict()["spin_whole_wait"] is False and "sleeping until 1 ms" in slept.format()
