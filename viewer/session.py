@@ -34,7 +34,6 @@ from haptic.inputs import LiveHand, SquareWave
 from haptic.loop import MODES, SIGNALS, ControlLoop
 from haptic.operator import Operator, SpiralPath, Trajectory
 from haptic.pacing import LATE_EDGES_S, LiveStats, RealtimeLoop
-from haptic.params import CONTROL_PERIOD_S
 from haptic.scaling import AxisScaling, BilateralScaling, LinearScale
 from viewer.ring import SignalRing
 

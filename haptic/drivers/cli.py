@@ -12,7 +12,6 @@ deterministic, as fast as the CPU allows).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
