@@ -620,10 +620,7 @@ class ControlLoop:
         self._x0 = [0.0] * 6
         self._zero = [0.0] * 6
         ax = self.axes
-        contiguous = len(ax) > 0 and ax == tuple(range(ax[0], ax[0] + len(ax)))
-        # which columns a record keeps: all, a contiguous slice (a view, no gather), or a gather
-        self._rec_axes = (None if ax == tuple(range(6)) else
-                          slice(ax[0], ax[0] + len(ax)) if contiguous else list(ax))
+        self._rec_all = ax == tuple(range(6))  # a record of all six axes packs whole lists
         # a record of some axes packs only those entries of each list (the pulse runs keep x)
         self._rec_stride = N_SIGNALS * len(ax) * 8
         self._rec_pack = struct.Struct(f"{N_SIGNALS * len(ax)}d").pack_into
@@ -739,7 +736,7 @@ class ControlLoop:
         n = rec.n_ticks
         if n >= self._rec_capacity:
             return
-        if self._rec_axes is None:
+        if self._rec_all:
             _pack_all(self._rec_buf, n * self._rec_stride, src)
         elif self._rec_one is not None:  # one axis (the pulse runs)
             x = self._rec_one

@@ -258,10 +258,8 @@ class MasterSim:
         self._vs2 = per_dof([p.stribeck_velocity_m_per_s**2 for p in axes])
         self._fs_vs2 = self._stribeck_n * self._vs2
         self._neg_fs_vs2 = -self._fs_vs2
-        self._coulomb_l, self._fs_vs2_l, self._vs2_l = (self._coulomb_n.tolist(), self._fs_vs2.tolist(),
-                                                        self._vs2.tolist())
         # F_C, F_S v_s^2 and v_s^2 per dof in one tuple: step() unpacks it once (18 indexings less)
-        self._stribeck_k = tuple(self._coulomb_l + self._fs_vs2_l + self._vs2_l)
+        self._stribeck_k = tuple(self._coulomb_n.tolist() + self._fs_vs2.tolist() + self._vs2.tolist())
         model.dof_damping[lo : lo + 6] = per_dof([p.damping_n_s_per_m for p in axes])
         self._law = _LAW_CODE[friction]
         if self._law == _LAW_STICTION:

@@ -5,11 +5,10 @@
 By default it spins for the whole wait (``SPIN_WHOLE_WAIT``), as the servo threads of haptic
 SDKs do: one core stays busy, and the tick's caches stay warm. With a finite ``spin_s`` it sleeps
 (``time.sleep``) until ``spin_s`` before the release and spins the rest, giving the core back;
-then the first tick after each sleep runs cold. Measured on this shared 2-core VM (load 0.2-0.8,
-one minute each, SafeDevice + ``sim://`` tick): sleeping with a 1 ms spin, the first tick of a
-batch took p50 75 / p99 316 us against 52 / 85 us for the others and 0.14-0.18 % of deadlines
-were missed, most of them one-tick near misses on that first tick; spinning the whole wait missed
-0.025 %. Tick ``k`` is released at ``t0 + k/rate`` and its deadline is
+then the first tick after each sleep runs cold. ``haptic run --realtime --duration-s 60`` on a
+shared 2-core VM, alternating minute by minute (README): sleeping until 1 ms before each batch,
+the first tick of a batch took p50 82 / p99 343 us and 0.25-0.41 % of deadlines were missed,
+mostly one-tick near misses on that tick; spinning the whole wait, 63 / 136 us and 0.005-0.006 %. Tick ``k`` is released at ``t0 + k/rate`` and its deadline is
 ``deadline_s`` later (default one period); it misses if it *completes* after its deadline. The
 release times never drift: a late batch is followed by catch-up ticks, not a shifted schedule,
 unless the loop falls more than ``max_lag_s`` behind, when it skips the ticks it cannot make up

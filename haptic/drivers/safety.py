@@ -296,8 +296,7 @@ class SafeDevice:
         self.last_written = np.zeros(N_AXES)
         """(6,) effort written to the backend on the last tick, after ramp-in [N, N m]."""
         self._last_valid: Sample | None = None
-        self._plaus_prev: Sample | None = None
-        self._plaus_prev_l: tuple = ((), ())  # its positions and velocities as lists
+        self._plaus_prev: tuple | None = None  # (sample, its positions, its velocities as lists)
         self.sample: Sample = invalid_sample(math.nan)
         """The newest sample (invalid until the first tick)."""
         self._configure(backend.spec)
@@ -649,11 +648,12 @@ class SafeDevice:
         if self._state is not DeviceState.ENABLED:
             self._plaus_prev = None
             return ""
-        prev = self._plaus_prev
-        ppl, pvl = self._plaus_prev_l
-        self._plaus_prev = s
-        self._plaus_prev_l = (pl, vl)
-        if prev is None or prev.seq == s.seq and prev.t_device_s == s.t_device_s:
+        last = self._plaus_prev
+        self._plaus_prev = (s, pl, vl)
+        if last is None:
+            return ""
+        prev, ppl, pvl = last
+        if prev.seq == s.seq and prev.t_device_s == s.t_device_s:
             return ""
         dt = s.t_device_s - prev.t_device_s
         if dt < 0.0:
