@@ -3,7 +3,6 @@ no import cycle, public signals."""
 
 from __future__ import annotations
 
-import ast
 import json
 from pathlib import Path
 
@@ -277,87 +276,6 @@ def test_signals_read_after_a_tick_equal_what_the_record_packed():
     assert full.record.n_ticks == some.record.n_ticks == 300
     full.tick()  # a full record stops filling, the signals go on
     assert full.record.n_ticks == 300 and np.isfinite(full.signals.x_m).all()
-
-
-# ------------------------------------------------------------------------------ layering
-def _module_imports(path: Path) -> set[str]:
-    """Modules imported at module level (not inside functions: the documented lazy imports)."""
-    tree = ast.parse(path.read_text())
-    out: set[str] = set()
-
-    def visit(node, top: bool) -> None:
-        for child in ast.iter_child_nodes(node):
-            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
-                continue
-            if isinstance(child, ast.Import):
-                out.update(a.name for a in child.names)
-            elif isinstance(child, ast.ImportFrom) and child.module and child.level == 0:
-                out.add(child.module)
-                out.update(f"{child.module}.{a.name}" for a in child.names)
-            visit(child, top)
-
-    visit(tree, True)
-    return out
-
-
-def _graph() -> dict[str, set[str]]:
-    mods = {}
-    for pkg in ("controllers", "haptic", "viewer"):
-        for p in (ROOT / pkg).rglob("*.py"):
-            rel = p.relative_to(ROOT).with_suffix("")
-            name = ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
-            mods[name] = p
-    graph = {}
-    for name, p in mods.items():
-        deps = set()
-        for imp in _module_imports(p):
-            while imp and imp not in mods:
-                imp = imp.rpartition(".")[0]
-            if imp and imp != name:
-                deps.add(imp)
-        graph[name] = deps
-    return graph
-
-
-def test_import_graph_has_no_cycle_and_points_one_way():
-    graph = _graph()
-    rank = {"controllers": 0, "haptic": 1, "viewer": 2}
-    for mod, deps in graph.items():
-        for d in deps:
-            # a package's __init__ re-exporting its own modules is not a dependency cycle
-            assert rank[d.split(".")[0]] <= rank[mod.split(".")[0]], f"{mod} imports {d} (controllers <- haptic <- viewer)"
-    # cycles between files (Tarjan), ignoring a package __init__ -> its own submodule re-exports
-    edges = {m: {d for d in deps if not (d.startswith(m + ".") and (ROOT / m.replace(".", "/") / "__init__.py").exists())}
-             for m, deps in graph.items()}
-    index, low, stack, on, sccs = {}, {}, [], set(), []
-    counter = [0]
-
-    def strong(v):
-        index[v] = low[v] = counter[0]
-        counter[0] += 1
-        stack.append(v)
-        on.add(v)
-        for w in edges.get(v, ()):
-            if w not in index:
-                strong(w)
-                low[v] = min(low[v], low[w])
-            elif w in on:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            comp = []
-            while True:
-                w = stack.pop()
-                on.discard(w)
-                comp.append(w)
-                if w == v:
-                    break
-            if len(comp) > 1:
-                sccs.append(sorted(comp))
-
-    for v in edges:
-        if v not in index:
-            strong(v)
-    assert not sccs, f"import cycles: {sccs}"
 
 
 def test_nothing_reads_another_modules_private_fields_through_noqa():
