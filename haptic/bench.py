@@ -43,7 +43,7 @@ import numpy as np
 
 from haptic.params import CONTROL_PERIOD_S, PAPER_COMPENSATOR, REFERENCE_AXES, ROBUST_COMPENSATOR
 
-__all__ = ["interleaved", "run_bench", "register"]
+__all__ = ["bench_bilateral", "interleaved", "run_bench", "register"]
 
 CHUNK = 250
 
@@ -101,6 +101,18 @@ def _bilateral_config(n_steps: int) -> dict:
     out = interleaved(loop.tick, loop.model, loop.data, loop.sim.n_substeps, min(n_steps, traj.n_steps - 1))
     out["n_substeps"] = loop.sim.n_substeps
     return out
+
+
+def bench_bilateral(n_steps: int = 5000) -> dict:
+    """Cost of one bilateral tick vs bare ``mj_step`` of the same combined scene .
+
+    Returns:
+        ``{"bilateral_us_per_step", "physics_us_per_step_combined", "bilateral_over_physics",
+        "n_steps", "n_substeps"}``.
+    """
+    r = _bilateral_config(n_steps)
+    return {"bilateral_us_per_step": r["tick_us"], "physics_us_per_step_combined": r["physics_us"],
+            "bilateral_over_physics": r["ratio"], "n_steps": r["n_steps"], "n_substeps": r["n_substeps"]}
 
 
 def _batch_loops(n_env: int):

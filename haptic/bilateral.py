@@ -53,7 +53,6 @@ __all__ = [
     "force_law",
     "SLAVE_STROKE",
     "MASTER_FORCE_LIMITS",
-    "bench_bilateral",
 ]
 
 #: Slave command limits: the stroke of slave.xml (+-50 um, +-5 mrad) and a rate limit well above
@@ -479,17 +478,3 @@ class BilateralLoop(ControlLoop):
         if not np.isfinite(rec.operator_force).all() or not np.isfinite(rec.master_pos).all():
             raise FloatingPointError("bilateral run produced NaN/inf (unstable configuration)")
         return rec
-
-
-def bench_bilateral(n_steps: int = 5000) -> dict:
-    """Cost of one bilateral tick vs bare ``mj_step`` of the same combined scene (``haptic.bench``).
-
-    Returns:
-        ``{"bilateral_us_per_step", "physics_us_per_step_combined", "bilateral_over_physics",
-        "n_steps", "n_substeps"}``.
-    """
-    from haptic.bench import _bilateral_config
-
-    r = _bilateral_config(n_steps)
-    return {"bilateral_us_per_step": r["tick_us"], "physics_us_per_step_combined": r["physics_us"],
-            "bilateral_over_physics": r["ratio"], "n_steps": r["n_steps"], "n_substeps": r["n_substeps"]}

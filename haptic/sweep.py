@@ -45,14 +45,8 @@ pyarrow is installed; one row per run: parameters, metrics, ``failed``), ``summa
 package versions, git commit, wall time, runs/s, statistics: median / p95 of the felt forces,
 failure rate against the stated criterion), ``maps/*.png``.
 
-Limit-cycle flag (``limit_cycle_metrics``): a sustained oscillation of the felt force that the
-path does not explain. In two windows, the last half of the spiral's full-speed part (after the
-speed ramp) and the slow-down with the final rest, the Hann-windowed spectrum of each
-translational F_o is searched between ``max(2.5 f_path, 2 Hz)`` and 50 Hz; a peak of at least
-``LIMIT_CYCLE_AMPLITUDE_N`` (0.1 N sinusoidal amplitude, half the 0.2 N criterion) on any axis
-in either window sets the flag. The paper's settings
-limit-cycle there at 4-7 Hz with 0.8-1.7 N; the default design's largest peak in that band is
-0.01-0.02 N. Above 50 Hz is chatter, reported separately (``chatter_rms_*``, RMS above 50 Hz).
+Metrics of a run (``METRIC_NAMES``, ``point_metrics``) and the limit-cycle flag
+(``limit_cycle_metrics``) are ``haptic.metrics``'s (its docstring defines the flag).
 """
 
 from __future__ import annotations
@@ -77,6 +71,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+from haptic.metrics import LIMIT_CYCLE_AMPLITUDE_N, METRIC_NAMES, limit_cycle_metrics, point_metrics
 
 __all__ = [
     "PARAMETERS",
@@ -540,23 +536,6 @@ def _check_point(point: dict, source: str) -> None:
 # ---------------------------------------------------------------------------------------------
 # One run
 
-#: Limit-cycle flag threshold: sinusoidal amplitude of the felt-force peak [N] (module docstring).
-LIMIT_CYCLE_AMPLITUDE_N: float = 0.1
-#: Upper edge of the limit-cycle band [Hz]; above it is chatter (RMS above 50 Hz).
-CHATTER_CUTOFF_HZ: float = 50.0
-
-_AX = ("x", "y", "z")
-METRIC_NAMES: tuple[str, ...] = (
-    *(f"felt_max_{a}_n" for a in _AX), "felt_max_n", "felt_torque_max_n_m",
-    *(f"felt_p99_{a}_n" for a in _AX), *(f"felt_rms_{a}_n" for a in _AX),
-    *(f"chatter_rms_{a}_n" for a in _AX), *(f"motor_chatter_rms_{a}_n" for a in _AX),
-    *(f"motor_peak_{a}_n" for a in _AX), "motor_saturated", "saturation_fraction",
-    "limit_cycle", "limit_cycle_freq_hz", "limit_cycle_amp_n", "tracking_error_max_m",
-    *(f"pd_felt_max_{a}_n" for a in _AX), "pd_felt_max_n", *(f"ratio_{a}" for a in _AX), "ratio_max",
-    "sim_wall_s",
-)
-
-
 def _spiral(point: dict):
     from haptic.operator import SpiralPath
 
@@ -612,11 +591,11 @@ def _hand(point: dict, h):
 def build_params(point: dict, mode: str = "pd_sm"):
     """``BilateralParams`` of ``point`` for ``mode`` ("pd" or "pd_sm").
 
-    The controller is designed for the *nominal* plant and hand (``table1.default_params``): K_p,
+    The controller is designed for the *nominal* plant and hand (``haptic.bilateral.default_params``): K_p,
     K_d and Gamma do not follow the perturbations. The true hand is ``point``'s; mass changes go
     through ``axis_mass_offsets_kg`` (the calibrated offsets plus ``(mass_scale - 1) m_eq``).
     """
-    from haptic.experiments.table1 import default_params
+    from haptic.bilateral import default_params
     from haptic.params import MASTER_AXES, PAPER_COMPENSATOR
 
     # K_d from the design's rule for this K_p (default_params computes it when only kp is given).
@@ -642,103 +621,6 @@ def build_params(point: dict, mode: str = "pd_sm"):
     )
     return p.replace(compensator=comp, hand=_hand(point, p.hand), axis_mass_offsets_kg=offs)
 
-
-def _high_frequency_rms(x: np.ndarray, dt_s: float, cutoff_hz: float = CHATTER_CUTOFF_HZ) -> np.ndarray:
-    """RMS above ``cutoff_hz`` per column: the shared ``haptic.metrics`` one when present."""
-    try:
-        from haptic.metrics import high_frequency_rms
-    except ImportError:  # pragma: no cover - older checkout
-        spec = np.fft.rfft(x - x.mean(axis=0), axis=0)
-        f = np.fft.rfftfreq(x.shape[0], dt_s)
-        w = np.where((f >= cutoff_hz) & (f > 0), 2.0, 0.0)
-        if x.shape[0] % 2 == 0:
-            w[-1] = min(w[-1], 1.0)
-        return np.sqrt((w[:, None] * np.abs(spec) ** 2).sum(axis=0)) / x.shape[0]
-    return np.asarray(high_frequency_rms(x, dt_s, cutoff_hz))
-
-
-def _band_peak(seg: np.ndarray, dt_s: float, f_lo_hz: float) -> tuple[float, float] | None:
-    """(frequency [Hz], sinusoidal amplitude) of the largest Hann-windowed peak in [f_lo, 50 Hz]."""
-    if seg.shape[0] < 64:
-        return None
-    w = np.hanning(seg.shape[0])[:, None]
-    amp = 2.0 * np.abs(np.fft.rfft((seg - seg.mean(axis=0)) * w, axis=0)) / w.sum()
-    freq = np.fft.rfftfreq(seg.shape[0], dt_s)
-    band = (freq >= f_lo_hz) & (freq <= CHATTER_CUTOFF_HZ)
-    if not band.any():
-        return None
-    a = amp[band]
-    k, ax = np.unravel_index(int(np.argmax(a)), a.shape)
-    return float(freq[band][k]), float(a[k, ax])
-
-
-def limit_cycle_metrics(force: np.ndarray, dt_s: float, point: dict) -> dict[str, Any]:
-    """The limit-cycle flag of the module docstring from the felt force (n, >= 3).
-
-    Two windows: the last half of the spiral's full-speed part, and the slow-down with the final
-    rest (a limit cycle can start where the axis decelerates toward stiction). In each, the
-    largest spectral peak of F_o on X, Y, Z in ``[max(2.5 f_path, 2 Hz), 50 Hz]``; the flag is set
-    when either reaches ``LIMIT_CYCLE_AMPLITUDE_N``.
-
-    Returns:
-        ``{"limit_cycle": bool, "limit_cycle_freq_hz", "limit_cycle_amp_n"}``: the larger peak's
-        frequency and sinusoidal amplitude (None when the path is too short to tell).
-    """
-    f_path = point["path_frequency_hz"]
-    run_s = point["turns"] / f_path
-    ramp_s = 0.5  # SpiralPath default, the same for every point
-    t0 = 0.5 * (ramp_s + run_s) if run_s - ramp_s >= 0.4 else ramp_s
-    f_lo = max(2.5 * f_path, 2.0)
-    n = force.shape[0]
-    i_run = min(int(run_s / dt_s), n)
-    peaks = [p for p in (_band_peak(force[int(t0 / dt_s) : i_run, :3], dt_s, f_lo),
-                         _band_peak(force[i_run:, :3], dt_s, f_lo)) if p is not None]
-    if not peaks:
-        return {"limit_cycle": False, "limit_cycle_freq_hz": None, "limit_cycle_amp_n": None}
-    f_hz, amp = max(peaks, key=lambda p: p[1])
-    return {"limit_cycle": amp >= LIMIT_CYCLE_AMPLITUDE_N, "limit_cycle_freq_hz": f_hz, "limit_cycle_amp_n": amp}
-
-
-def _felt(log) -> np.ndarray:
-    return np.abs(log.operator_force)
-
-
-def point_metrics(point: dict, log, motor_limit: np.ndarray, log_pd=None) -> dict[str, Any]:
-    """The metrics of ``METRIC_NAMES`` (but ``sim_wall_s``) from a point's PD + SM record ``log``
-    (and its PD record ``log_pd`` when the point compares with PD)."""
-    f = _felt(log)
-    fo = log.operator_force
-    motor = np.abs(log.motor_force)
-    sat = motor[:, :3] >= motor_limit[:3] * (1.0 - 1e-9)
-    m: dict[str, Any] = {}
-    for i, a in enumerate(_AX):
-        m[f"felt_max_{a}_n"] = float(f[:, i].max())
-    m["felt_max_n"] = float(f[:, :3].max())
-    m["felt_torque_max_n_m"] = float(f[:, 3:].max())
-    p99 = np.percentile(f[:, :3], 99, axis=0)
-    rms = np.sqrt(np.mean(fo[:, :3] ** 2, axis=0))
-    hf = _high_frequency_rms(fo[:, :3], log.dt_s)
-    hfm = _high_frequency_rms(log.motor_force[:, :3], log.dt_s)
-    for i, a in enumerate(_AX):
-        m[f"felt_p99_{a}_n"] = float(p99[i])
-        m[f"felt_rms_{a}_n"] = float(rms[i])
-        m[f"chatter_rms_{a}_n"] = float(hf[i])
-        m[f"motor_chatter_rms_{a}_n"] = float(hfm[i])
-        m[f"motor_peak_{a}_n"] = float(motor[:, i].max())
-    m["motor_saturated"] = bool(sat.any())
-    m["saturation_fraction"] = float(sat.any(axis=1).mean())
-    m.update(limit_cycle_metrics(fo, log.dt_s, point))
-    m["tracking_error_max_m"] = float(np.abs(log.master_pos - log.intended_pos)[:, :3].max())
-    for k in ("pd_felt_max_n", *(f"pd_felt_max_{a}_n" for a in _AX), "ratio_max", *(f"ratio_{a}" for a in _AX)):
-        m[k] = None
-    if log_pd is not None:
-        fp = _felt(log_pd)
-        for i, a in enumerate(_AX):
-            m[f"pd_felt_max_{a}_n"] = float(fp[:, i].max())
-            m[f"ratio_{a}"] = m[f"felt_max_{a}_n"] / m[f"pd_felt_max_{a}_n"]
-        m["pd_felt_max_n"] = float(fp[:, :3].max())
-        m["ratio_max"] = m["felt_max_n"] / m["pd_felt_max_n"]
-    return m
 
 
 def _new_record(point: dict) -> dict[str, Any]:
@@ -1174,11 +1056,13 @@ def _q(values: list[float], q: float) -> float | None:
 def statistics(runs: list[dict], criterion: Criterion) -> dict:
     """Median and p95 of the main metrics, failure rate; overall and per design (when it varies)."""
 
+    ax = ("x", "y", "z")
+
     def block(rs: list[dict]) -> dict:
         ok = [r["metrics"] for r in rs if r.get("metrics")]
         out: dict[str, Any] = {"n": len(rs), "n_errors": sum(1 for r in rs if r.get("error"))}
-        for k in ("felt_max_n", *(f"felt_max_{a}_n" for a in _AX), *(f"felt_p99_{a}_n" for a in _AX),
-                  *(f"chatter_rms_{a}_n" for a in _AX), "ratio_max", "pd_felt_max_n", "limit_cycle_amp_n"):
+        for k in ("felt_max_n", *(f"felt_max_{a}_n" for a in ax), *(f"felt_p99_{a}_n" for a in ax),
+                  *(f"chatter_rms_{a}_n" for a in ax), "ratio_max", "pd_felt_max_n", "limit_cycle_amp_n"):
             vals = [m[k] for m in ok]
             out[k] = {"median": _q(vals, 50), "p95": _q(vals, 95)}
         out["motor_saturated_rate"] = sum(bool(m["motor_saturated"]) for m in ok) / len(ok) if ok else None

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from haptic.bilateral import BilateralLoop, BilateralParams, SlaveEnvironment, bench_bilateral
+from haptic.bench import bench_bilateral
+from haptic.bilateral import BilateralLoop, BilateralParams, SlaveEnvironment
 from haptic.design import kd_from_grip_mode, kp_from_grip_margin
 from haptic.experiments.table1 import default_params
 from haptic.operator import SpiralPath, Trajectory, hold_still

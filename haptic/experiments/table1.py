@@ -16,7 +16,7 @@ and Z masses are the ones ``haptic calibrate`` fitted on the "no controller" row
 variant under the same rules (or ``legacy`` / ``paper``), ``--compare`` runs them all, and
 ``--envelope`` runs the declared operating envelope (``haptic.design.DEFAULT_ENVELOPE``).
 
-Limit-cycle flag (PD + SM runs): ``haptic.sweep.limit_cycle_metrics`` (a spectral peak of the
+Limit-cycle flag (PD + SM runs): ``haptic.metrics.limit_cycle_metrics`` (a spectral peak of the
 felt force on X / Y / Z >= 0.1 N between max(2.5 f_path, 2 Hz) and 50 Hz in the second half of
 the full-speed part or in the slow-down), the same definition as ``haptic sweep``. It is not
 applied to the none / PD rows: their felt force carries the path's friction harmonics in that band.
@@ -41,7 +41,7 @@ from haptic.bilateral import DEFAULT_NET, FREE_SPACE, BilateralLoop, BilateralPa
 from haptic.design import DEFAULT_ENVELOPE, Design, default_design, design_for_rig, legacy_design
 from haptic.design import compensator_rule as default_compensator  # noqa: F401 (re-exported, tests)
 from haptic.loop import RunRecord
-from haptic.metrics import high_frequency_rms
+from haptic.metrics import run_metrics
 from haptic.operator import FreehandSpiral, SpiralPath, Trajectory, WristPath
 from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S
 from haptic.rig import RIG_PRESETS, RigParams, add_rig_arguments, rig_from_args, rig_from_options
@@ -165,7 +165,7 @@ class HandPathSpec:
         return self.wrist_deg > 0 or (self.freehand_seed is not None and not self.wrist_only)
 
     def limit_cycle_point(self) -> dict:
-        """What ``haptic.sweep.limit_cycle_metrics`` needs: the path frequency and its turns."""
+        """What ``haptic.metrics.limit_cycle_metrics`` needs: the path frequency and its turns."""
         if self.wrist_only:
             return {"path_frequency_hz": self.wrist_freq_hz, "turns": self.wrist_freq_hz * self.wrist_duration_s}
         return {"path_frequency_hz": self.frequency_hz, "turns": self.turns}
@@ -221,33 +221,6 @@ def fastest_admitted_frequency_hz(radius_end_m: float, *, step_hz: float = 0.1) 
 
 
 # ------------------------------------------------------------------------------ one run
-def _metrics(log: RunRecord, motor_limit: np.ndarray, lc_point: dict | None = None) -> dict:
-    f = np.abs(log.operator_force)
-    err = np.abs(log.master_pos - log.intended_pos)
-    motor_peak = np.abs(log.motor_force).max(axis=0)
-    within = bool((motor_peak < motor_limit * (1 - 1e-9)).all())
-    out = {
-        "max": f.max(axis=0).tolist(),
-        "p99": np.percentile(f, 99, axis=0).tolist(),
-        "rms": np.sqrt(np.mean(log.operator_force**2, axis=0)).tolist(),
-        "chatter_felt_rms_n": high_frequency_rms(log.operator_force, log.dt_s).tolist(),
-        "chatter_motor_rms_n": high_frequency_rms(log.motor_force, log.dt_s).tolist(),
-        "motor_peak": motor_peak.tolist(),
-        "motor_limit": np.asarray(motor_limit, dtype=float).tolist(),
-        "motor_within_limits": within,
-        "motor_saturated": not within,
-        "tracking_error_max_m": err[:, :3].max(axis=0).tolist(),
-        "tracking_error_max_rad": err[:, 3:].max(axis=0).tolist(),
-        "slave_tracking_error_max_m": np.abs(log.slave_pos - log.slave_ref)[:, :3].max(axis=0).tolist(),
-        "slave_clamps": log.slave_clamps,
-    }
-    if lc_point is not None:
-        from haptic.sweep import limit_cycle_metrics  # numpy-only at import, no side effects
-
-        out.update(limit_cycle_metrics(log.operator_force, log.dt_s, lc_point))
-    return out
-
-
 def run_config(mode: str, trajectory: Trajectory, params: BilateralParams | None = None, *,
                lc_point: dict | None = None) -> tuple[dict, RunRecord]:
     """Run one configuration on ``trajectory`` in free space; return (metrics, record).
@@ -257,7 +230,7 @@ def run_config(mode: str, trajectory: Trajectory, params: BilateralParams | None
     p = params if params is not None else default_params(mode)
     loop = BilateralLoop(p.replace(mode=mode), trajectory, environment=FREE_SPACE)
     log = loop.run()
-    met = _metrics(log, loop.sim.motor_limit, lc_point)
+    met = run_metrics(log, loop.sim.motor_limit, lc_point)
     net = loop.law.net_summary()
     if net is not None:
         met["net"] = net
@@ -541,7 +514,7 @@ def run_envelope(*, compensator: str = "boundary", on_progress=None,
                      "pd": res["pd"], "pd_sm": res["pd_sm"], "pass": ok, "failed_because": why})
     return {"envelope": DEFAULT_ENVELOPE.describe(), "compensator": compensator,
             "criterion": f"PD+SM felt max <= {ENVELOPE_FELT_MAX_N:g} N on X/Y/Z and below PD on every axis, "
-                         "no motor saturation, no limit cycle (haptic.sweep.limit_cycle_metrics)",
+                         "no motor saturation, no limit cycle (haptic.metrics.limit_cycle_metrics)",
             "rows": rows, "all_pass": all(r["pass"] for r in rows)}
 
 
