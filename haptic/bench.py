@@ -61,7 +61,8 @@ def interleaved(tick, model, data, n_substeps: int, n_steps: int, *, chunk: int 
 
 
 def _pulse_config(n_steps: int, *, recording: bool = False) -> dict:
-    from haptic.experiments.pulses import make_plant, pulse_loop
+    from haptic.experiments.pulses import make_plant
+    from haptic.pulse import pulse_loop
     from haptic.loop import RunRecord
 
     sim = make_plant("mujoco", friction="stiction")

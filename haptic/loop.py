@@ -56,6 +56,7 @@ import numpy as np
 from controllers import AxisModelFollowing, CompensatorParams, PDParams
 from controllers.filters import zoh_first_order
 from controllers.passivity import AxisNet, NetParams
+from haptic.device_contract import DeviceError, DeviceState
 from haptic.params import AXIS_NAMES, ReferenceModelParams
 
 __all__ = [
@@ -541,8 +542,6 @@ class DeviceMaster:
 
     def __init__(self, device, *, ttl_s: float | None = None, use_sensor: bool = True,
                  ramp_in_on_reset: bool = False, name: str = "device") -> None:
-        from haptic.drivers.types import DeviceState
-
         self.device = device
         self.name = name
         self.ramp_in_on_reset = ramp_in_on_reset
@@ -563,8 +562,6 @@ class DeviceMaster:
 
     def reset(self) -> None:
         """Home a simulated device (a real one refuses and stays where it is), enable, ramp in at zero."""
-        from haptic.drivers.types import DeviceError
-
         dev = self.device
         dev.disable()
         try:

@@ -224,7 +224,7 @@ def test_signal_inside_a_run_is_raised_after_the_run_is_flushed(tmp_path, monkey
     import os
     import signal
 
-    import viewer.recording as recording
+    import haptic.recording as recording  # RunFileWriter's module: the one whose _send it calls
 
     real_send = recording._send
 

@@ -249,7 +249,7 @@ def serve(args) -> int:
     print(f"haptic serve: {url}  (Ctrl-C to stop)", flush=True)
     # SIGTERM closes the recording like Ctrl-C does (a SignalInterrupt: see its docstring for why not
     # KeyboardInterrupt itself).
-    from viewer.recording import SignalInterrupt
+    from haptic.interrupts import SignalInterrupt
 
     prev = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(SignalInterrupt()))
     browser = None

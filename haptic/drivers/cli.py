@@ -43,8 +43,7 @@ def _add_fault_flags(p) -> None:
 
 
 def _save_rrd(path: str, signals: dict, times_s: np.ndarray, params: dict) -> None:
-    # Composition root: the only place the drivers touch the viewer package (docs/architecture.md).
-    from viewer.recording import save_run
+    from haptic.recording import save_run
 
     save_run(path, signals, times_s, params=params)
     print(f"wrote {path}")
@@ -163,10 +162,10 @@ def _run_device(args) -> int:
     from haptic.drivers.replay import SessionRecorder
     from haptic.drivers.safety import SafeDevice, SafetyLimits
     from haptic.drivers.url import backend_from_url
-    from haptic.experiments.pulses import pulse_loop
     from haptic.loop import DeviceMaster, RunRecord
     from haptic.pacing import RealtimeLoop, run_lockstep
     from haptic.params import AXIS_NAMES, COMPENSATOR_PRESETS, REFERENCE_AXES
+    from haptic.pulse import pulse_loop
 
     from haptic.cliutil import check_output_file, record_params, run_config_record, write_json
 

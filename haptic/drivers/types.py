@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from haptic.device_contract import DeviceConnectionError, DeviceError, DeviceState
 from haptic.params import AXIS_NAMES
 
 __all__ = [
@@ -68,15 +69,6 @@ class Pacing(enum.Enum):
     """The host loop paces the ticks against the wall clock (simulation in real time, serial/UDP)."""
     DEVICE_PACED = "device_paced"
     """``read()`` blocks until the device publishes its next sample (USB sync, lockstep emulator)."""
-
-
-class DeviceState(enum.Enum):
-    """Lifecycle state (CRTK names). FAULT is entered only by the system and latches."""
-
-    DISCONNECTED = "disconnected"
-    DISABLED = "disabled"
-    ENABLED = "enabled"
-    FAULT = "fault"
 
 
 class FaultCause(enum.IntFlag):
@@ -313,14 +305,6 @@ class CommandAck:
     """Whether the command entered the mailbox."""
     reason: str = ""
     """Why it was rejected (empty when accepted)."""
-
-
-class DeviceError(RuntimeError):
-    """A device could not do what was asked (typed, loud)."""
-
-
-class DeviceConnectionError(DeviceError):
-    """The device could not be opened or reached (names the address and what was tried)."""
 
 
 class DeviceBackend(ABC):

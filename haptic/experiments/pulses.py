@@ -20,31 +20,29 @@ Metrics (per run):
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from controllers import COMPENSATOR_VARIANTS, CompensatorParams, PDParams
+from controllers import COMPENSATOR_VARIANTS, CompensatorParams
 from haptic.design import PULSE_PLANT_DEFAULTS as PLANT_DEFAULTS
 from haptic.friction import FRICTION_LAWS
-from haptic.inputs import SquareWave, square_wave
-from haptic.loop import FLAG_SLIDING, ControlLoop, DeviceMaster, ForceLaw
+from haptic.inputs import square_wave
+from haptic.loop import FLAG_SLIDING, DeviceMaster
 from haptic.params import (
     COMPENSATOR_PRESETS,
     CONTROL_PERIOD_S,
-    REFERENCE_AXES,
     REFERENCE_TRANSLATION,
     X_AXIS_IDENTIFIED,
     X_MOTOR_LIMIT_N,
     ReferenceModelParams,
     check_positive,
 )
+from haptic.pulse import pulse_loop
 
 __all__ = [
     "PulseRun",
@@ -114,29 +112,6 @@ class PulseRun:
         d = asdict(self)
         d.pop("signals")
         return d
-
-
-def pulse_loop(master, amplitude_n: float, *, compensator: CompensatorParams | None,
-               reference: ReferenceModelParams = REFERENCE_TRANSLATION, period_s: float = 2.0,
-               axis: int = 0, rig=None) -> ControlLoop:
-    """The spine in its pulse configuration: F_ext a square wave on ``axis``, no hand, no slave.
-
-    With a compensator the law is ``pd_sm`` with zero PD gains (``F_in = F_ext``, ``F_sys = F_in +
-    F_comp``, the motors apply F_sys since no hand does); without, ``pd`` with zero gains
-    (``F_sys = F_in``: the friction is left in). The reference model runs in both, so the error
-    against it is measured either way. ``rig`` (``haptic.rig.RigParams``) puts the realism model
-    between the master and the law (the run's own master: the encoder and latency the law meets).
-    """
-    comp = compensator if compensator is not None else CompensatorParams()
-    ref = tuple(reference if i == axis else REFERENCE_AXES[i] for i in range(6))
-    law = ForceLaw("pd_sm" if compensator is not None else "pd", (PDParams(kp=0.0),) * 6, (comp,) * 6, ref,
-                   master.dt_s, axes=(axis,))
-    stage = None
-    if rig is not None and not rig.ideal:
-        from haptic.rig import RigStage
-
-        stage = RigStage(rig, master.dt_s, getattr(master, "motor_limit", [math.inf] * 6))
-    return ControlLoop(master, law, input_force=SquareWave(amplitude_n, period_s, master.dt_s, axis=axis), rig=stage)
 
 
 def _as_master(plant):
@@ -690,7 +665,7 @@ def _cmd(args) -> int:
         plants = ["device"]
     guard = None
     if args.save:
-        from viewer.recording import InterruptGuard  # composition root: see docs/architecture.md
+        from haptic.interrupts import InterruptGuard
 
         # SIGINT and SIGTERM -> one KeyboardInterrupt, never inside the write of a run.
         guard = InterruptGuard(reraise=False)
@@ -788,7 +763,7 @@ def _cmd(args) -> int:
         return guard.exit_code if signum is not None else 130  # the guard restores the handlers on return
 
 
-#: Pulse signal names -> the names ``viewer.recording`` lays out like the paper's figures.
+#: Pulse signal names -> the names ``haptic.recording`` lays out like the paper's figures.
 RRD_NAMES = {"velocity_m_per_s": "v_m_per_s", "reference_velocity_m_per_s": "v_ref_m_per_s", "f_in_n": "f_in_n",
              "f_sys_n": "f_sys_n", "f_comp_n": "f_comp_n", "sliding_variable_m_per_s": "s_m_per_s",
              "position_m": "pos_m", "sliding": "sliding_flag"}
@@ -815,7 +790,7 @@ class PulseRecording:
 
     Args:
         path: the main .rrd file.
-        guard: the command's ``viewer.recording.InterruptGuard``; default: one of its own from
+        guard: the command's ``haptic.interrupts.InterruptGuard``; default: one of its own from
             opening to :meth:`close` (which then re-raises a held-back Ctrl-C).
         announce: print a line on stderr per run written (the command's progress report).
 
@@ -825,7 +800,8 @@ class PulseRecording:
     """
 
     def __init__(self, path: str | Path, *, guard=None, announce: bool = False) -> None:
-        from viewer.recording import InterruptGuard, RunFileWriter, views_for_names  # composition root
+        from haptic.interrupts import InterruptGuard
+        from haptic.recording import RunFileWriter, views_for_names
 
         self.path = Path(path)
         self.announce = announce

@@ -785,7 +785,7 @@ def save_rrd(path: str | Path, res: dict) -> Path:
     Each configuration keeps all its steps. ``haptic table1 --save`` writes the same file
     configuration by configuration, as each completes.
     """
-    from viewer.recording import RUNLOG_NAMES, RunFileWriter, runlog_signals, views_for_names  # composition root
+    from haptic.recording import RUNLOG_NAMES, RunFileWriter, runlog_signals, views_for_names
 
     with RunFileWriter(path, params=_rrd_params(res["speed_scale"], res["switching_scale"]),
                        views=views_for_names(RUNLOG_NAMES.values()), runs=CONFIGS, run_labels=_LABEL) as writer:
@@ -990,7 +990,8 @@ def _main_table(args: argparse.Namespace, spec: HandPathSpec, progress_line, out
     if args.save:
         # Composition root (docs/architecture.md). SIGINT and SIGTERM -> one KeyboardInterrupt,
         # never inside the write of a configuration; each is flushed as it completes.
-        from viewer.recording import RUNLOG_NAMES, InterruptGuard, RunFileWriter, runlog_signals, views_for_names
+        from haptic.interrupts import InterruptGuard
+        from haptic.recording import RUNLOG_NAMES, RunFileWriter, runlog_signals, views_for_names
 
         guard = InterruptGuard(reraise=False)
 
