@@ -299,7 +299,7 @@ def test_ctrl_c_in_table1_keeps_the_completed_numbers_in_the_json(tmp_path, monk
             raise KeyboardInterrupt  # as a Ctrl-C inside the third configuration's run
         return real(mode, *a, **kw)
 
-    monkeypatch.setattr(table1, "run_config", run_config)
+    monkeypatch.setattr(table1.run, "run_config", run_config)  # where run_table1 looks it up
     out, rrd = tmp_path / "t.json", tmp_path / "t.rrd"
     assert main(["table1", "--json", str(out), "--save", str(rrd), "--quiet"]) == 130
     err = capsys.readouterr().err

@@ -219,14 +219,14 @@ def test_cli_export(tmp_path, capsys):
     (["--kp", "7", "--compensator", "legacy"], "--kp"),
 ])
 def test_cli_rejects_bad_path_options_before_any_work(argv, option, capsys, monkeypatch):
-    monkeypatch.setattr(table1, "run_table1", lambda **kw: pytest.fail("ran"))
+    monkeypatch.setattr(table1.cli, "run_table1", lambda **kw: pytest.fail("ran"))  # where the command looks it up
     assert main(["table1", *argv]) == 2
     err = capsys.readouterr().err
     assert option in err and err.count("\n") == 1
 
 
 def test_cli_rejects_bad_output_paths(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(table1, "run_table1", lambda **kw: pytest.fail("ran"))
+    monkeypatch.setattr(table1.cli, "run_table1", lambda **kw: pytest.fail("ran"))  # where the command looks it up
     f = tmp_path / "file"
     f.write_text("x")
     for opt, val in (("--plot-dir", f / "sub"), ("--export", f), ("--json", tmp_path / "no" / "x.json"),
