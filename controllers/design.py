@@ -1,4 +1,5 @@
-"""Gain rules of the PD + sliding-mode master, from the plant and a declared envelope (issue 9).
+"""Gain rules of the PD + sliding-mode master, from the plant and a declared envelope
+(docs/paper-errata.md, "Compensator design").
 
 Pure maths on plain floats: no haptic imports. The spine's design module calls
 ``pd_params_for_axis`` and ``compensator_for_axis`` once per axis with that axis' own plant numbers

@@ -1,7 +1,7 @@
 """The bilateral configuration of the control spine (paper Fig. 3): parameters, the micro slave,
 and ``BilateralLoop`` (the master + slave scene with a simulated hand).
 
-Architecture (Fig. 3, notes section 11): the slave's own position servo tracks the scaled master
+Architecture (Fig. 3, docs/models.md, "The bilateral loop and its scaling"): the slave's own position servo tracks the scaled master
 pose, ``x_s,ref = S_p(x_m - x_m0)``; the slave's contact force ``F_r`` (force the slave exerts on
 its environment) is scaled up, ``F_rm = S_f(F_r)``, and the master's force law
 (``haptic.loop.ForceLaw``) drives the force error ``F_e = F_o - F_rm`` to zero, ``F_o`` being the

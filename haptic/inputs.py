@@ -7,7 +7,7 @@
 ``LiveHand``
     A hand whose target pose comes from outside at a low rate (the page's gizmo, ~20 Hz), low-passed
     (``tau_s``, 20 ms) and coupled to the grip by the hand's grip spring-damper, so the operator
-    force is computed, never teleported (notes section 9)::
+    force is computed, never teleported (docs/models.md, "The hand")::
 
         F_o = k_g (p_hand - p_grip) + b_g (dp_hand/dt - v_grip)
 

@@ -6,12 +6,12 @@ One control period ``Ts`` (0.4 ms, 2.5 kHz) per :meth:`MasterSim.step`, with the
 
 ``"stiction"`` (physical default)
     MuJoCo ``frictionloss`` constraint with ``solreffriction = 2h`` and ``solimpfriction = 0.9999
-    0.9999 0.001 0.5 2`` (true stiction, implicit; notes section 6, option A). Its level is the
+    0.9999 0.001 0.5 2`` (true stiction, implicit; docs/models.md, "Friction"). Its level is the
     Stribeck curve ``F_C + F_S / (1 + (v/v_s)^2)`` (Eq. 42) evaluated once per control step from
     the velocity at the start of the step and held over the substeps.
 ``"smooth"``
     The paper's simulation law, Eq. A1: ``-tanh(500 v) (F_C + F_S / (1 + (v/v_s)^2))`` written to
-    ``qfrc_applied`` before every physics substep (explicit, so it needs h <= 40 us; notes section 9).
+    ``qfrc_applied`` before every physics substep (explicit, so it needs h <= 40 us; docs/models.md, "Physics step").
 ``"none"``
     Viscous damping only.
 
@@ -47,11 +47,11 @@ _PACK6 = struct.Struct("6d").pack_into
 
 #: Largest default physics timestep per friction law: 0.1 ms (4 substeps at Ts = 0.4 ms) with
 #: frictionloss, whose result does not depend on h; 40 us (10 substeps) for the explicit smooth law,
-#: which a coarser step makes look better than it is (notes section 9 table). The default h is the
+#: which a coarser step makes look better than it is (docs/models.md, "Physics step"). The default h is the
 #: largest step not above this that divides the control period (Ts = 0.1 ms, smooth: 33.3 us).
 DEFAULT_TIMESTEP_S: dict[str, float] = {"stiction": 1.0e-4, "none": 1.0e-4, "smooth": 4.0e-5}
 
-#: solimpfriction for true stiction; 0.99 instead creeps at 8 um/s under 1 N (notes section 6).
+#: solimpfriction for true stiction; 0.99 instead creeps at 8 um/s under 1 N (docs/models.md, "Friction").
 STICTION_SOLIMP: tuple[float, ...] = (0.9999, 0.9999, 0.001, 0.5, 2.0)
 
 _LAW_STICTION, _LAW_SMOOTH, _LAW_NONE = 0, 1, 2

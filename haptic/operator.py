@@ -3,7 +3,7 @@
 The hand is a mass per axis driven by "muscles" (a PD toward the intended pose plus a feed-forward
 of the intended acceleration) and coupled to the handle through the compliant grip (skin and
 soft tissue, a spring-damper). The grip force is the interaction force at the handle: it is
-applied to the master's grip body and it is what the operator feels (notes section 9)::
+applied to the master's grip body and it is what the operator feels (docs/models.md, "The hand")::
 
     F_grip   = k_g (x_h - x_m) + b_g (v_h - v_m)                        force on the handle
     m_h a_h  = K_m (x_d - x_h) + B_m (v_d - v_h) + m_h a_d - F_grip     hand dynamics
@@ -61,7 +61,7 @@ TILT_LIMIT_RAD: float = math.pi / 3.0
 class HandParams:
     """Hand impedance per axis: translations (N, m, kg) and rotations (N m, rad, kg m^2).
 
-    Translational defaults from notes section 9 (a relaxed grasp); rotational ones [A] a wrist
+    Translational defaults from docs/models.md, "The hand" (a relaxed grasp); rotational ones [A] a wrist
     holding a joystick knob.
     """
 
@@ -194,7 +194,7 @@ def _ramped_progress(t: np.ndarray, flat_s: float, ramp_s: float) -> np.ndarray:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class SpiralPath:
-    """Conical helix (the Table 1 spiral, notes section 10), starting at the master's home pose.
+    """Conical helix (the Table 1 spiral, docs/models.md), starting at the master's home pose.
 
     The radius grows linearly from ``radius_start_m`` to ``radius_end_m`` over ``turns`` turns at
     ``frequency_hz`` while the centre advances ``advance_m`` along ``axis``; the motion starts and

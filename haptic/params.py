@@ -119,7 +119,8 @@ X_AXIS_IDENTIFIED = AxisPlantParams(
 )
 
 # Assumed: base axis carrying the Z and X carriages, ~3.2x the X mass. Calibrated on Table 1,
-# "no controller" row (notes section 10), never on the PD or PD+SM rows.
+# "no controller" row (docs/models.md, "The Table 1 spiral and the calibration"), never on the PD
+# or PD+SM rows.
 Y_AXIS_ASSUMED = AxisPlantParams(
     name="y",
     mass_kg=2.80,
@@ -128,7 +129,7 @@ Y_AXIS_ASSUMED = AxisPlantParams(
     stribeck_n=4.00,
     stribeck_velocity_m_per_s=0.0026,
     offset_n=0.0,
-    source="assumed; calibrated on Table 1 row 'no controller' (notes section 10)",
+    source="assumed; calibrated on Table 1 row 'no controller' (docs/models.md)",
 )
 
 Z_AXIS_ASSUMED = AxisPlantParams(
@@ -198,7 +199,7 @@ REFERENCE_AXES: tuple[ReferenceModelParams, ...] = (REFERENCE_TRANSLATION,) * 3 
 
 #: The paper's simulation settings (Appendix A): Gamma 0.5 N, T_f 1 ms, T_v 0.1 ms.
 PAPER_COMPENSATOR = CompensatorParams()
-#: Slower relay filter that tolerates true stiction without stick-slip hunting (notes section 4).
+#: Slower relay filter that tolerates true stiction without stick-slip hunting (docs/models.md, "Friction").
 ROBUST_COMPENSATOR = CompensatorParams(relay_filter_tau_s=5.0e-3)
 
 #: The paper's settings with its three velocity filters in series (Sect. 4.2, "three

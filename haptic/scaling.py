@@ -212,7 +212,7 @@ class AxisScaling:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class BilateralScaling:
-    """Position scaling master -> slave and force scaling slave -> master (Fig. 1, notes section 11)."""
+    """Position scaling master -> slave and force scaling slave -> master (Fig. 1, docs/models.md, "The bilateral loop and its scaling")."""
 
     position: AxisScaling
     """``x_s,ref = position.forward(x_m - x_m0)``: master [m, rad] -> slave [m, rad]."""
@@ -227,7 +227,7 @@ class BilateralScaling:
 
 #: alpha_p = 1e-4 (800 mm master workspace -> 80 um, inside the +-50 um stroke per side),
 #: alpha_rot = 4e-3 (+-60 deg = 1.05 rad -> 4.2 mrad, inside +-5 mrad); alpha_f = 1e3 (1 mN -> 1 N)
-#: for translations and for torques (notes section 11).
+#: for translations and for torques (docs/models.md, "The bilateral loop and its scaling").
 DEFAULT_SCALING = BilateralScaling(
     position=AxisScaling(translation=LinearScale(gain=1.0e-4), rotation=LinearScale(gain=4.0e-3)),
     force=AxisScaling(translation=LinearScale(gain=1.0e3), rotation=LinearScale(gain=1.0e3)),

@@ -154,9 +154,9 @@ class SessionConfig:
     kp: tuple[float, float, float] | None = None
     """PD force gain K_p per axis [N/N]; K_d follows the design's grip-mode rule for it."""
     position_scale: float = 1.0e-4
-    """alpha_p: slave displacement per master displacement (800 mm -> 80 um, notes section 11)."""
+    """alpha_p: slave displacement per master displacement (800 mm -> 80 um, docs/models.md)."""
     force_scale: float = 1.0e3
-    """alpha_f: master force per slave force (1 mN -> 1 N, notes section 11)."""
+    """alpha_f: master force per slave force (1 mN -> 1 N, docs/models.md)."""
     wall_enabled: bool = False
     """Slave environment on: the scene's wall (+x) and sample (-z) (backend ``bilateral``)."""
     pulse_amplitude_n: float = 0.1

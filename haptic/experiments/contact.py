@@ -1,4 +1,4 @@
-"""``haptic contact``: transparency in contact (stiff wall, soft sample), notes section 11.
+"""``haptic contact``: transparency in contact (stiff wall, soft sample), docs/models.md.
 
 The operator pushes the slave into the environment through the bilateral loop, palpates, holds
 and retracts (intent: approach by minimum-jerk in 3 s to ``depth`` past the contact point, palpate
@@ -147,7 +147,7 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
         "contact_fraction": float(inside.mean()),
         "slave_clamps": log.slave_clamps,
         "force_clamps": log.force_clamps,
-        # Chatter (issue 9): RMS above 50 Hz per axis (AXIS_NAMES order) of the felt and motor force.
+        # Chatter (haptic.metrics): RMS above 50 Hz per axis (AXIS_NAMES order) of the felt and motor force.
         "chatter_felt_rms_n": _hf_rms(log.operator_force, log.dt_s).tolist(),
         "chatter_motor_rms_n": _hf_rms(log.motor_force, log.dt_s).tolist(),
     }

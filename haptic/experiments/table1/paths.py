@@ -94,7 +94,7 @@ def _trajectory(spec: HandPathSpec) -> Trajectory:
 
 
 def spiral_trajectory(speed_scale: float = 1.0, *, freehand_seed: int | None = None) -> Trajectory:
-    """The Table 1 spiral (notes section 10) at ``speed_scale`` x 1.2 Hz; optionally freehand."""
+    """The Table 1 spiral (docs/models.md) at ``speed_scale`` x 1.2 Hz; optionally freehand."""
     if not (speed_scale > 0 and math.isfinite(speed_scale)):
         raise ValueError(f"spiral speed scale must be > 0 and finite, got {speed_scale!r}")
     return HandPathSpec(frequency_hz=1.2 * speed_scale, freehand_seed=freehand_seed).trajectory()
