@@ -19,36 +19,39 @@ The signals dict
 ``signals: dict[str, np.ndarray]`` maps a key to an array sampled at ``times_s`` (N,) [s]:
 shape (N,) for one axis or (N, k) for k axes (columns named by ``axis_names``, default
 ``x, y, z, roll, pitch, yaw``). A key is ``"[prefix/]name"``; the optional prefix (e.g. a run or
-configuration, ``"pd_sm/f_felt_n"``) becomes part of the entity path, so several runs go in one
-file. The name picks the view:
+configuration, ``"pd_sm/f_o"``) becomes part of the entity path, so several runs go in one file.
+The name is a ``haptic.loop.SIGNALS`` name (meanings in ``haptic.loop.SIGNAL_DOCS``) and picks the
+view; any other name goes to "Other signals" (say its unit in the name):
 
-=================  =====================================  ================================
-name               meaning                                view
-=================  =====================================  ================================
-``v_m_per_s``      measured velocity v [m/s]              Velocity vs reference (Figs. 10-19)
-``v_ref_m_per_s``  reference-model velocity v_hat [m/s]   Velocity vs reference
-``f_in_n``         operator-side input force F_in [N]     F_sys vs F_in (Figs. 20-23)
-``f_sys_n``        mechanism input F_sys [N]              F_sys vs F_in
-``f_comp_n``       compensation force F_comp [N]          F_sys vs F_in
-``f_felt_n``       force felt by the operator [N]         Force felt per axis (Table 1), with
-                                                          the 0.01 N perception threshold; with
-                                                          >= 3 columns also the 3-D force space
-                                                          (Fig. 25)
-``s_m_per_s``      sliding variable s = v - v_hat [m/s]   Sliding variable
-``pos_m``          handle position [m], world frame       Position; with >= 3 columns also the
-                                                          3-D trajectory trail (Fig. 24)
-``intended_pos_m`` the hand's intended position [m]       Position (lighter colours)
-``f_mot_n``        motor force / torque [N, N m]          Motor force per axis
-``slave_pos_m``    slave position [m]                     Slave position vs reference
-``slave_ref_m``    slave reference alpha_p x_m [m]        Slave position vs reference (lighter)
-``slave_force_n``  environment force on the slave [N]     Slave force and scaled force
-``scaled_force_n`` alpha_f F_r, reflected to the master   Slave force and scaled force (lighter)
-anything else      any unit (say it in the name)          Other signals
-=================  =====================================  ================================
+===========  =====================================  ======================================
+name         meaning (SI units)                     view
+===========  =====================================  ======================================
+``v``        measured velocity v                    Velocity vs reference (Figs. 10-19)
+``v_hat``    reference-model velocity v_hat         Velocity vs reference
+``f_in``     operator-side input force F_in         F_sys vs F_in (Figs. 20-23)
+``f_sys``    mechanism input F_sys                  F_sys vs F_in
+``f_comp``   compensation force F_comp              F_sys vs F_in
+``f_o``      force felt by the operator (grip F/T)  Force felt per axis (Table 1), with the
+                                                    0.01 N perception threshold; with >= 3
+                                                    columns also the 3-D force space (Fig. 25)
+``s``        sliding variable s = v - v_hat         Sliding variable
+``x_m``      handle position, world frame           Position; with >= 3 columns also the 3-D
+                                                    trajectory trail (Fig. 24)
+``x_d``      the hand's intended position           Position (lighter colours)
+``f_mot``    the force law's motor command          Motor force per axis
+``f_act``    what the actuators applied             Motor force per axis
+``x_s``      slave position                         Slave position vs reference
+``x_s_ref``  slave reference alpha_p x_m            Slave position vs reference (lighter)
+``f_r``      environment force on the slave         Slave force and scaled force
+``f_rm``     alpha_f F_r, reflected to the master   Slave force and scaled force (lighter)
+===========  =====================================  ======================================
+
+Files written before these names were the signals' own (``LEGACY_NAMES``) still open in rerun with
+the blueprint they carry; a script that selects their entities by path must use the old names.
 
 Entities: ``/plots/<view>/<prefix>/<name>`` (``Scalars``, one line per column, ``MinMax``
 aggregation so sliding-mode chattering stays visible when zoomed out), ``/world/<prefix>/handle``
-and ``/force_space/<prefix>/f_felt`` (``Points3D``), ``/params`` (a markdown table of the run's
+and ``/force_space/<prefix>/f_o`` (``Points3D``), ``/params`` (a markdown table of the run's
 parameters). Timeline: ``sim_time`` (a duration, seconds from the start of the run).
 """
 
@@ -71,7 +74,9 @@ __all__ = [
     "RunFileWriter",
     "entity_path",
     "paper_blueprint",
-    "runlog_signals",
+    "LEGACY_NAMES",
+    "RECORD_SIGNALS",
+    "record_signals",
     "save_run",
     "views_for_names",
 ]
@@ -86,20 +91,30 @@ _DEFAULT_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 
 #: Signal name -> view key (see the module docstring).
 SIGNAL_VIEWS: dict[str, str] = {
-    "v_m_per_s": "velocity",
-    "v_ref_m_per_s": "velocity",
-    "f_in_n": "force",
-    "f_sys_n": "force",
-    "f_comp_n": "force",
-    "f_felt_n": "felt",
-    "s_m_per_s": "sliding",
-    "pos_m": "position",
-    "intended_pos_m": "position",
-    "f_mot_n": "motor",
-    "slave_pos_m": "slave",
-    "slave_ref_m": "slave",
-    "slave_force_n": "slave_force",
-    "scaled_force_n": "slave_force",
+    "v": "velocity",
+    "v_hat": "velocity",
+    "f_in": "force",
+    "f_sys": "force",
+    "f_comp": "force",
+    "f_o": "felt",
+    "s": "sliding",
+    "x_m": "position",
+    "x_d": "position",
+    "f_mot": "motor",
+    "f_act": "motor",
+    "x_s": "slave",
+    "x_s_ref": "slave",
+    "f_r": "slave_force",
+    "f_rm": "slave_force",
+}
+
+#: The names recordings used before they took the signals' own (entity paths of older files) ->
+#: the signal. ``f_mot_n`` meant ``f_mot`` in ``haptic serve`` recordings and ``f_act`` in
+#: ``haptic table1`` / ``haptic bilateral`` ones.
+LEGACY_NAMES: dict[str, str] = {
+    "v_m_per_s": "v", "v_ref_m_per_s": "v_hat", "f_in_n": "f_in", "f_sys_n": "f_sys", "f_comp_n": "f_comp",
+    "f_felt_n": "f_o", "s_m_per_s": "s", "pos_m": "x_m", "intended_pos_m": "x_d", "f_mot_n": "f_mot or f_act",
+    "slave_pos_m": "x_s", "slave_ref_m": "x_s_ref", "slave_force_n": "f_r", "scaled_force_n": "f_rm",
 }
 
 _VIEW_TITLES = {
@@ -116,20 +131,20 @@ _VIEW_TITLES = {
 
 # One colour per signal name; columns of one signal are shaded from it.
 _COLORS = {
-    "v_m_per_s": (31, 119, 180),
-    "v_ref_m_per_s": (255, 127, 14),
-    "f_in_n": (31, 119, 180),
-    "f_sys_n": (214, 39, 40),
-    "f_comp_n": (255, 160, 40),
-    "f_felt_n": (214, 39, 40),
-    "s_m_per_s": (44, 160, 44),
-    "pos_m": (148, 103, 189),
+    "v": (31, 119, 180),
+    "v_hat": (255, 127, 14),
+    "f_in": (31, 119, 180),
+    "f_sys": (214, 39, 40),
+    "f_comp": (255, 160, 40),
+    "f_o": (214, 39, 40),
+    "s": (44, 160, 44),
+    "x_m": (148, 103, 189),
 }
 _AXIS_COLORS = [(214, 39, 40), (44, 160, 44), (31, 119, 180), (148, 103, 189), (140, 86, 75), (227, 119, 194)]
 #: ``_AXIS_COLORS`` in words (the colour key of a view without a legend).
 AXIS_COLOR_KEY = "x red, y green, z blue, roll purple, pitch brown, yaw pink"
 #: Signals drawn in lighter axis colours beside the measured one of their view.
-_SECONDARY = frozenset({"intended_pos_m", "slave_ref_m", "scaled_force_n"})
+_SECONDARY = frozenset({"x_d", "x_s_ref", "f_rm"})
 
 
 def _split(key: str) -> tuple[str, str]:
@@ -138,7 +153,7 @@ def _split(key: str) -> tuple[str, str]:
 
 
 def entity_path(key: str) -> str:
-    """Entity path of a signals-dict key: ``"pd_sm/f_felt_n"`` -> ``"/plots/felt/pd_sm/f_felt_n"``."""
+    """Entity path of a signals-dict key: ``"pd_sm/f_o"`` -> ``"/plots/felt/pd_sm/f_o"``."""
     prefix, name = _split(key)
     view = SIGNAL_VIEWS.get(name, "other")
     return "/".join(p for p in ("/plots", view, prefix, name) if p)
@@ -291,18 +306,18 @@ def _send(rec, channels: Sequence[_Channel], t_s: np.ndarray, rows: np.ndarray) 
         block = rows[:, ch.start : ch.start + ch.width]
         rec.send_columns(ch.path, indexes=index, columns=rr.Scalars.columns(scalars=block))
         prefix, name = _split(ch.key)
-        if ch.width >= 3 and name in ("pos_m", "f_felt_n"):
-            root = "/world" if name == "pos_m" else "/force_space"
-            leaf = "handle" if name == "pos_m" else "f_felt"
+        if ch.width >= 3 and name in ("x_m", "f_o"):
+            root = "/world" if name == "x_m" else "/force_space"
+            leaf = "handle" if name == "x_m" else "f_o"
             path = "/".join(p for p in (root, prefix, leaf) if p)
-            color = (148, 103, 189) if name == "pos_m" else (214, 39, 40)
+            color = (148, 103, 189) if name == "x_m" else (214, 39, 40)
             n = t_s.shape[0]
             rec.send_columns(
                 path,
                 indexes=index,
                 columns=rr.Points3D.columns(
                     positions=np.ascontiguousarray(block[:, :3]),
-                    radii=np.full(n, 0.002 if name == "pos_m" else 0.0005),
+                    radii=np.full(n, 0.002 if name == "x_m" else 0.0005),
                     colors=np.tile(np.array(color, dtype=np.uint8), (n, 1)),
                 ),
             )
@@ -332,7 +347,7 @@ def _views_for(channels: Sequence[_Channel]) -> list[str]:
 
 
 def views_for_names(names: Iterable[str]) -> list[str]:
-    """The views (blueprint order) that signals with these names (``"f_felt_n"``, ...) appear in."""
+    """The views (blueprint order) that signals with these names (``"f_o"``, ...) appear in."""
     present = {SIGNAL_VIEWS.get(_split(n)[1], "other") for n in names}
     return [v for v in VIEWS if v in present]
 
@@ -461,7 +476,7 @@ class RunFileWriter:
         """Send one run and flush it to the file; returns its number of samples.
 
         Args:
-            prefix: the run's entity prefix (``"pd_sm"`` -> ``/plots/felt/pd_sm/f_felt_n``); unique
+            prefix: the run's entity prefix (``"pd_sm"`` -> ``/plots/felt/pd_sm/f_o``); unique
                 in the file; ``""`` puts the signals at the top level.
             signals: name (or ``"sub/name"``) -> (N,) or (N, k) array sampled at ``times_s``.
             times_s: (N,) [s] sample times, from the start of the run.
@@ -581,29 +596,21 @@ def save_run(
     return Path(path)
 
 
-#: ``haptic.bilateral.RunLog`` field -> signals-dict name (see the module docstring's table).
-RUNLOG_NAMES = {
-    "operator_force": "f_felt_n",
-    "master_pos": "pos_m",
-    "intended_pos": "intended_pos_m",
-    "motor_force": "f_mot_n",
-    "slave_pos": "slave_pos_m",
-    "slave_ref": "slave_ref_m",
-    "slave_force": "slave_force_n",
-    "scaled_force": "scaled_force_n",
-}
+#: The signals of a bilateral run that ``haptic table1 --save`` records (``record_signals``).
+RECORD_SIGNALS: tuple[str, ...] = ("f_o", "x_m", "x_d", "f_act", "x_s", "x_s_ref", "f_r", "f_rm")
 
 
-def runlog_signals(log, prefix: str = "") -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """Signals dict and times of a ``haptic.bilateral.RunLog`` (all six axes per signal).
+def record_signals(record, prefix: str = "", names: Sequence[str] = RECORD_SIGNALS
+                   ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Signals dict and times of a ``haptic.loop.RunRecord`` (all its axes per signal).
 
-    For ``haptic table1 --save``: ``save_run(path, {**runlog_signals(log_none, "none")[0], ...},
+    For ``haptic table1 --save``: ``save_run(path, {**record_signals(rec_none, "none")[0], ...},
     times_s)``, one prefix per configuration.
 
     Returns:
-        ``(signals, times_s)`` with ``times_s = k * log.dt_s``.
+        ``(signals, times_s)`` with ``times_s = k * record.dt_s``.
     """
-    n = int(log.n_steps) if getattr(log, "n_steps", 0) else int(np.asarray(log.operator_force).shape[0])
+    n = int(record.n_ticks)
     pre = f"{prefix.strip('/')}/" if prefix else ""
-    signals = {f"{pre}{name}": np.asarray(getattr(log, field))[:n] for field, name in RUNLOG_NAMES.items()}
-    return signals, np.arange(n) * float(log.dt_s)
+    signals = {f"{pre}{name}": np.asarray(record.signal(name))[:n] for name in names}
+    return signals, np.arange(n) * float(record.dt_s)

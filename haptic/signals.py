@@ -127,7 +127,7 @@ class TickSignals:
         return {n: arr[i].copy() for i, n in enumerate(SIGNALS)}
 
 
-#: Names of the earlier record type (``RunLog``) -> the signal they read, kept for the reader.
+#: Field names of the record type before ``RunRecord`` -> the signal they read, kept for its readers.
 _RECORD_ALIASES = {"operator_force": "f_o", "master_pos": "x_m", "intended_pos": "x_d", "motor_force": "f_act",
                    "slave_pos": "x_s", "slave_ref": "x_s_ref", "slave_force": "f_r", "scaled_force": "f_rm"}
 

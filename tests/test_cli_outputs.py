@@ -485,10 +485,10 @@ def test_pulse_recording_has_no_empty_3d_views_and_tells_runs_apart(tmp_path, ca
                  "--save", str(rrd)]) == 0
     kinds = [v.get("ViewBlueprint:class_identifier") for v in _blueprint_views(rrd).values()]
     assert "TimeSeries" in [k[0] for k in kinds if k] and not any(k and k[0] == "Spatial3D" for k in kinds)
-    none = _static(rrd, "/plots/velocity/1dof-x_0p1N_none/v_m_per_s")
-    comp = _static(rrd, "/plots/velocity/1dof-x_0p1N_eqest/v_m_per_s")
+    none = _static(rrd, "/plots/velocity/1dof-x_0p1N_none/v")
+    comp = _static(rrd, "/plots/velocity/1dof-x_0p1N_eqest/v")
     assert none["SeriesLines:colors"] != comp["SeriesLines:colors"]
-    assert none["SeriesLines:names"] == ["1dof-x_0p1N_none v_m_per_s"]
+    assert none["SeriesLines:names"] == ["1dof-x_0p1N_none v"]
 
 
 def test_table1_recording_has_a_column_per_configuration_and_no_legend_over_the_plots(tmp_path, capsys):

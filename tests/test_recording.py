@@ -57,23 +57,23 @@ def test_save_run_round_trip(tmp_path):
     t = np.arange(n) * DT_S
     chatter = 0.5 * np.sign(np.sin(2 * np.pi * 90 * t))
     signals = {
-        "v_m_per_s": np.sin(t),
-        "v_ref_m_per_s": np.cos(t),
-        "f_in_n": np.full(n, 0.1),
-        "f_sys_n": 1.7 + chatter,
-        "f_felt_n": np.c_[t, 2 * t, 3 * t],
-        "pos_m": np.c_[t, -t, t * t],
+        "v": np.sin(t),
+        "v_hat": np.cos(t),
+        "f_in": np.full(n, 0.1),
+        "f_sys": 1.7 + chatter,
+        "f_o": np.c_[t, 2 * t, 3 * t],
+        "x_m": np.c_[t, -t, t * t],
     }
     out = save_run(tmp_path / "run.rrd", signals, t, params={"mode": "PD+SM", "Gamma [N]": 0.5})
     assert out.is_file()
-    tt, y = _scalars(out, entity_path("f_sys_n"))
+    tt, y = _scalars(out, entity_path("f_sys"))
     assert tt.shape == (n,)  # every full-rate sample, none decimated
     np.testing.assert_allclose(tt, t, atol=1e-9)
-    np.testing.assert_allclose(y[:, 0], signals["f_sys_n"])
-    tt, y = _scalars(out, entity_path("f_felt_n"))
+    np.testing.assert_allclose(y[:, 0], signals["f_sys"])
+    tt, y = _scalars(out, entity_path("f_o"))
     assert y.shape == (n, 3)
-    np.testing.assert_allclose(y, signals["f_felt_n"])
-    static = _static_components(out, entity_path("f_sys_n"))
+    np.testing.assert_allclose(y, signals["f_o"])
+    static = _static_components(out, entity_path("f_sys"))
     from rerun.components import AggregationPolicy
 
     assert static["SeriesLines:aggregation_policy"] == [[AggregationPolicy.MinMax.value]]
@@ -82,23 +82,23 @@ def test_save_run_round_trip(tmp_path):
     assert "/viewport" in bp
     assert sum(p.startswith("/view/") for p in bp) >= 6
     summary = RrdReader(out).store().summary()
-    assert "/world/handle" in summary and "/force_space/f_felt" in summary
+    assert "/world/handle" in summary and "/force_space/f_o" in summary
 
 
 def test_save_run_prefixes_and_errors(tmp_path):
     t = np.arange(10) * DT_S
-    out = save_run(tmp_path / "t1.rrd", {"none/f_felt_n": np.ones((10, 3)), "pd_sm/f_felt_n": np.zeros((10, 3))}, t)
+    out = save_run(tmp_path / "t1.rrd", {"none/f_o": np.ones((10, 3)), "pd_sm/f_o": np.zeros((10, 3))}, t)
     summary = RrdReader(out).store().summary()
-    assert "/plots/felt/none/f_felt_n" in summary and "/plots/felt/pd_sm/f_felt_n" in summary
+    assert "/plots/felt/none/f_o" in summary and "/plots/felt/pd_sm/f_o" in summary
     with pytest.raises(ValueError, match="shape"):
-        save_run(tmp_path / "bad.rrd", {"f_in_n": np.ones(9)}, t)
+        save_run(tmp_path / "bad.rrd", {"f_in": np.ones(9)}, t)
     with pytest.raises(ValueError):
         save_run(tmp_path / "bad.rrd", {}, t)
 
 
 def test_recorder_flushes_everything_on_close(tmp_path):
     path = tmp_path / "live.rrd"
-    rec = Recorder(path, {"v_m_per_s": 1, "v_ref_m_per_s": 1, "f_felt_n": 3}, flush_hz=50.0)
+    rec = Recorder(path, {"v": 1, "v_hat": 1, "f_o": 3}, flush_hz=50.0)
     row = np.zeros(5)
     n = 3000
     for k in range(n):
@@ -109,9 +109,9 @@ def test_recorder_flushes_everything_on_close(tmp_path):
     rec.close()  # what Ctrl-C triggers: the buffered tail is sent before the file closes
     rec.close()  # idempotent
     assert rec.samples_written == n and rec.samples_lost == 0
-    t, y = _scalars(path, entity_path("v_m_per_s"))
+    t, y = _scalars(path, entity_path("v"))
     np.testing.assert_array_equal(y[:, 0], np.arange(n))
-    t, y = _scalars(path, entity_path("f_felt_n"))
+    t, y = _scalars(path, entity_path("f_o"))
     np.testing.assert_array_equal(y[:, 2], 3 * np.arange(n))
     assert "/viewport" in _blueprint_entities(path)
 
@@ -139,22 +139,22 @@ def test_minmax_decimate_keeps_chatter_band():
     assert td[-1] == t[-1]
 
 
-def test_bilateral_runlog_round_trip(tmp_path):
+def test_bilateral_record_round_trip(tmp_path):
     """What ``haptic table1 --save`` writes: every control step of each configuration."""
     from haptic.bilateral import BilateralLoop
     from haptic.experiments.table1 import default_params, spiral_trajectory
-    from viewer.recording import runlog_signals
+    from viewer.recording import record_signals
 
     traj = spiral_trajectory()
     signals, times = {}, None
     for mode in ("none", "pd_sm"):
         log = BilateralLoop(default_params(mode), traj).run(500)
-        sig, times = runlog_signals(log, mode)
+        sig, times = record_signals(log, mode)
         signals.update(sig)
     out = save_run(tmp_path / "table1.rrd", signals, times, params={"experiment": "Table 1 (spiral)"})
-    t, y = _scalars(out, "/plots/felt/pd_sm/f_felt_n")
+    t, y = _scalars(out, "/plots/felt/pd_sm/f_o")
     assert y.shape == (500, 6)
-    np.testing.assert_allclose(y, signals["pd_sm/f_felt_n"])
+    np.testing.assert_allclose(y, signals["pd_sm/f_o"])
     assert "/viewport" in _blueprint_entities(out)
 
 
@@ -168,8 +168,8 @@ def test_table1_command_save_holds_every_step_and_the_layout(tmp_path, capsys):
     assert "PD with SM compensation" in res_lines
     entities = {c.entity_path for c in RrdReader(out).stream() if not c.is_static}
     for mode in ("none", "pd", "pd_sm"):
-        assert f"/plots/felt/{mode}/f_felt_n" in entities
-    t, y = _scalars(out, "/plots/felt/pd_sm/f_felt_n")
+        assert f"/plots/felt/{mode}/f_o" in entities
+    t, y = _scalars(out, "/plots/felt/pd_sm/f_o")
     np.testing.assert_allclose(np.diff(t), DT_S, atol=1e-9)  # every 0.4 ms control step
     assert t.shape[0] > 8000 and y.shape[1] == 6  # the whole ~3.8 s spiral
     assert "/viewport" in _blueprint_entities(out)
@@ -198,23 +198,23 @@ def test_run_file_writer_keeps_each_run_whole(tmp_path):
     with RunFileWriter(path, params={"experiment": "test"}, views=("velocity", "felt")) as w:
         for pre, n in lengths.items():
             t = np.arange(n) * DT_S
-            assert w.add_run(pre, {"v_m_per_s": t * 2, "f_felt_n": np.c_[t, t, t]}, t, params={"n": n}) == n
+            assert w.add_run(pre, {"v": t * 2, "f_o": np.c_[t, t, t]}, t, params={"n": n}) == n
         with pytest.raises(ValueError, match="'a' is already"):
-            w.add_run("a", {"v_m_per_s": np.zeros(3)}, np.arange(3) * DT_S)
+            w.add_run("a", {"v": np.zeros(3)}, np.arange(3) * DT_S)
         with pytest.raises(ValueError, match="shape"):
-            w.add_run("d", {"v_m_per_s": np.zeros(3)}, np.arange(4) * DT_S)
+            w.add_run("d", {"v": np.zeros(3)}, np.arange(4) * DT_S)
     assert w.runs == lengths
     _rerun_verify(path)
     for pre, n in lengths.items():
-        t, y = _scalars(path, f"/plots/velocity/{pre}/v_m_per_s")
+        t, y = _scalars(path, f"/plots/velocity/{pre}/v")
         np.testing.assert_allclose(t, np.arange(n) * DT_S, atol=1e-9)
         np.testing.assert_allclose(y[:, 0], 2 * t)
-        assert _scalars(path, f"/plots/felt/{pre}/f_felt_n")[1].shape == (n, 3)
+        assert _scalars(path, f"/plots/felt/{pre}/f_o")[1].shape == (n, 3)
     params = _static_components(path, "/params")["TextDocument:text"][0][0]
     assert "experiment" in params and "| b | 25 |" in params
     assert "/viewport" in _blueprint_entities(path)
     with pytest.raises(RuntimeError, match="closed"):
-        w.add_run("e", {"v_m_per_s": np.zeros(2)}, np.arange(2) * DT_S)
+        w.add_run("e", {"v": np.zeros(2)}, np.arange(2) * DT_S)
     with pytest.raises(ValueError, match="'nope'"):
         RunFileWriter(tmp_path / "x.rrd", views=("nope",))
 
@@ -239,15 +239,15 @@ def test_signal_inside_a_run_is_raised_after_the_run_is_flushed(tmp_path, monkey
     t = np.arange(n) * DT_S
     w = recording.RunFileWriter(path, views=("velocity",))
     assert signal.getsignal(signal.SIGTERM) != previous  # the writer's guard is installed
-    w.add_run("first", {"v_m_per_s": t}, t)
+    w.add_run("first", {"v": t}, t)
     monkeypatch.setattr(recording, "_send", send_and_signal)
     with pytest.raises(KeyboardInterrupt):
-        w.add_run("second", {"v_m_per_s": -t}, t)
+        w.add_run("second", {"v": -t}, t)
     assert w.runs == {"first": n, "second": n} and w.guard.signum == signal.SIGTERM and w.guard.exit_code == 143
     w.close()
     assert signal.getsignal(signal.SIGTERM) == previous  # restored
     _rerun_verify(path)
-    tt, y = _scalars(path, "/plots/velocity/second/v_m_per_s")
+    tt, y = _scalars(path, "/plots/velocity/second/v")
     assert tt.shape == (n,)
     np.testing.assert_allclose(y[:, 0], -t)
 

@@ -45,7 +45,7 @@ ARGS = ["pulses", "--plant", "1dof", "--amplitudes", "0.1", "0.01", "--period-s"
 DT_S = 4e-4
 SAMPLES = 5_000  # 2 periods of 1 s at 0.4 ms
 #: The eight pulse signals under each run's prefix (haptic.experiments.pulses.RRD_NAMES values).
-NAMES = ("v_m_per_s", "v_ref_m_per_s", "f_in_n", "f_sys_n", "f_comp_n", "s_m_per_s", "pos_m", "sliding_flag")
+NAMES = ("v", "v_hat", "f_in", "f_sys", "f_comp", "s", "x_m", "sliding_flag")
 EXIT_STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143}
 READY = "haptic: recording to "
 RECORDED = re.compile(r"^haptic: recorded (\S+) \((complete run|interrupted run, the part that ran), (\d+) samples\) to (.+)$",
@@ -269,6 +269,28 @@ def test_table1_sigterm_after_the_first_configuration_keeps_it(tmp_path):
     in_file = _file_runs(path)
     assert set(in_file) == {m for m, _ in recorded}, err
     for mode, n in recorded:
-        t = in_file[mode]["f_felt_n"]
+        t = in_file[mode]["f_o"]
         assert int(n) > 9000 and t.shape == (int(n),), err  # the whole ~3.9 s spiral
         np.testing.assert_allclose(t, np.arange(int(n)) * DT_S, atol=1e-9)
+
+
+def test_every_recording_names_its_signals_by_the_loops_vocabulary():
+    """One vocabulary (``haptic.loop.SIGNALS``) in every recording: the views, table1's and the
+    bilateral run's signals, the pulse runs', and both live pages' (their ring columns renamed by
+    ``recorded_layout``). Before, ``f_mot_n`` was ``f_mot`` in a ``serve`` file and ``f_act`` in a
+    ``table1`` one."""
+    from haptic.experiments.pulses import RRD_NAMES
+    from haptic.loop import SIGNALS
+    from haptic.recording import LEGACY_NAMES, RECORD_SIGNALS, SIGNAL_VIEWS
+    from viewer.device_session import DEVICE_SIGNALS
+    from viewer.session import SIGNALS_RING, recorded_layout
+
+    assert set(SIGNAL_VIEWS) <= set(SIGNALS)
+    assert set(RECORD_SIGNALS) <= set(SIGNALS) and "f_act" in RECORD_SIGNALS
+    assert set(RRD_NAMES.values()) - {"sliding_flag"} <= set(SIGNALS)  # sliding_flag: flags' bit 1 as 0/1
+    serve = recorded_layout(SIGNALS_RING)
+    assert set(serve) <= set(SIGNALS) and "f_mot" in serve and sum(serve.values()) == sum(SIGNALS_RING.values())
+    device = recorded_layout(DEVICE_SIGNALS)
+    assert set(device) - {"joint_pos", "device_state", "link_state", "fault_cause"} <= set(SIGNALS)
+    assert len(device) == len(DEVICE_SIGNALS)  # no two columns under one name
+    assert not set(LEGACY_NAMES) & set(SIGNALS)

@@ -428,7 +428,7 @@ def test_cli_serve_device_sim_save_records_every_tick(tmp_path):
     assert reader.blueprints()
     t = np.sort(np.concatenate([
         c.to_record_batch().column("sim_time").cast("int64").to_numpy()
-        for c in reader.stream() if c.entity_path == "/plots/velocity/v_m_per_s" and not c.is_static
+        for c in reader.stream() if c.entity_path == "/plots/velocity/v" and not c.is_static
     ])) * 1e-9
     assert t.shape[0] > 250, t.shape
     np.testing.assert_allclose(np.diff(t), DT, atol=1e-9)  # every device tick, none dropped

@@ -175,7 +175,7 @@ def test_cli_serve_ctrl_c_closes_recording(tmp_path):
     assert reader.blueprints(), "blueprint missing"
     t = np.sort(np.concatenate([
         c.to_record_batch().column("sim_time").cast("int64").to_numpy()
-        for c in reader.stream() if c.entity_path == "/plots/felt/f_felt_n" and not c.is_static
+        for c in reader.stream() if c.entity_path == "/plots/felt/f_o" and not c.is_static
     ])) * 1e-9
     assert t.shape[0] > 500, t.shape  # >= 1.5 s of wall time (fewer only on a stalled machine)
     np.testing.assert_allclose(np.diff(t), 4e-4, atol=1e-9)  # every control step, none dropped

@@ -7,7 +7,7 @@ The recording names load eagerly (numpy only; rerun is imported when a file is w
 server and session names load on first use, so ``haptic pulses --save`` never imports viser.
 """
 
-from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder, paper_blueprint, runlog_signals, save_run
+from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder, paper_blueprint, record_signals, save_run
 from viewer.ring import SignalRing, minmax_decimate
 
 __all__ = [
@@ -25,7 +25,7 @@ __all__ = [
     "make_server",
     "minmax_decimate",
     "paper_blueprint",
-    "runlog_signals",
+    "record_signals",
     "save_run",
 ]
 

@@ -27,7 +27,7 @@ import numpy as np
 from viewer.panels import PLOT_POINTS, PLOT_WINDOW_S, ClientUiBase, LivePlots  # noqa: F401 - PLOT_* re-exported
 from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder
 from viewer.scene import add_model
-from viewer.session import SIGNALS_RING, Session, SessionConfig, col
+from viewer.session import SIGNALS_RING, Session, SessionConfig, col, recorded_layout
 
 if False:  # typing only
     from viewer.process import SessionProcess
@@ -546,7 +546,7 @@ class ViewerServer:
         s = self.session
         if self.recorder is None:
             path = self.save_path or Path(time.strftime(f"haptic-{tag}-%Y%m%d-%H%M%S.rrd"))
-            self.recorder = Recorder(path, signals, ring=s.ring, params=params(),
+            self.recorder = Recorder(path, recorded_layout(signals), ring=s.ring, params=params(),
                                      recording_id=f"{tag}-{int(time.time())}")
             s.recorder = self.recorder
         else:

@@ -39,7 +39,7 @@ from haptic.scaling import AxisScaling, BilateralScaling, LinearScale
 from viewer.ring import SignalRing
 
 __all__ = ["BACKENDS", "MODES", "SIGNALS_RING", "ROW_WIDTH", "col", "SessionConfig", "SessionStats",
-           "Session", "SessionHand", "ring_index"]
+           "Session", "SessionHand", "recorded_layout", "ring_index"]
 
 #: ``bilateral``: the spine on scene.xml (master + slave + environment); ``master``: the master alone.
 BACKENDS = ("bilateral", "master")
@@ -68,6 +68,12 @@ RING_SOURCES: dict[str, str] = {
     "hand_m": "x_d", "f_ext_n": "f_ext", "f_hand_n": "f_hand", "f_button_n": "f_ext", "f_cmd_n": "f_mot",
     "f_written_n": "f_act",
 }
+
+
+def recorded_layout(signals: dict[str, int]) -> dict[str, int]:
+    """A ring layout under the names its recording uses: each column's ``haptic.loop.SIGNALS`` name
+    (``RING_SOURCES``), the columns that are no signal (``joint_pos``, the device codes) as they are."""
+    return {RING_SOURCES.get(k, k): w for k, w in signals.items()}
 
 
 def _column_slices(signals: dict[str, int]) -> tuple[dict[str, slice], int]:

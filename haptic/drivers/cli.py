@@ -124,8 +124,8 @@ def _emulator(args) -> int:
     if rec is not None and rec.n:
         d = rec.arrays()
         t = d["t_device_s"] - d["t_device_s"][0]
-        _save_rrd(args.save, {"pos_m": d["joint_pos"], "v_m_per_s": d["joint_vel"],
-                              "f_sys_n": d["wrench_applied"]}, t,
+        _save_rrd(args.save, {"x_m": d["joint_pos"], "v": d["joint_vel"],
+                              "f_sys": d["wrench_applied"]}, t,
                   {"command": "device-emulator", "friction": args.friction, "lockstep": args.lockstep})
     return 0
 
@@ -276,8 +276,8 @@ def _run_device(args) -> int:
                                "device": dstats, "steady_velocity_m_per_s": v,
                                "reference_velocity_m_per_s": vr, "fault": fault})
     if args.save:
-        _save_rrd(args.save, {"f_in_n": rec.f_in[:, 0], "f_sys_n": rec.f_sys[:, 0], "pos_m": rec.x_m[:, 0],
-                              "v_m_per_s": rec.v[:, 0], "v_ref_m_per_s": rec.v_hat[:, 0]}, rec.t_s,
+        _save_rrd(args.save, {"f_in": rec.f_in[:, 0], "f_sys": rec.f_sys[:, 0], "x_m": rec.x_m[:, 0],
+                              "v": rec.v[:, 0], "v_hat": rec.v_hat[:, 0]}, rec.t_s,
                   {"command": "run", "device": url, "realtime": args.realtime, "compensator": args.compensator})
     if fault:
         print(f"haptic run: the run ended on a device fault after {rec.n_ticks} ticks: {fault}", file=sys.stderr)

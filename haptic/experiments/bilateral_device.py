@@ -253,12 +253,12 @@ def _cmd(args: argparse.Namespace) -> int:
         write_json(args.json, {"config": cfg, "metrics": met, "device": rec.info.get("device_stats", {}),
                                "net": rec.info.get("net"), "rig": rec.info.get("rig"), "interrupted": rec.interrupted})
     if args.save:
-        from haptic.drivers.cli import _save_rrd
+        from haptic.recording import save_run
 
-        _save_rrd(args.save, {"pos_m": rec.x_m[:, :3], "f_felt_n": rec.f_o[:, :3], "f_mot_n": rec.f_act[:, :3],
-                              "slave_pos_m": rec.x_s[:, :3], "slave_ref_m": rec.x_s_ref[:, :3]}, rec.t_s,
-                  {"command": "bilateral", "device": args.device, "mode": args.mode}
-                  | ({"interrupted": f"after {rec.n_ticks} ticks"} if rec.interrupted else {}))
+        save_run(args.save, {name: rec.signal(name)[:, :3] for name in ("x_m", "f_o", "f_act", "x_s", "x_s_ref")},
+                 rec.t_s, params={"command": "bilateral", "device": args.device, "mode": args.mode}
+                 | ({"interrupted": f"after {rec.n_ticks} ticks"} if rec.interrupted else {}))
+        print(f"wrote {args.save}")
     if rec.interrupted:
         print(f"haptic: interrupted after {rec.n_ticks} ticks ({rec.n_ticks * rec.dt_s:.3f} s); what ran was reported"
               + (" and written" if args.json or args.save else ""), file=sys.stderr)

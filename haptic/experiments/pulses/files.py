@@ -44,16 +44,16 @@ def export_runs(runs: list[PulseRun], out_dir: Path) -> list[Path]:
 
 
 #: Pulse signal names -> the names ``haptic.recording`` lays out like the paper's figures.
-RRD_NAMES = {"velocity_m_per_s": "v_m_per_s", "reference_velocity_m_per_s": "v_ref_m_per_s", "f_in_n": "f_in_n",
-             "f_sys_n": "f_sys_n", "f_comp_n": "f_comp_n", "sliding_variable_m_per_s": "s_m_per_s",
-             "position_m": "pos_m", "sliding": "sliding_flag"}
+RRD_NAMES = {"velocity_m_per_s": "v", "reference_velocity_m_per_s": "v_hat", "f_in_n": "f_in",
+             "f_sys_n": "f_sys", "f_comp_n": "f_comp", "sliding_variable_m_per_s": "s",
+             "position_m": "x_m", "sliding": "sliding_flag"}
 
 
 #: Line colours of the uncompensated runs in a pulse recording (the compensated runs keep the
 #: recording's colours: velocity blue, F_sys red, ...), so the two runs of an amplitude differ.
-RRD_UNCOMPENSATED_COLOURS = {"v_m_per_s": (127, 127, 127), "v_ref_m_per_s": (188, 189, 34),
-                             "f_in_n": (23, 190, 207), "f_sys_n": (140, 86, 75), "f_comp_n": (140, 86, 75),
-                             "s_m_per_s": (227, 119, 194), "pos_m": (188, 189, 34), "sliding_flag": (127, 127, 127)}
+RRD_UNCOMPENSATED_COLOURS = {"v": (127, 127, 127), "v_hat": (188, 189, 34),
+                             "f_in": (23, 190, 207), "f_sys": (140, 86, 75), "f_comp": (140, 86, 75),
+                             "s": (227, 119, 194), "x_m": (188, 189, 34), "sliding_flag": (127, 127, 127)}
 
 
 def _rrd_prefix(r: PulseRun) -> str:

@@ -197,17 +197,17 @@ def _main_table(args: argparse.Namespace, spec: HandPathSpec, progress_line, out
         # Composition root (docs/architecture.md). SIGINT and SIGTERM -> one KeyboardInterrupt,
         # never inside the write of a configuration; each is flushed as it completes.
         from haptic.interrupts import InterruptGuard
-        from haptic.recording import RUNLOG_NAMES, RunFileWriter, runlog_signals, views_for_names
+        from haptic.recording import RECORD_SIGNALS, RunFileWriter, record_signals, views_for_names
 
         guard = InterruptGuard(reraise=False)
 
         def open_writer():
             return RunFileWriter(args.save, params=_rrd_params(args.speed_scale, args.gamma_scale),
-                                 views=views_for_names(RUNLOG_NAMES.values()), runs=CONFIGS, run_labels=_LABEL, guard=guard)
+                                 views=views_for_names(RECORD_SIGNALS), runs=CONFIGS, run_labels=_LABEL, guard=guard)
 
         def on_config(mode: str, log) -> None:
             with guard.deferred():
-                sig, t = runlog_signals(log)
+                sig, t = record_signals(log)
                 n = writer.add_run(mode, sig, t, params={"configuration": _LABEL.get(mode, mode)})
                 recorded.append(mode)
                 print(f"haptic: recorded {mode} ({n} samples) to {writer.path}", file=sys.stderr, flush=True)

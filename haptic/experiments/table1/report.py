@@ -254,12 +254,12 @@ def save_rrd(path: str | Path, res: dict) -> Path:
     Each configuration keeps all its steps. ``haptic table1 --save`` writes the same file
     configuration by configuration, as each completes.
     """
-    from haptic.recording import RUNLOG_NAMES, RunFileWriter, runlog_signals, views_for_names
+    from haptic.recording import RECORD_SIGNALS, RunFileWriter, record_signals, views_for_names
 
     with RunFileWriter(path, params=_rrd_params(res["speed_scale"], res["switching_scale"]),
-                       views=views_for_names(RUNLOG_NAMES.values()), runs=CONFIGS, run_labels=_LABEL) as writer:
+                       views=views_for_names(RECORD_SIGNALS), runs=CONFIGS, run_labels=_LABEL) as writer:
         for mode, log in res["_logs"].items():
-            sig, t = runlog_signals(log)
+            sig, t = record_signals(log)
             writer.add_run(mode, sig, t, params={"configuration": _LABEL.get(mode, mode)})
     return Path(path)
 
