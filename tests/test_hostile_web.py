@@ -82,3 +82,26 @@ def test_loopback_needs_no_token():
         assert srv.token is None and srv.url == f"http://127.0.0.1:{srv.port}/"
     finally:
         srv.close()
+
+
+def test_viser_is_the_version_the_token_check_was_tested_on():
+    """The token check reads viser's private websocket server: pyproject pins the version it was
+    tested on, and the installed one is that version."""
+    import re
+    from pathlib import Path
+
+    pin = re.search(r'"viser==([\d.]+)"', (Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())
+    assert pin, "pyproject.toml must pin viser exactly (viewer/server.py ViewerServer._require_token)"
+    assert viser.__version__ == pin.group(1)
+
+
+def test_the_token_check_fails_closed_without_viser_internals():
+    """A viser without the internals the check uses: the server refuses to start beyond loopback
+    instead of serving without a token check."""
+    from types import SimpleNamespace
+
+    from viewer.server import ViewerServer
+
+    fake = SimpleNamespace(server=SimpleNamespace(_websock_server=object()))
+    with pytest.raises(RuntimeError, match="token check"):
+        ViewerServer._require_token(fake, "tok")

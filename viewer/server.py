@@ -457,7 +457,13 @@ class ViewerServer:
         drop whatever such a client sent before the close (viser internals, checked on 1.1.1)."""
         import hmac
 
-        ws = self.server._websock_server
+        ws = getattr(self.server, "_websock_server", None)
+        if not all(hasattr(ws, n) for n in ("_live_connections", "_handle_incoming_message", "on_client_connect")):
+            import viser
+
+            # fail closed: without these internals no token would be checked
+            raise RuntimeError(f"viser {viser.__version__} lacks the internals the token check uses (tested on "
+                               f"viser 1.1.1, the version pyproject pins); serve on loopback or install viser==1.1.1")
         expected = "/" + token
 
         async def check(conn) -> None:
