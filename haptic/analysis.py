@@ -23,7 +23,6 @@ its change between two switches (Sect. 4.2), which is far smaller.
 
 from __future__ import annotations
 
-import argparse
 import math
 from dataclasses import asdict
 

@@ -12,7 +12,6 @@ Examples::
 
 from __future__ import annotations
 
-import argparse
 import json
 import signal
 import sys

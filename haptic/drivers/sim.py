@@ -28,7 +28,6 @@ import numpy as np
 
 from haptic.drivers.types import (
     DeviceBackend,
-    DeviceError,
     DeviceSpec,
     N_AXES,
     Pacing,
@@ -96,10 +95,8 @@ class SimBackend(DeviceBackend):
 
     def open(self) -> None:
         if self.sim is None:
-            try:
-                from haptic.master import MasterSim
-            except ImportError as exc:  # pragma: no cover - only before haptic/master.py exists
-                raise DeviceError(f"the simulated device needs haptic.master.MasterSim: {exc}") from exc
+            from haptic.master import MasterSim
+
             kwargs = {"friction": self.friction, "control_period_s": self.control_period_s}
             if self.scene is not None:
                 kwargs["scene"] = self.scene

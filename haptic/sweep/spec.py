@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers.sliding_mode import COMPENSATOR_VARIANTS
 from haptic.metrics import LIMIT_CYCLE_AMPLITUDE_N, METRIC_NAMES
 
 
@@ -45,10 +46,8 @@ DESIGNS: dict[str, str] = {
     "paper": "Appendix A compensator on every axis (eqest, Gamma 0.5 N, T_f 1 ms), default PD",
 }
 
-try:  # the compensator's own list, so a new variant is sweepable without touching this module
-    from controllers.sliding_mode import COMPENSATOR_VARIANTS as _VARIANTS
-except ImportError:  # pragma: no cover
-    _VARIANTS = ("relay", "plain", "eqest", "boundary", "super_twisting")
+# the compensator's own list, so a new variant is sweepable without touching this module
+_VARIANTS = COMPENSATOR_VARIANTS
 
 
 @dataclass(frozen=True, slots=True)
