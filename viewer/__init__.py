@@ -1,10 +1,11 @@
 """Browser viewer (viser, ``haptic serve``) and rerun recordings of haptic runs.
 
-``viewer`` may import ``haptic`` and ``controllers``; neither imports ``viewer`` (the command
-functions of ``haptic`` import ``viewer.recording`` lazily, see docs/architecture.md).
+``viewer`` may import ``haptic`` and ``controllers``; neither imports ``viewer`` (docs/architecture.md,
+"Layers"): the rerun file writers the commands use are ``haptic.recording``'s, re-exported here.
 
 The recording names load eagerly (numpy only; rerun is imported when a file is written). The
-server and session names load on first use, so ``haptic pulses --save`` never imports viser.
+server and session names load on first use, so importing ``viewer`` for a recording never imports
+viser.
 """
 
 from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder, paper_blueprint, record_signals, save_run

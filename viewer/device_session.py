@@ -68,8 +68,9 @@ DEVICE_DESIGNS = ("default", "pulses")
 #: The amplitudes of the page's pulse buttons [N] (Figs. 10-23).
 PULSE_AMPLITUDES_N = (0.1, 0.01, 0.005, 0.001)
 
-#: Row layout of the device ring: name -> columns. Names follow viewer.recording (``f_felt_n`` is the
-#: force the F/T sensor measures: the operator's force on the handle, the force felt).
+#: Row layout of the device ring: name -> columns (``f_felt_n`` is the force the F/T sensor measures:
+#: the operator's force on the handle, the force felt). A recording names each column by its
+#: ``haptic.loop.SIGNALS`` source (``viewer.session.recorded_layout``).
 DEVICE_SIGNALS: dict[str, int] = {
     **_COMMON_SIGNALS,
     "f_button_n": 3,

@@ -50,7 +50,7 @@ SessionStats = LiveStats
 _LATE_EDGES_S = LATE_EDGES_S
 
 #: The ring columns both pages share, in this order (what ``viewer.panels`` plots), each the first
-#: three axes of a ``haptic.loop`` signal. Names follow viewer.recording.
+#: three axes of a ``haptic.loop`` signal (``RING_SOURCES``), under which a recording names it.
 _COMMON_SIGNALS: dict[str, int] = {
     "pos_m": 3,
     "v_m_per_s": 3,
