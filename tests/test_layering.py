@@ -263,3 +263,39 @@ def test_checker_passes_a_layered_tree_and_package_reexports(tmp_path):
 ])
 def test_layers_are_the_documented_ones(module, layer):
     assert LAYERS[layer_of(module)][0] == layer
+
+
+def test_checker_finds_issue_18s_circle_and_arrows_on_a_replica(tmp_path):
+    """The tree of issue 18 in miniature, each import as it was (inside functions): the checker
+    reports the four-file circle and the arrows back up that the old test let through."""
+    root = _tree(tmp_path, {
+        "haptic/__init__.py": "",
+        "haptic/bilateral.py": "def bench_bilateral():\n    from haptic.bench import _bilateral_config\n",
+        "haptic/bench.py": ("def f():\n    from haptic.experiments.table1 import run_table1\n"
+                            "    from haptic.sweep import METRIC_SIGNALS\n    from haptic.bilateral import default_params\n"),
+        "haptic/sweep.py": "def build_params():\n    from haptic.experiments.table1 import default_params\n",
+        "haptic/loop.py": "class DeviceMaster:\n    def __init__(self):\n        from haptic.drivers.types import DeviceState\n",
+        "haptic/experiments/__init__.py": "",
+        "haptic/experiments/table1.py": ("from haptic.bilateral import default_params\n"
+                                         "def _metrics():\n    from haptic.sweep import limit_cycle_metrics\n"),
+        "haptic/drivers/__init__.py": "",
+        "haptic/drivers/types.py": "DeviceState = 1\n",
+        "haptic/drivers/cli.py": "def _run():\n    from haptic.experiments.pulses import pulse_loop\n",
+        "haptic/experiments/pulses.py": "from haptic.loop import DeviceMaster\n",
+    })
+    problems = check(root, ("haptic",))
+    assert "haptic.bilateral (haptic core) imports haptic.bench (experiments)" in problems
+    assert "haptic.loop (haptic core) imports haptic.drivers.types (drivers)" in problems
+    assert "haptic.drivers.cli (drivers) imports haptic.experiments.pulses (experiments)" in problems
+    assert ("import circle between files: haptic.bench <-> haptic.bilateral <-> haptic.experiments.table1 <-> "
+            "haptic.sweep") in problems
+
+
+def test_the_split_commands_keep_their_help():
+    """A package's submodule docstring is not its command's help: ``haptic pulses --help`` still
+    describes the experiment and its metrics, as the module did before the split."""
+    from haptic.cli import build_parser
+
+    sub = build_parser().subcommands
+    assert "Metrics (per run)" in sub["pulses"].description
+    assert "spiral" in sub["table1"].description.lower() and "study" in sub["sweep"].description.lower()

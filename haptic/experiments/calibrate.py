@@ -1,9 +1,10 @@
 """``haptic calibrate``: fit the assumed axes on Table 1's "no controller" row only.
 
 Only X is identified by the paper (Appendix A). For Y and Z the parameters of
-``haptic.params.MASTER_AXES`` are proposals (docs/models.md, "The Table 1 spiral and the calibration"); the only measurement that speaks
-about them is the first row of Table 1: the maximum force the operator feels moving the unpowered
-master along the spiral, 32 N on Y and 14 N on Z. That row is inertia dominated (``m a_max`` is
+``haptic.params.MASTER_AXES`` are proposals (docs/models.md, "The Table 1 spiral and the
+calibration"); the only measurement that speaks about them is the first row of Table 1: the
+maximum force the operator feels moving the unpowered master along the spiral, 32 N on Y and 14 N
+on Z. That row is inertia dominated (``m a_max`` is
 about 85 % of it, friction and damping the rest), so one number per axis is identifiable: the
 equivalent mass. The fit runs the "none" configuration of ``haptic table1`` (same spiral, same
 operator) and updates ``m <- m * F_paper / F_sim`` (a fixed-point iteration: F is nearly

@@ -19,6 +19,7 @@ from haptic.params import (
     X_AXIS_IDENTIFIED,
     check_positive,
 )
+from haptic.experiments.pulses import run as run_module
 from haptic.experiments.pulses.files import PulseRecording, export_runs
 from haptic.experiments.pulses.plots import plot_runs
 from haptic.experiments.pulses.run import COMPARE_BELOW_N, MAX_AMPLITUDE_N, MAX_RUN_STEPS, MUJOCO_IMPLICIT_TIMESTEP_S, PULSE_AMPLITUDES_N, PulseRun, TS_RANGE_S, format_table, run_pulse_suite
@@ -255,7 +256,7 @@ def register(sub) -> None:
     )
 
     p = sub.add_parser("pulses", help="square-pulse experiments (Figs. 10-23)",
-                       description=help_text(__doc__), formatter_class=ArgumentDefaultsRawFormatter)
+                       description=help_text(run_module.__doc__), formatter_class=ArgumentDefaultsRawFormatter)
     p.add_argument("--plant", choices=["1dof", "mujoco", "both"], default="both",
                    help="the paper's 1-DOF model, the X axis of the MuJoCo master, or both")
     p.add_argument("--amplitudes", type=positive_float, nargs="+", default=list(PULSE_AMPLITUDES_N), metavar="N",

@@ -1,5 +1,22 @@
-"""One pulse run (``run_pulse``) and the suite of the paper's figures (``run_pulse_suite``), their
-metrics (the package docstring) and the printed table (``format_table``)."""
+"""Square-pulse experiments of the paper (Sect. 5-6, Figs. 10-23).
+
+The operator-side force F_in is a square wave of +/-A (default period 2 s, so 1 s = 8 reference
+time constants per sign, 3 periods); F_in feeds the reference model 20/(s+8) and the sliding-mode
+compensator produces F_sys = F_in + F_comp for the mechanism (Fig. 7). Without compensation the
+mechanism gets F_sys = F_in.
+
+Metrics (per run):
+    ``steady_velocity_m_per_s``: mean of v*sign(F_in) over the last 40 % of every half-period after
+        the first period (the "steady velocity" of Figs. 10-19).
+    ``reference_velocity_m_per_s``: the same statistic of the reference model's velocity.
+    ``tracking_error_rms_rel``: RMS(v - v_hat) over t > one period, divided by 2.5 A (the reference
+        model's steady velocity), so 1.0 means an error as large as the signal.
+    ``f_sys_peak_n``: max |F_sys| after the first period; ``f_sys_steady_pos_n``/``_neg_n``: mean
+        F_sys over the steady windows of the +A and -A half-periods.
+    ``chatter_rms_m_per_s``: RMS of v - v_hat inside the steady windows (the limit cycle).
+    ``sliding_fraction``: share of control steps in sliding mode (``controllers.SLIDING_WINDOW_STEPS``).
+    ``moved``: the handle travelled more than 1 mm peak to peak.
+"""
 
 from __future__ import annotations
 
