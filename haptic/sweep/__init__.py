@@ -56,7 +56,7 @@ Everything is importable from ``haptic.sweep`` as before the split.
 
 from __future__ import annotations
 
-from haptic.metrics import LIMIT_CYCLE_AMPLITUDE_N, METRIC_NAMES, limit_cycle_metrics, point_metrics
+from haptic.metrics import CHATTER_CUTOFF_HZ, LIMIT_CYCLE_AMPLITUDE_N, METRIC_NAMES, limit_cycle_metrics, point_metrics
 from haptic.sweep.cli import main, register
 from haptic.sweep.journal import JOURNAL, RECORD_VERSION, read_journal
 from haptic.sweep.outputs import MAP_LABELS, statistics, text_maps
@@ -113,6 +113,7 @@ __all__ = [
     "JOURNAL",
     "RECORD_VERSION",
     "METRIC_NAMES",
+    "CHATTER_CUTOFF_HZ",
     "METRIC_SIGNALS",
     "MAX_AUTO_BATCH",
     "SCALING_BLOCKS",

@@ -35,7 +35,8 @@ from haptic.bilateral import DEFAULT_NET, FREE_SPACE, BilateralLoop, BilateralPa
 from haptic.design import DEFAULT_ENVELOPE, Design, default_design, design_for_rig, legacy_design
 from haptic.design import compensator_rule as default_compensator  # noqa: F401 (re-exported, tests)
 from haptic.loop import RunRecord
-from haptic.metrics import run_metrics
+from haptic.metrics import high_frequency_rms, run_metrics
+from haptic.metrics import run_metrics as _metrics  # the module's name for it before haptic.metrics had it
 from haptic.operator import FreehandSpiral, SpiralPath, Trajectory, WristPath
 from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S
 from haptic.rig import RIG_PRESETS, RigParams, add_rig_arguments, rig_from_args, rig_from_options
