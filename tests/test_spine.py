@@ -1,5 +1,5 @@
 """The control spine: one tick behind every entry point, the same numbers as before, one design,
-no import cycle, public signals."""
+public signals (the import graph: tests/test_layering.py)."""
 
 from __future__ import annotations
 
