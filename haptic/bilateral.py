@@ -1,7 +1,7 @@
 """The bilateral configuration of the control spine (paper Fig. 3): parameters, the micro slave,
 and ``BilateralLoop`` (the master + slave scene with a simulated hand).
 
-Architecture (Fig. 3, notes section 11): the slave's own position servo tracks the scaled master
+Architecture (Fig. 3, docs/models.md, "The bilateral loop and its scaling"): the slave's own position servo tracks the scaled master
 pose, ``x_s,ref = S_p(x_m - x_m0)``; the slave's contact force ``F_r`` (force the slave exerts on
 its environment) is scaled up, ``F_rm = S_f(F_r)``, and the master's force law
 (``haptic.loop.ForceLaw``) drives the force error ``F_e = F_o - F_rm`` to zero, ``F_o`` being the
@@ -53,7 +53,6 @@ __all__ = [
     "force_law",
     "SLAVE_STROKE",
     "MASTER_FORCE_LIMITS",
-    "bench_bilateral",
 ]
 
 #: Slave command limits: the stroke of slave.xml (+-50 um, +-5 mrad) and a rate limit well above
@@ -479,17 +478,3 @@ class BilateralLoop(ControlLoop):
         if not np.isfinite(rec.operator_force).all() or not np.isfinite(rec.master_pos).all():
             raise FloatingPointError("bilateral run produced NaN/inf (unstable configuration)")
         return rec
-
-
-def bench_bilateral(n_steps: int = 5000) -> dict:
-    """Cost of one bilateral tick vs bare ``mj_step`` of the same combined scene (``haptic.bench``).
-
-    Returns:
-        ``{"bilateral_us_per_step", "physics_us_per_step_combined", "bilateral_over_physics",
-        "n_steps", "n_substeps"}``.
-    """
-    from haptic.bench import _bilateral_config
-
-    r = _bilateral_config(n_steps)
-    return {"bilateral_us_per_step": r["tick_us"], "physics_us_per_step_combined": r["physics_us"],
-            "bilateral_over_physics": r["ratio"], "n_steps": r["n_steps"], "n_substeps": r["n_substeps"]}

@@ -27,7 +27,7 @@ import numpy as np
 from viewer.panels import PLOT_POINTS, PLOT_WINDOW_S, ClientUiBase, LivePlots  # noqa: F401 - PLOT_* re-exported
 from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder
 from viewer.scene import add_model
-from viewer.session import SIGNALS_RING, Session, SessionConfig, col
+from viewer.session import SIGNALS_RING, Session, SessionConfig, col, recorded_layout
 
 if False:  # typing only
     from viewer.process import SessionProcess
@@ -457,7 +457,13 @@ class ViewerServer:
         drop whatever such a client sent before the close (viser internals, checked on 1.1.1)."""
         import hmac
 
-        ws = self.server._websock_server
+        ws = getattr(self.server, "_websock_server", None)
+        if not all(hasattr(ws, n) for n in ("_live_connections", "_handle_incoming_message", "on_client_connect")):
+            import viser
+
+            # fail closed: without these internals no token would be checked
+            raise RuntimeError(f"viser {viser.__version__} lacks the internals the token check uses (tested on "
+                               f"viser 1.1.1, the version pyproject pins); serve on loopback or install viser==1.1.1")
         expected = "/" + token
 
         async def check(conn) -> None:
@@ -546,7 +552,7 @@ class ViewerServer:
         s = self.session
         if self.recorder is None:
             path = self.save_path or Path(time.strftime(f"haptic-{tag}-%Y%m%d-%H%M%S.rrd"))
-            self.recorder = Recorder(path, signals, ring=s.ring, params=params(),
+            self.recorder = Recorder(path, recorded_layout(signals), ring=s.ring, params=params(),
                                      recording_id=f"{tag}-{int(time.time())}")
             s.recorder = self.recorder
         else:

@@ -39,7 +39,7 @@ from haptic.scaling import AxisScaling, BilateralScaling, LinearScale
 from viewer.ring import SignalRing
 
 __all__ = ["BACKENDS", "MODES", "SIGNALS_RING", "ROW_WIDTH", "col", "SessionConfig", "SessionStats",
-           "Session", "SessionHand", "ring_index"]
+           "Session", "SessionHand", "recorded_layout", "ring_index"]
 
 #: ``bilateral``: the spine on scene.xml (master + slave + environment); ``master``: the master alone.
 BACKENDS = ("bilateral", "master")
@@ -50,7 +50,7 @@ SessionStats = LiveStats
 _LATE_EDGES_S = LATE_EDGES_S
 
 #: The ring columns both pages share, in this order (what ``viewer.panels`` plots), each the first
-#: three axes of a ``haptic.loop`` signal. Names follow viewer.recording.
+#: three axes of a ``haptic.loop`` signal (``RING_SOURCES``), under which a recording names it.
 _COMMON_SIGNALS: dict[str, int] = {
     "pos_m": 3,
     "v_m_per_s": 3,
@@ -68,6 +68,12 @@ RING_SOURCES: dict[str, str] = {
     "hand_m": "x_d", "f_ext_n": "f_ext", "f_hand_n": "f_hand", "f_button_n": "f_ext", "f_cmd_n": "f_mot",
     "f_written_n": "f_act",
 }
+
+
+def recorded_layout(signals: dict[str, int]) -> dict[str, int]:
+    """A ring layout under the names its recording uses: each column's ``haptic.loop.SIGNALS`` name
+    (``RING_SOURCES``), the columns that are no signal (``joint_pos``, the device codes) as they are."""
+    return {RING_SOURCES.get(k, k): w for k, w in signals.items()}
 
 
 def _column_slices(signals: dict[str, int]) -> tuple[dict[str, slice], int]:
@@ -154,9 +160,9 @@ class SessionConfig:
     kp: tuple[float, float, float] | None = None
     """PD force gain K_p per axis [N/N]; K_d follows the design's grip-mode rule for it."""
     position_scale: float = 1.0e-4
-    """alpha_p: slave displacement per master displacement (800 mm -> 80 um, notes section 11)."""
+    """alpha_p: slave displacement per master displacement (800 mm -> 80 um, docs/models.md)."""
     force_scale: float = 1.0e3
-    """alpha_f: master force per slave force (1 mN -> 1 N, notes section 11)."""
+    """alpha_f: master force per slave force (1 mN -> 1 N, docs/models.md)."""
     wall_enabled: bool = False
     """Slave environment on: the scene's wall (+x) and sample (-z) (backend ``bilateral``)."""
     pulse_amplitude_n: float = 0.1

@@ -43,8 +43,7 @@ def _add_fault_flags(p) -> None:
 
 
 def _save_rrd(path: str, signals: dict, times_s: np.ndarray, params: dict) -> None:
-    # Composition root: the only place the drivers touch the viewer package (docs/architecture.md).
-    from viewer.recording import save_run
+    from haptic.recording import save_run
 
     save_run(path, signals, times_s, params=params)
     print(f"wrote {path}")
@@ -125,8 +124,8 @@ def _emulator(args) -> int:
     if rec is not None and rec.n:
         d = rec.arrays()
         t = d["t_device_s"] - d["t_device_s"][0]
-        _save_rrd(args.save, {"pos_m": d["joint_pos"], "v_m_per_s": d["joint_vel"],
-                              "f_sys_n": d["wrench_applied"]}, t,
+        _save_rrd(args.save, {"x_m": d["joint_pos"], "v": d["joint_vel"],
+                              "f_sys": d["wrench_applied"]}, t,
                   {"command": "device-emulator", "friction": args.friction, "lockstep": args.lockstep})
     return 0
 
@@ -163,10 +162,10 @@ def _run_device(args) -> int:
     from haptic.drivers.replay import SessionRecorder
     from haptic.drivers.safety import SafeDevice, SafetyLimits
     from haptic.drivers.url import backend_from_url
-    from haptic.experiments.pulses import pulse_loop
     from haptic.loop import DeviceMaster, RunRecord
     from haptic.pacing import RealtimeLoop, run_lockstep
     from haptic.params import AXIS_NAMES, COMPENSATOR_PRESETS, REFERENCE_AXES
+    from haptic.pulse import pulse_loop
 
     from haptic.cliutil import check_output_file, record_params, run_config_record, write_json
 
@@ -277,8 +276,8 @@ def _run_device(args) -> int:
                                "device": dstats, "steady_velocity_m_per_s": v,
                                "reference_velocity_m_per_s": vr, "fault": fault})
     if args.save:
-        _save_rrd(args.save, {"f_in_n": rec.f_in[:, 0], "f_sys_n": rec.f_sys[:, 0], "pos_m": rec.x_m[:, 0],
-                              "v_m_per_s": rec.v[:, 0], "v_ref_m_per_s": rec.v_hat[:, 0]}, rec.t_s,
+        _save_rrd(args.save, {"f_in": rec.f_in[:, 0], "f_sys": rec.f_sys[:, 0], "x_m": rec.x_m[:, 0],
+                              "v": rec.v[:, 0], "v_hat": rec.v_hat[:, 0]}, rec.t_s,
                   {"command": "run", "device": url, "realtime": args.realtime, "compensator": args.compensator})
     if fault:
         print(f"haptic run: the run ended on a device fault after {rec.n_ticks} ticks: {fault}", file=sys.stderr)
