@@ -191,8 +191,17 @@ class UdpBackend(DeviceBackend):
         period; commands still reach the device with the real link latency. Lockstep devices always
         wait for the answer to the last command."""
         self._queue: collections.deque = collections.deque(maxlen=4096)
-        self.max_backlog = 8
-        """With ``wait_for_new``: more queued STATEs than this -> skip to the newest (3.2 ms at 2.5 kHz)."""
+        self.max_backlog = 64
+        """With ``wait_for_new``: more queued STATEs than this -> skip to the newest (25.6 ms at 2.5 kHz).
+        Below it every STATE is returned in order, so the servo tick (the force law) advances once per
+        device sample after a burst or a host stall too: a skip makes the law differentiate positions
+        over many device periods as if they were one (the free-running emulator sends its STATEs in
+        bursts of 4, and a 3 ms host stall used to reach the old bound of 8)."""
+        self.supersede_s = 0.5 * max_state_age_s
+        """With ``wait_for_new``: a COMMAND computed while a newer STATE is already queued is superseded
+        (not sent: the next tick's command, from the newer sample, replaces it before the device can
+        use it) as long as the last COMMAND sent is younger than this [s]; older, it is sent anyway,
+        so the device's command never ages past this plus the host's own lateness."""
         self._unanswered = False
         self._sock: socket.socket | None = None
         self._link: FaultyLink | None = None
@@ -373,7 +382,8 @@ class UdpBackend(DeviceBackend):
     def enable(self) -> None:
         self._powered = True
         self._poll(0.0)
-        if len(self._queue) > 1:  # start in step with the device, not behind it
+        if len(self._queue) > self.max_backlog:  # start in step with the device, not far behind it
+            # (a short backlog is read in order: the sample the host holds is the one before it)
             last = self._queue[-1]
             self._queue.clear()
             self._queue.append(last)
@@ -494,6 +504,12 @@ class UdpBackend(DeviceBackend):
         if self._powered and not self._fresh():
             self.counters["unpowered_stale"] += 1
             self._send_command(np.zeros(6), powered=False)  # late data never drives force
+            return
+        if (self._powered and self._queue and self.wait_for_new and not self.lockstep
+                and time.monotonic() - self._cmd_sent_s < self.supersede_s):
+            # catching up (a burst, or after a host stall): a newer sample is already here and the
+            # next tick's command, computed from it, is the one the device should get
+            self.counters["superseded"] = self.counters.get("superseded", 0) + 1
             return
         self._send_command(effort if self._powered else np.zeros(6))
 
