@@ -72,6 +72,10 @@ CASCADE_SEPARATION: float = 4.0
 DERIVATIVE_LOOP_GAIN: float = 0.5
 #: Relay/boundary authority over the breakaway force (Eq. 43 with 20 % margin).
 BREAKAWAY_MARGIN: float = 1.2
+#: Bandwidth of the velocity observer of a rig with encoder counts, per velocity-loop crossover
+#: (``w_o = ratio w_c``; ``CompensatorParams.velocity_observer_rad_s``). Chosen by measurement on
+#: ``lab-ethercat`` (``haptic table1 --rig lab-ethercat``, docs/realism.md): see ``compensator_for_axis``.
+OBSERVER_BANDWIDTH_RATIO: float = 0.5
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -289,6 +293,7 @@ def compensator_for_axis(
     velocity_filter_stages: int = 1,
     extra_delay_s: float = 0.0,
     max_velocity_gain_n_s_per_m: float = math.inf,
+    velocity_observer_ratio: float = 0.0,
 ) -> CompensatorParams:
     """Sliding-mode compensator of one axis from its plant and the envelope (the default design).
 
@@ -330,6 +335,13 @@ def compensator_for_axis(
             follows: ``w_c = K_v / m``).
         extra_delay_s: dead time of the rig beyond the ZOH (latency, jitter, amplifier lag) [s]:
             the bandwidth rule takes it in (``haptic.design.design_for_rig``).
+        velocity_observer_ratio: > 0: the velocity comes from the model-based observer
+            (``CompensatorParams.velocity_observer_rad_s``) at ``ratio w_c``, its prediction delayed
+            by ``extra_delay_s``, instead of the filtered difference (``K_v`` and ``w_c`` are still set
+            by the filter's delay: the observer changes the noise, not the rule). Needs
+            ``feedforward`` (the observer's model is the feed-forward's plant). Encoder counts reach
+            the velocity through a second-order roll-off at ``w_o`` instead of the filter's
+            first-order one, and the motion the motors cause is predicted, not lagged.
 
     Returns:
         ``CompensatorParams``.
@@ -381,6 +393,12 @@ def compensator_for_axis(
                   adaptive_gain_max_n=2.0 * gamma)
     if variant == "dob":
         kw.update(dob_tau_s=tf)
+    check_positive("velocity_observer_ratio", velocity_observer_ratio, allow_zero=True)
+    if velocity_observer_ratio > 0.0:
+        if not feedforward:
+            raise ValueError("a velocity observer needs the feed-forward's plant model (feedforward=True)")
+        kw.update(velocity_observer_rad_s=velocity_observer_ratio * wc,
+                  velocity_observer_delay_samples=extra_delay_s / dt_s)
     if feedforward or variant == "dob":
         kw.update(
             model_mass_kg=mass_kg,
@@ -467,6 +485,17 @@ def linearised_loop_spectral_radius(
     kg, bg = grip_stiffness_n_per_m, grip_damping_n_s_per_m
     n = 5 + 1 + 2 * stages + 7 + nd + 2
     jd = 5 + 1 + 2 * stages + 7
+    # The velocity observer (CompensatorParams.velocity_observer_rad_s): x_hat, v_hat and the past
+    # F_sys it predicts from; its model is the linearised plant (mass, damping_n_s_per_m).
+    obs = c.velocity_observer_rad_s > 0.0
+    jo = n
+    if obs:
+        p_o = math.exp(-c.velocity_observer_rad_s * ts)
+        ol1, ol2 = 1.0 - p_o * p_o, (1.0 - p_o) * (1.0 - p_o) / ts
+        on = int(c.velocity_observer_delay_samples)
+        oa = c.velocity_observer_delay_samples - on
+        nh = on + 2
+        n += 2 + nh
 
     def step(z):
         o = z.copy()
@@ -485,6 +514,15 @@ def linearised_loop_spectral_radius(
             yn = va * vf[s_] + vb_prev * up[s_] + vb_now * u
             o[i + 1 + s_], o[i + 1 + stages + s_] = yn, u
             u = yn
+        if obs:
+            ox, ov = z[jo], z[jo + 1]
+            hh = z[jo + 2:jo + 2 + nh]
+            fo_ = hh[on] if oa == 0.0 else (1.0 - oa) * hh[on] + oa * hh[on + 1]
+            fo_ = fo_ - damping_n_s_per_m * ov
+            xp = ox + ts * ov + 0.5 * ts * ts / mass_kg * fo_
+            vp = ov + ts / mass_kg * fo_
+            o[jo], o[jo + 1] = xp + ol1 * (xm - xp), vp + ol2 * (xm - xp)
+            u = o[jo + 1]
         vh_n = ra * vhat + rb * finp
         efn = ad * ef + (1.0 - ad) * ep
         pfn = pa * pf + (1.0 - pa) * fo
@@ -492,6 +530,8 @@ def linearised_loop_spectral_radius(
         yn = af * y + (1.0 - af) * fsmp
         fsm = yn - kv * (u - vh_n)
         fmot = fin + fsm - fo
+        if obs:
+            o[jo + 2:jo + 2 + nh] = [fin + fsm, *hh[:-1]]
         o[j:j + 7] = [vh_n, fin, yn, fsm, efn, fo, pfn]
         arr = [fmot, *hist]
         f_del = (1.0 - a_del) * arr[n_del] + (a_del * arr[n_del + 1] if a_del > 0.0 else 0.0)

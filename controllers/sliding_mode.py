@@ -129,6 +129,19 @@ class CompensatorParams:
     (one sample of delay per stage, the historical default), ``feedthrough`` (same pole, no
     delay) or ``tustin``. ``feedthrough`` with three stages reproduces the paper's pulses
     (docs/paper-errata.md, erratum 13)."""
+    velocity_observer_rad_s: float = 0.0
+    """Bandwidth of a model-based velocity observer [rad/s] that replaces the filtered difference (0:
+    none, the filtered difference). Two states (x, v) with a double pole at ``exp(-w_o Ts)``; the
+    prediction integrates the mechanism's input ``F_sys`` of ``velocity_observer_delay_samples``
+    before (the force the motors apply over that period) minus the model friction (Eq. 42 at the
+    estimate) and viscous damping over ``model_mass_kg``, and the position residual corrects it. The
+    input's effect is predicted, not filtered: encoder counts reach the velocity through a
+    second-order roll-off at ``w_o`` instead of a first-order one, without the filter's lag on the
+    motion the motors cause (``controllers.design.observer_for_axis``). Needs ``model_mass_kg`` > 0."""
+    velocity_observer_delay_samples: float = 0.0
+    """Periods between the command and the period over which it acts, beyond the ZOH's one
+    (fractional: linear interpolation between two past commands), i.e. the rig's dead time the
+    observer's prediction takes in."""
 
     def __post_init__(self) -> None:
         if self.variant not in COMPENSATOR_VARIANTS:
@@ -154,6 +167,13 @@ class CompensatorParams:
                              f"choose one of {', '.join(VELOCITY_FILTER_FORMS)}")
         if not isinstance(self.velocity_filter_stages, int) or not 1 <= self.velocity_filter_stages <= 5:
             raise ValueError(f"velocity_filter_stages must be an int in 1..5, got {self.velocity_filter_stages!r}")
+        check_positive("velocity_observer_rad_s", self.velocity_observer_rad_s, allow_zero=True)
+        d = self.velocity_observer_delay_samples
+        if not (isinstance(d, (int, float)) and math.isfinite(d) and 0.0 <= d <= 16.0):
+            raise ValueError(f"velocity_observer_delay_samples must be in [0, 16], got {d!r}")
+        if self.velocity_observer_rad_s > 0.0 and self.model_mass_kg <= 0.0:
+            raise ValueError("a velocity observer (velocity_observer_rad_s > 0) needs model_mass_kg > 0, "
+                             f"got {self.model_mass_kg!r}")
 
     @property
     def has_feedforward(self) -> bool:
@@ -358,6 +378,9 @@ class ModelFollowingCompensator:
                              f"got {len(clist)} and {len(rlist)}")
         if len({(c.velocity_filter_tau_s, c.velocity_filter_stages, c.velocity_filter_form) for c in clist}) != 1:
             raise ValueError("all axes must share one velocity filter (tau, stages and form)")
+        if any(c.velocity_observer_rad_s > 0.0 for c in clist):
+            raise ValueError("the vectorised compensator has no velocity observer (velocity_observer_rad_s > 0): "
+                             "use AxisModelFollowing (the spine's ForceLaw), or a design without it")
         self.n_axes = n_axes
         self._tanh = _math_tanh if math_tanh else np.tanh
         self.velocity = EncoderVelocity(
@@ -457,6 +480,7 @@ class AxisModelFollowing:
         "_x_prev", "_started", "_vy", "_vu", "_fin_prev", "_y", "_w", "_last_sign", "_since",
         "v_meas", "v_ref", "s", "f_comp", "f_sys", "sliding",
         "kappa", "gmin", "gmax", "gam", "ff", "dob", "ffk", "m", "nu", "qa", "_d", "_v_prev", "_fsm",
+        "obs", "ol1", "ol2", "on", "oa", "_ox", "_ov", "_ohist",
     )
 
     def __init__(self, compensator: CompensatorParams, reference: ReferenceModelParams, dt_s: float) -> None:
@@ -479,6 +503,15 @@ class AxisModelFollowing:
         self.m = compensator.model_mass_kg
         self.nu = compensator.model_damping_n_s_per_m
         self.qa = math.exp(-dt_s / compensator.dob_tau_s)
+        self.obs = compensator.velocity_observer_rad_s > 0.0
+        p = math.exp(-compensator.velocity_observer_rad_s * dt_s) if self.obs else 0.0
+        # error dynamics (I - L C) A of the predictor-corrector, A = [[1, Ts], [0, 1]], C = [1, 0]:
+        # trace 2 - l1 - l2 Ts, determinant 1 - l1 -> a double pole at p
+        self.ol1 = 1.0 - p * p
+        self.ol2 = (1.0 - p) * (1.0 - p) / dt_s
+        d = compensator.velocity_observer_delay_samples
+        self.on = int(d)
+        self.oa = d - self.on
         self.reset()
 
     def reset(self) -> None:
@@ -502,6 +535,9 @@ class AxisModelFollowing:
         self.f_comp = 0.0
         self.f_sys = 0.0
         self.sliding = False
+        self._ox = 0.0
+        self._ov = 0.0
+        self._ohist = [0.0] * (self.on + 2)
 
     def align(self) -> None:
         """Restart the law from the present motion (bumpless re-entry after the safety net held PD):
@@ -521,28 +557,33 @@ class AxisModelFollowing:
         """One sample: F_in[k] [N] and position x[k] [m] -> F_sys[k] [N]."""
         if not self._started:
             self._x_prev = pos
+            self._ox = pos
             self._started = True
-        dt = self.dt_s
-        u = (pos - self._x_prev) / dt
-        self._x_prev = pos
-        va, vb, vy, vu = self.va, self.vb, self._vy, self._vu
-        vb_now = self.vb_now
-        if self.stages == 1:  # the common case, unrolled (same arithmetic as the loop below)
-            y = va * vy[0] + vb * vu[0]
-            if vb_now != 0.0:
-                y += vb_now * u
-            vy[0] = y
-            vu[0] = u
-            u = y
+        if self.obs:
+            v = self._observe(pos)
         else:
-            for i in range(self.stages):
-                y = va * vy[i] + vb * vu[i]
+            dt = self.dt_s
+            u = (pos - self._x_prev) / dt
+            self._x_prev = pos
+            va, vb, vy, vu = self.va, self.vb, self._vy, self._vu
+            vb_now = self.vb_now
+            if self.stages == 1:  # the common case, unrolled (same arithmetic as the loop below)
+                y = va * vy[0] + vb * vu[0]
                 if vb_now != 0.0:
                     y += vb_now * u
-                vy[i] = y
-                vu[i] = u
+                vy[0] = y
+                vu[0] = u
                 u = y
-        v = u
+            else:
+                for i in range(self.stages):
+                    y = va * vy[i] + vb * vu[i]
+                    if vb_now != 0.0:
+                        y += vb_now * u
+                    vy[i] = y
+                    vu[i] = u
+                    u = y
+            v = u
+
         vr = self.ra * self.v_ref + self.rb * self._fin_prev
         self._fin_prev = force_in_n
         s = v - vr
@@ -597,4 +638,32 @@ class AxisModelFollowing:
         self.s = s
         self.f_comp = f
         self.f_sys = force_in_n + f
+        if self.obs:
+            h = self._ohist
+            h.insert(0, self.f_sys)
+            h.pop()
         return self.f_sys
+
+    def _observe(self, pos: float) -> float:
+        """The velocity observer (``CompensatorParams.velocity_observer_rad_s``): predict x and v
+        over the last period from the force the motors applied over it, correct with the position."""
+        dt, m = self.dt_s, self.m
+        h = self._ohist
+        n, a = self.on, self.oa
+        f = h[n] if a == 0.0 else (1.0 - a) * h[n] + a * h[n + 1]
+        v = self._ov
+        dm, dnu, fc, fs, ivs2, iw, off = self.ffk
+        f = f - self.nu * v - (fc + fs / (1.0 + v * v * ivs2)) * math.tanh(v * iw) + off
+        xp = self._ox + dt * v + 0.5 * dt * dt / m * f
+        vp = v + dt / m * f
+        r = pos - xp
+        self._ox = xp + self.ol1 * r
+        self._ov = vp + self.ol2 * r
+        self._x_prev = pos
+        return self._ov
+
+    def applied(self, f_sys: float) -> None:
+        """The mechanism input actually commanded this sample when it differs from :attr:`f_sys` (the
+        safety net blends to PD or holds the motors off): the velocity observer predicts from it."""
+        if self.obs:
+            self._ohist[0] = f_sys

@@ -299,6 +299,12 @@ def pulse_compensator(plant: str = "device") -> CompensatorParams:
 #: measurement on ``lab-ethercat`` (``haptic table1 --rig lab-ethercat``): 0.1 ms passed the counts to
 #: the motors (Z motor > 50 Hz 0.83 N), 0.8 ms leaves X too little gain to out-damp its Stribeck slope.
 RIG_VELOCITY_FILTER_TAU_S: float = 0.4e-3
+#: Velocity observer of a rig design with encoder counts (``controllers.design.compensator_for_axis``'s
+#: ``velocity_observer_ratio``; 0: the filtered difference alone). Measured on ``lab-ethercat``
+#: (docs/realism.md): with the 0.4 ms filter alone Y's motor carried 0.96 N above 50 Hz (the counts
+#: times K_v 1238, and breakaway hunting); the observer with its friction model brings every axis under
+#: 0.5 N.
+RIG_OBSERVER_RATIO: float = rules.OBSERVER_BANDWIDTH_RATIO
 #: Factor on the PD's proportional low-pass of a rig design with latency or F/T noise: 2 halved the
 #: felt force above 50 Hz on ``lab-ethercat`` (0.0063-0.0074 -> 0.0034-0.0040 N) for +0.001 N of peak.
 RIG_PROPORTIONAL_FILTER_SCALE: float = 2.0
@@ -342,13 +348,15 @@ def design_for_rig(rig, *, switching_scale: float = 1.0, hand: HandParams | None
     hand = envelope.hand if hand is None else hand
     offs = calibrated_mass_offsets()
     extra = rig_delay_s(rig)
-    tau_v = RIG_VELOCITY_FILTER_TAU_S if (rig.encoder_um > 0 or rig.encoder_urad > 0) else 1.0e-4
+    counts = rig.encoder_um > 0 or rig.encoder_urad > 0
+    tau_v = RIG_VELOCITY_FILTER_TAU_S if counts else 1.0e-4
+    observer = RIG_OBSERVER_RATIO if counts else 0.0
     comp, refs = [], []
     for i, p in enumerate(MASTER_AXES):
         ref = REFERENCE_AXES[i]
         for _ in range(2):  # the bandwidth depends on the plant only; a heavier reference changes Gamma
             try:
-                c = _rig_compensator(i, p, ref, offs, envelope, variant, tau_v, extra)
+                c = _rig_compensator(i, p, ref, offs, envelope, variant, tau_v, extra, observer)
             except ValueError as exc:
                 raise ValueError(f"rig {rig.name!r} ({extra * 1e3:.2f} ms of dead time beyond the ZOH) is too slow "
                                  f"for the compensator on {AXIS_NAMES[i]}: {exc}; run PD there (--mode pd / table1's "
@@ -385,11 +393,11 @@ def _scaled_hand(hand: HandParams, k: float) -> HandParams:
                                grip_stiffness_n_m_per_rad=hand.grip_stiffness_n_m_per_rad * k)
 
 
-def _rig_compensator(i, p, ref, offs, envelope, variant, tau_v, extra) -> CompensatorParams:
+def _rig_compensator(i, p, ref, offs, envelope, variant, tau_v, extra, observer=0.0) -> CompensatorParams:
     return rules.compensator_for_axis(
         mass_kg=p.mass_kg + offs[i], damping_n_s_per_m=p.damping_n_s_per_m, coulomb_n=p.coulomb_n,
         stribeck_n=p.stribeck_n, stribeck_velocity_m_per_s=p.stribeck_velocity_m_per_s, offset_n=p.offset_n,
         reference_mass_kg=ref.mass_kg, reference_damping_n_s_per_m=ref.damping_n_s_per_m,
         dt_s=CONTROL_PERIOD_S, envelope=envelope.translation if i < 3 else envelope.rotation,
-        variant=variant, velocity_filter_tau_s=tau_v, extra_delay_s=extra)
+        variant=variant, velocity_filter_tau_s=tau_v, extra_delay_s=extra, velocity_observer_ratio=observer)
 

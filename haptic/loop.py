@@ -433,6 +433,7 @@ class ForceLaw:
                 if fm != fmot[i]:  # the net is blending or holds a lower level
                     fmot[i] = fm
                     fs_l[i] = fo + fm
+                    c.applied(fo + fm)  # a velocity observer predicts from what the motors get
                 t = net.target
                 flags[i] = sl_l[i] + (FLAG_NET_OFF if t == 2 else (FLAG_NET_PD if t == 1 and net.floor == 0 else 0.0))
         return fmot

@@ -266,3 +266,59 @@ def test_pd_proportional_filter_is_a_feedthrough_low_pass_and_off_by_default():
     np.testing.assert_allclose(out, 3.0 * np.array(y), atol=1e-12)
     plain = PDForceController(PDParams(kp=3.0), TS)
     np.testing.assert_allclose([plain.step(np.array([ei]))[0] for ei in e[:20]], 3.0 * e[:20], atol=1e-12)
+
+
+# ------------------------------------------------------------------------------ velocity observer
+def _observer_run(obs_rad_s: float, *, q: float = 0.0, delay: int = 0, n: int = 2500):
+    """An axis of mass 2 kg (no friction) under its own compensator; the command reaches the mass
+    ``delay`` periods late (ZOH, exact integration); positions rounded to ``q`` before the law.
+    Returns the true and estimated velocities."""
+    m = 2.0
+    cp = CompensatorParams(variant="boundary", switching_gain_n=2.0, boundary_layer_m_per_s=2e-3,
+                           relay_filter_tau_s=5e-3, velocity_filter_tau_s=4e-4, velocity_filter_form="feedthrough",
+                           model_mass_kg=m, inertia_feedforward=False, velocity_observer_rad_s=obs_rad_s,
+                           velocity_observer_delay_samples=float(delay))
+    c = AxisModelFollowing(cp, ReferenceModelParams(), TS)
+    x = v = 0.0
+    line = [0.0] * (delay + 1)
+    vs, vh = [], []
+    for k in range(n):
+        f_in = 0.02 * math.sin(2 * math.pi * 1.5 * k * TS)  # the operator's push into the reference model
+        xm = round(x / q) * q if q > 0 else x
+        f = c.step(f_in, xm)
+        vs.append(v)
+        vh.append(c.v_meas)
+        line = [f] + line[:-1]
+        u = line[-1]
+        x += v * TS + 0.5 * u / m * TS * TS
+        v += u / m * TS
+    return np.array(vs), np.array(vh)
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_the_velocity_observer_is_exact_on_its_own_model(delay):
+    """The observer predicts the motion from the force the motors applied (``delay`` periods late):
+    on a plant that is its model, with exact positions, its velocity is the true one."""
+    v, vh = _observer_run(300.0, delay=delay)
+    assert np.abs(v).max() > 0.01  # the axis really moved
+    assert np.abs(vh - v).max() < 1e-9 * np.abs(v).max() + 1e-12
+
+
+def test_the_velocity_observer_rolls_encoder_counts_off_better_than_the_filtered_difference():
+    """1 um counts: the velocity noise (estimate minus truth) of the observer at 300 rad/s is far
+    below that of the 0.4 ms filtered difference, and the motion is still tracked."""
+    v, v_fd = _observer_run(0.0, q=1e-6)
+    v2, v_ob = _observer_run(300.0, q=1e-6)
+    e_fd, e_ob = np.std(v_fd - v), np.std(v_ob - v2)
+    assert e_ob < 0.3 * e_fd, (e_ob, e_fd)
+    assert np.abs(v2).max() > 0.01
+
+
+def test_velocity_observer_needs_a_model_and_is_not_in_the_vectorised_twin():
+    with pytest.raises(ValueError, match="needs model_mass_kg"):
+        CompensatorParams(velocity_observer_rad_s=300.0)
+    with pytest.raises(ValueError, match="velocity_observer_delay_samples"):
+        CompensatorParams(model_mass_kg=1.0, velocity_observer_rad_s=300.0, velocity_observer_delay_samples=-1.0)
+    cp = CompensatorParams(model_mass_kg=1.0, velocity_observer_rad_s=300.0)
+    with pytest.raises(ValueError, match="no velocity observer"):
+        ModelFollowingCompensator(cp, ReferenceModelParams(), TS, n_axes=1)

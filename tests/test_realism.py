@@ -185,6 +185,26 @@ def test_a_design_for_the_rig_holds_it(short_spiral):
     assert (sm <= 0.10).all(), sm
 
 
+def test_the_lab_design_meets_the_realistic_rig_targets_on_the_table1_spiral():
+    """The issue's realistic rig (lab-ethercat: one period, 1 um, 5 mN), the design made for it, the
+    default spiral: PD + SM felt <= 0.10 N, felt above 50 Hz <= 5 mN and motor above 50 Hz <= 0.5 N
+    on X, Y and Z. Y's motor carried 0.96 N with the filtered difference (encoder counts times K_v
+    1238); the velocity observer of the rig design is what brings it under 0.5 N."""
+    from haptic.experiments.table1 import run_table1
+
+    lab = RIG_PRESETS["lab-ethercat"]
+    d = design_for_rig(lab)
+    assert all(c.velocity_observer_rad_s > 0 for c in d.compensator)
+    from haptic.design import rig_delay_s
+
+    assert all(c.velocity_observer_delay_samples == pytest.approx(rig_delay_s(lab) / DT) for c in d.compensator)
+    c = run_table1(rig=lab, configs=("pd_sm",))["configs"]["pd_sm"]
+    assert max(c["max"][:3]) <= 0.10, c["max"][:3]
+    assert max(c["chatter_felt_rms_n"][:3]) <= 0.005, c["chatter_felt_rms_n"][:3]
+    assert max(c["chatter_motor_rms_n"][:3]) <= 0.5, c["chatter_motor_rms_n"][:3]
+    assert not c["net"]["fell_back"]
+
+
 def test_design_for_the_ideal_rig_is_the_default_design_and_a_slow_rig_is_refused():
     assert design_for_rig(RIG_PRESETS["ideal"]) == default_design()
     with pytest.raises(ValueError, match=r"rig 'usb-1khz'.*too slow for the compensator on x"):
