@@ -480,7 +480,7 @@ class AxisModelFollowing:
         "_x_prev", "_started", "_vy", "_vu", "_fin_prev", "_y", "_w", "_last_sign", "_since",
         "v_meas", "v_ref", "s", "f_comp", "f_sys", "sliding",
         "kappa", "gmin", "gmax", "gam", "ff", "dob", "ffk", "m", "nu", "qa", "_d", "_v_prev", "_fsm",
-        "obs", "ol1", "ol2", "on", "oa", "_ox", "_ov", "_ohist",
+        "obs", "ol1", "ol2", "on", "oa", "_ox", "_ov", "_ohist", "_gap",
     )
 
     def __init__(self, compensator: CompensatorParams, reference: ReferenceModelParams, dt_s: float) -> None:
@@ -538,6 +538,7 @@ class AxisModelFollowing:
         self._ox = 0.0
         self._ov = 0.0
         self._ohist = [0.0] * (self.on + 2)
+        self._gap = 1
 
     def align(self) -> None:
         """Restart the law from the present motion (bumpless re-entry after the safety net held PD):
@@ -563,6 +564,9 @@ class AxisModelFollowing:
             v = self._observe(pos)
         else:
             dt = self.dt_s
+            if self._gap != 1:  # the sample comes several periods after the last (elapsed())
+                dt *= self._gap
+                self._gap = 1
             u = (pos - self._x_prev) / dt
             self._x_prev = pos
             va, vb, vy, vu = self.va, self.vb, self._vy, self._vu
@@ -653,14 +657,29 @@ class AxisModelFollowing:
         f = h[n] if a == 0.0 else (1.0 - a) * h[n] + a * h[n + 1]
         v = self._ov
         dm, dnu, fc, fs, ivs2, iw, off = self.ffk
+        f0 = f
         f = f - self.nu * v - (fc + fs / (1.0 + v * v * ivs2)) * math.tanh(v * iw) + off
         xp = self._ox + dt * v + 0.5 * dt * dt / m * f
         vp = v + dt / m * f
+        for _ in range(self._gap - 1):  # periods without a sample (elapsed()): predict on, same force
+            f = f0 - self.nu * vp - (fc + fs / (1.0 + vp * vp * ivs2)) * math.tanh(vp * iw) + off
+            xp += dt * vp + 0.5 * dt * dt / m * f
+            vp += dt / m * f
+        self._gap = 1
         r = pos - xp
         self._ox = xp + self.ol1 * r
         self._ov = vp + self.ol2 * r
         self._x_prev = pos
         return self._ov
+
+    def elapsed(self, periods: int) -> None:
+        """The next sample comes ``periods`` sampling periods after the last one (a device whose
+        samples the host skipped after a stall): the velocity estimate differentiates over the time
+        that really passed (the observer predicts over it), instead of taking the position change
+        of several periods for one. The rest of the law steps once, as always."""
+        if not (isinstance(periods, int) and periods >= 1):
+            raise ValueError(f"periods must be an int >= 1, got {periods!r}")
+        self._gap = periods
 
     def applied(self, f_sys: float) -> None:
         """The mechanism input actually commanded this sample when it differs from :attr:`f_sys` (the

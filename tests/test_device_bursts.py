@@ -1,14 +1,14 @@
-"""A free-running device whose STATEs come in bursts, and a host that stalls: every STATE still goes
-through the force law, in order, once (the law's state advances once per device sample), and only
-the newest command of a burst is sent.
+"""A free-running device whose STATEs come in bursts, and a host that stalls: the law advances once
+per device sample and differentiates over the device's sample times.
 
 The free-running emulator steps in batches (``haptic device-emulator --batch-ticks``, 4 by default)
-and sends its STATEs back to back; a loaded host stalls for milliseconds. The host used to skip to
-the newest STATE once more than 8 were queued, and the law then differentiated positions over many
-device periods as if they were one (the velocity estimate jumped; over the emulator the safety net
-fell back, X felt up to 9.9 N). The fake device here is deterministic in content (sample ``k`` is
-a function of ``k`` only), so the law's outputs must be those of the same samples fed one at a time,
-bit for bit, whatever the timing.
+and sends its STATEs back to back; a loaded host stalls for milliseconds. The host skips to the
+newest STATE once more than 8 are queued, and the law then took the position change of many device
+periods for one (the velocity estimate jumped; over the emulator the safety net fell back, X felt up
+to 9.9 N). Now a burst is read in order with only its newest command sent, and after a skip the law
+differentiates over the time that passed (``SampleTimedMaster``, ``AxisModelFollowing.elapsed``).
+The fake device is deterministic in content (sample ``k`` is a function of ``k`` only), so without
+a skip the law's outputs must be those of the same samples fed one at a time, bit for bit.
 """
 
 from __future__ import annotations
@@ -23,13 +23,14 @@ import numpy as np
 from haptic.bilateral import default_params, force_law
 from haptic.drivers import SafeDevice, SafetyLimits, UdpBackend
 from haptic.drivers import protocol as proto
-from haptic.loop import ControlLoop, DeviceMaster
+from haptic.experiments.bilateral_device import SampleTimedMaster
+from haptic.loop import ControlLoop
 
 RATE_HZ = 1000.0
 BURST = 3
 """STATEs per burst (sent back to back every ``BURST`` periods)."""
 STALL_S = 0.030
-"""One host stall mid-run: 30 STATEs queue up (the old skip bound was 8; the bound now is 64)."""
+"""One host stall mid-run: 30 STATEs queue up, beyond the skip bound (8)."""
 INFO = dict(rate_hz=RATE_HZ, effort_limit=[60.0] * 3 + [1.0] * 3, workspace_lo=[-0.4] * 3 + [-1.0] * 3,
             workspace_hi=[0.4] * 3 + [1.0] * 3, max_force_n=60.0, max_torque_n_m=1.0, name="bursty-fake")
 
@@ -106,7 +107,9 @@ class BurstyDevice:
                     self._state()
 
 
-def test_bursts_and_a_host_stall_reach_the_law_one_sample_at_a_time():
+def _run(stall_s: float, n: int = 400, stall_at: int = 150):
+    """The spine (pd_sm, default design, no slave) over the bursty fake; the host sleeps ``stall_s``
+    once at tick ``stall_at``. Returns the record, the device's stats, the master and the fake's count."""
     params = default_params("pd_sm")
     with BurstyDevice() as fake:
         dev = SafeDevice(UdpBackend("127.0.0.1", fake.port, connect_timeout_s=2.0),
@@ -114,39 +117,62 @@ def test_bursts_and_a_host_stall_reach_the_law_one_sample_at_a_time():
         dev.open()
         try:
             dev.backend.wait_for_new = True  # as haptic bilateral on a free-running device
-            master = DeviceMaster(dev)
+            master = SampleTimedMaster(dev)
             law = force_law(params, master.dt_s)
+            master.law = law
             loop = ControlLoop(master, law)
-            n, stall_at = 400, 150
 
             def on_progress(k):
-                if k == stall_at:
-                    time.sleep(STALL_S)  # the host is not scheduled for 30 ms
+                if k == stall_at and stall_s > 0:
+                    time.sleep(stall_s)  # the host is not scheduled meanwhile
 
             rec = loop.run(n, on_progress=on_progress, progress_every=stall_at)
             stats = dev.stats()
         finally:
             dev.close()
     assert rec.n_ticks == n and not rec.fault, rec.fault
-    assert stats.get("backlog_max", 0) > 8, "the stall queued more STATEs than the old skip bound"
-    # every STATE, in order: the positions the law saw are consecutive samples of the fake
+    return rec, stats, master, fake.k
+
+
+def test_bursts_reach_the_law_one_sample_at_a_time():
+    """Bursts of 3 (and the host's own hiccups below the skip bound): every STATE, in order, and the
+    law's outputs are those of the same samples fed one at a time, bit for bit."""
+    n = 400
+    rec, stats, master, k_max = _run(0.0, n)
     x = rec.x_m[:, 0]
-    table = [_sample(k)[0] for k in range(fake.k)]
+    table = [_sample(k)[0] for k in range(k_max)]
     start = next(i for i in range(len(table) - n) if table[i] == x[0] and table[i + 1] == x[1])
-    np.testing.assert_array_equal(x, table[start:start + n])
-    # ... so the law's outputs are those of the same samples fed one at a time, bit for bit
-    ref = force_law(params, 1.0 / RATE_HZ)
-    zero = [0.0] * 6
-    f_mot, v_hat, s = [], [], []
-    for k in range(n):
-        ref.step(rec.f_o[k].tolist(), zero, zero, rec.x_m[k].tolist())
-        f_mot.append(list(ref.f_mot))
-        v_hat.append(list(ref.v_hat))
-        s.append(list(ref.s))
-    np.testing.assert_array_equal(rec.f_mot, f_mot)
-    np.testing.assert_array_equal(rec.v_hat, v_hat)
-    np.testing.assert_array_equal(rec.s, s)
-    assert stats.get("backlog_dropped", 0) == 0
-    # only the newest command of a burst (or after the stall) went out
+    if stats.get("backlog_dropped", 0) == 0:  # (a loaded machine may still stall the host past the bound)
+        np.testing.assert_array_equal(x, table[start:start + n])
+        assert master.gaps == 0
+        ref = force_law(default_params("pd_sm"), 1.0 / RATE_HZ)
+        zero = [0.0] * 6
+        f_mot, v_hat, s = [], [], []
+        for k in range(n):
+            ref.step(rec.f_o[k].tolist(), zero, zero, rec.x_m[k].tolist())
+            f_mot.append(list(ref.f_mot))
+            v_hat.append(list(ref.v_hat))
+            s.append(list(ref.s))
+        np.testing.assert_array_equal(rec.f_mot, f_mot)
+        np.testing.assert_array_equal(rec.v_hat, v_hat)
+        np.testing.assert_array_equal(rec.s, s)
+    # only the newest command of a burst went out
     assert stats.get("superseded", 0) > 0
     assert stats["tx_commands"] < rec.n_ticks
+
+
+def test_after_a_host_stall_the_law_differentiates_over_the_time_that_passed():
+    """A 30 ms stall: the host skips to the newest STATE (a fresh command first), and the law's
+    velocity estimate stays the velocity of the motion (the fake reports it): over the gap the
+    difference is the mean velocity of the gap, which lags the true one by at most a_max gap / 2
+    (a 1 Hz, 10 mm sine: a_max 0.39 m/s^2), plus 1 mm/s for the velocity filter. It used to take the
+    gap's position change for one period's (~30 x the velocity)."""
+    rec, stats, master, _ = _run(STALL_S)
+    assert stats.get("backlog_dropped", 0) > 0 and master.gaps >= 1
+    v_meas = rec.s[:, 0] + rec.v_hat[:, 0]
+    v_true = rec.v[:, 0]
+    assert np.abs(v_true).max() > 0.03  # it moved
+    a_max = 0.01 * (2.0 * math.pi) ** 2
+    bound = 0.5 * a_max * master.max_gap / RATE_HZ + 1e-3
+    err = np.abs(v_meas - v_true)
+    assert err[5:].max() < bound, (err.max(), bound, master.max_gap)

@@ -191,18 +191,24 @@ class UdpBackend(DeviceBackend):
         period; commands still reach the device with the real link latency. Lockstep devices always
         wait for the answer to the last command."""
         self._queue: collections.deque = collections.deque(maxlen=4096)
-        self.max_backlog = 64
-        """With ``wait_for_new``: more queued STATEs than this -> skip to the newest (25.6 ms at 2.5 kHz).
-        Below it every STATE is returned in order, so the servo tick (the force law) advances once per
-        device sample after a burst or a host stall too: a skip makes the law differentiate positions
-        over many device periods as if they were one (the free-running emulator sends its STATEs in
-        bursts of 4, and a 3 ms host stall used to reach the old bound of 8)."""
+        self.max_backlog = 8
+        """With ``wait_for_new``: more queued STATEs than this -> skip to the newest (3.2 ms at 2.5 kHz):
+        after a host stall a fresh command matters more than the samples in between (reading them in
+        order would keep the device on a stale command while the host catches up). Up to it every
+        STATE is returned in order (the free-running emulator sends its STATEs in bursts of 4). A
+        skip shows in ``Sample.t_device_s``: a law must differentiate over the time that passed
+        (``haptic.experiments.bilateral_device`` tells its compensators, ``AxisModelFollowing.elapsed``)."""
         self.supersede_s = 0.5 * max_state_age_s
         """With ``wait_for_new``: a COMMAND computed while a newer STATE is already queued is superseded
         (not sent: the next tick's command, from the newer sample, replaces it before the device can
         use it) as long as the last COMMAND sent is younger than this [s]; older, it is sent anyway,
         so the device's command never ages past this plus the host's own lateness."""
         self._unanswered = False
+        # device time of the sample each COMMAND was computed from (by seq, a ring), and how old that
+        # sample was when the device applied the command (STATE.cmd_seq): the loop's true latency
+        self._cmd_src_us = np.full(4096, -1, dtype=np.int64)
+        self._returned_t_us = -1
+        self._cmd_ages: list[int] = []
         self._sock: socket.socket | None = None
         self._link: FaultyLink | None = None
         self._addr: tuple[str, int] | None = None
@@ -466,6 +472,7 @@ class UdpBackend(DeviceBackend):
             seq = self._tx_seq
             self._tx_seq += 1
             self._cmd_sent_s = time.monotonic()  # a retransmission keeps the first send's time
+            self._cmd_src_us[seq & 4095] = self._returned_t_us
         ttl = self.lockstep_ttl_s if self.lockstep else self.ttl_s
         ttl = min(ttl, getattr(self, "_max_ttl_s", ttl))
         data = proto.encode_command(seq, _now_us(), effort, ttl_us=max(1, int(ttl * 1e6)),
@@ -639,6 +646,10 @@ class UdpBackend(DeviceBackend):
             self._queue.append((pkt, now))
             if len(self._queue) > c.get("backlog_max", 0):
                 c["backlog_max"] = len(self._queue)
+        if pkt.cmd_valid and self._powered and pkt.cmd_seq < self._tx_seq <= pkt.cmd_seq + 4096:
+            src = int(self._cmd_src_us[pkt.cmd_seq & 4095])
+            if 0 <= src <= pkt.t_device_us and len(self._cmd_ages) < 1_000_000:
+                self._cmd_ages.append(pkt.t_device_us - src)
         if pkt.cmd_valid and pkt.t_echo_us:
             rtt = (time.monotonic_ns() // 1000 - pkt.t_echo_us - pkt.echo_hold_us) * 1e-6
             if 0.0 <= rtt < 10.0:
@@ -745,6 +756,7 @@ class UdpBackend(DeviceBackend):
         if st is None or (not self.lockstep and now - self._state_rx_s > self.link_timeout_s):
             return invalid_sample(now)
         self._returned_seq = st.seq
+        self._returned_t_us = st.t_device_us
         v = np.asarray(st.values, dtype=np.float64)
         return Sample(st.seq, st.t_device_us * 1e-6, rx_s, True, v[0:6], v[6:12], v[12:18], v[18:24])
 
@@ -800,6 +812,13 @@ class UdpBackend(DeviceBackend):
             c["rtt_p50_ms"] = float(np.percentile(r, 50) * 1e3)
             c["rtt_p99_ms"] = float(np.percentile(r, 99) * 1e3)
             c["rtt_max_ms"] = float(r.max() * 1e3)
+        if self._cmd_ages:
+            # how many device periods old the sample was that the command in force came from (1: the
+            # ideal loop, the command of sample k acts over period k; a rig's latency adds to it)
+            a = np.asarray(self._cmd_ages) * 1e-6 * self.spec.nominal_rate_hz
+            c["cmd_age_p50_periods"] = float(np.percentile(a, 50))
+            c["cmd_age_p99_periods"] = float(np.percentile(a, 99))
+            c["cmd_age_max_periods"] = float(a.max())
         c["link"] = self.link_state().value
         if self._link is not None and self.faults.active:
             c["injected_dropped"] = self._link.dropped

@@ -37,7 +37,7 @@ from haptic.bilateral import MODES, BilateralParams, Slave, default_params, forc
 from haptic.loop import ControlLoop, DeviceMaster, RunRecord
 from haptic.params import AXIS_NAMES
 
-__all__ = ["device_params", "device_loop", "run_bilateral_device", "device_metrics", "register"]
+__all__ = ["device_params", "device_loop", "SampleTimedMaster", "run_bilateral_device", "device_metrics", "register"]
 
 #: Longest ``haptic bilateral --duration-s`` [s]: the record keeps every tick (measured 912 B a tick
 #: at 2.5 kHz, 2.3 MB/s: 1.4 GB at this bound), so a longer run would end in a MemoryError.
@@ -47,6 +47,43 @@ MAX_DURATION_S: float = 600.0
 def device_params(mode: str) -> BilateralParams:
     """The default design in ``mode`` (``haptic.bilateral.default_params``)."""
     return default_params(mode)
+
+
+class SampleTimedMaster(DeviceMaster):
+    """A ``DeviceMaster`` that runs the law's velocity estimate on the device's sample times: when
+    the next sample comes more than one period after the last (``Sample.t_device_s``: the host
+    skipped STATEs after a stall, or STATEs were lost), the compensators differentiate over the time
+    that passed (``AxisModelFollowing.elapsed``) instead of taking it for one period (the velocity
+    estimate jumped by the number of periods skipped). ``gaps`` counts such samples."""
+
+    def __init__(self, device, **kw) -> None:
+        super().__init__(device, **kw)
+        self.law = None
+        self.gaps = 0
+        self.max_gap = 1
+        """The longest interval between two samples the law saw [periods]."""
+        self._t_prev = None
+
+    def reset(self) -> None:
+        self._t_prev = None
+        self.gaps = 0
+        self.max_gap = 1
+        super().reset()
+
+    def sense(self) -> bool:
+        ok = super().sense()
+        if ok:
+            t = self.device.sample.t_device_s
+            prev, self._t_prev = self._t_prev, t
+            if prev is not None and self.law is not None:
+                n = int(round((t - prev) / self.dt_s))
+                if n > 1:
+                    self.gaps += 1
+                    self.max_gap = max(self.max_gap, n)
+                    law = self.law
+                    for i in law.axes:
+                        law.compensators[i].elapsed(n)
+        return ok
 
 
 def device_loop(device, params: BilateralParams, *, ttl_s: float | None = None, environment=None) -> ControlLoop:
@@ -59,11 +96,13 @@ def device_loop(device, params: BilateralParams, *, ttl_s: float | None = None, 
 
     # The device's enable ramp runs before the law's first tick (as in the pulse runs): a law that
     # ran through it would wind its compensator up against motors that are not yet at full force.
-    master = DeviceMaster(device, ttl_s=ttl_s, ramp_in_on_reset=True)
+    master = SampleTimedMaster(device, ttl_s=ttl_s, ramp_in_on_reset=True)
     slave = Slave.local(params, master.dt_s, environment=environment)
     limit = [float(v) for v in device.limits.host_effort_limit]
     rig = None if params.rig.ideal else RigStage(params.rig, master.dt_s, limit)
-    return ControlLoop(master, force_law(params, master.dt_s, motor_limit=limit), slave=slave, rig=rig)
+    law = force_law(params, master.dt_s, motor_limit=limit)
+    master.law = law
+    return ControlLoop(master, law, slave=slave, rig=rig)
 
 
 def device_metrics(rec: RunRecord) -> dict:
@@ -169,6 +208,7 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
         rec = loop.run(n, on_progress=None if on_progress is None else (lambda k: on_progress(k, n)),
                        catch_interrupt=catch_interrupt)
         st = dev.status()
+        rec.info["sample_gaps"] = loop.master.gaps
         rec.info.update(mode=mode, url=url, device_state=st.state.value,
                         final_written=dev.last_written.tolist(), net=loop.law.net_summary(),
                         rig=params.rig.summary())
@@ -201,6 +241,12 @@ def _print(rec: RunRecord, met: dict) -> None:
           + (f"; {met['fault']}" if met["fault"] else ""))
     print(f"safety layer: slew-limited {stats.get('slew_ticks', 0)} of {stats.get('ticks', 0)} ticks, "
           f"clamped {stats.get('clamp_ticks', 0)}")
+    if "cmd_age_p50_periods" in stats:
+        print(f"command age at the device [periods]: p50 {stats['cmd_age_p50_periods']:.2f} / p99 "
+              f"{stats['cmd_age_p99_periods']:.2f} / max {stats['cmd_age_max_periods']:.2f} (1: the in-process loop; "
+              f"a rig's latency adds to it); host behind the device by up to {stats.get('backlog_max', 0)} STATEs, "
+              f"{stats.get('superseded', 0)} commands superseded, {stats.get('backlog_dropped', 0)} STATEs skipped "
+              f"({rec.info.get('sample_gaps', 0)} gaps the law differentiated over)")
     net = rec.info.get("net")
     if net is not None:
         if net["fell_back"]:
