@@ -151,7 +151,9 @@ def _design_cmd(args) -> int:
     if args.verify:
         print("analyze --design --verify: simulating the Table 1 spiral per latency and encoder step ...",
               file=sys.stderr, flush=True)
-        res["verify_onset"] = verify_onset(design, rig)
+        # scan to one period beyond the predicted onset (at least 6, at most 12 periods)
+        pred = res.get("predicted_onset_samples")
+        res["verify_onset"] = verify_onset(design, rig, max_samples=min(12.0, max(6.0, (pred or 0.0) + 1.0)))
         res["verify_encoder"] = verify_encoder(design, rig)
     print_margins(res, sys.stdout)
     if args.json:
