@@ -174,3 +174,23 @@ def test_command_prints_forces_and_link_stats(tmp_path, capsys):
 
     rep = json.loads(out.read_text())
     assert rep["metrics"]["n_ticks"] == 500 and len(rep["metrics"]["felt_max"]) == 6
+
+
+def test_a_batching_device_in_lockstep():
+    """``sim://?batch=4``: the device steps 4 periods with the newest command and answers them in a
+    row (the free-running emulator's delivery, with a host that is never late). batch=1 is the plain
+    device bit for bit; with the lab design the compensator holds there (net not tripped, felt
+    <= 0.10 N on the spiral's start) although a command acts 1-4 periods after its sample."""
+    from haptic.rig import RIG_PRESETS
+
+    lab = RIG_PRESETS["lab-ethercat"]
+    one = bd.run_bilateral_device("sim://?batch=1", "pd_sm", DURATION_S, start_delay_s=START_DELAY_S, design_rig=lab)
+    plain = bd.run_bilateral_device("sim://", "pd_sm", DURATION_S, start_delay_s=START_DELAY_S, design_rig=lab)
+    np.testing.assert_array_equal(one.f_o, plain.f_o)
+    four = bd.run_bilateral_device("sim://?batch=4", "pd_sm", DURATION_S, start_delay_s=START_DELAY_S, design_rig=lab)
+    assert not four.fault and not four.info["net"]["fell_back"]
+    felt = np.abs(four.f_o[:, :3]).max(axis=0)
+    assert (felt <= 0.10).all() and felt.min() > 0.01, felt
+    assert not np.array_equal(four.f_o, plain.f_o)
+    with pytest.raises(ValueError, match="batch"):
+        bd.run_bilateral_device("sim://?batch=2.5", "pd_sm", 0.01)

@@ -8,6 +8,12 @@ Two modes:
 * **real time** (``Pacing.HOST_PACED``): the same stepping, paced against the wall clock by
   ``haptic.drivers.RealtimeLoop``; the safety layer uses ``time.monotonic``.
 
+Batched delivery (``batch=N``, lockstep only): the device steps ``N`` periods back to back with the
+newest command it holds and then answers ``N`` samples in a row, one per ``read`` -- what the
+free-running ``haptic device-emulator`` does with ``--batch-ticks N`` (4 by default) -- but
+deterministic, with a host that is never late: the command of a sample acts 1 to ``N`` periods
+later instead of one. ``batch=1`` is the plain lockstep device.
+
 Operator on the rig (``operator=``): a ``haptic.operator.Operator`` -- the hand model pushing the
 grip along its path, as a robot operator would on a test rig -- is stepped inside ``write`` with the
 pose and velocity at the start of the period (the order of ``haptic.bilateral``), and its grip
@@ -52,12 +58,22 @@ class SimBackend(DeviceBackend):
         master: an already-built MasterSim-like object (tests); overrides the arguments above.
         operator: hand model on the grip (``haptic.operator.Operator``), stepped once per ``write``;
             None: no hand.
+        batch: periods the device steps back to back with the newest command before it answers
+            them one by one (module docstring; lockstep only); 1: every ``write`` steps once.
     """
 
     def __init__(self, *, friction: str = "stiction", control_period_s: float = CONTROL_PERIOD_S,
-                 realtime: bool = False, scene: str | None = None, master=None, operator=None) -> None:
+                 realtime: bool = False, scene: str | None = None, master=None, operator=None,
+                 batch: int = 1) -> None:
         if not (math.isfinite(control_period_s) and control_period_s > 0):
             raise ValueError(f"control_period_s must be finite and > 0, got {control_period_s!r}")
+        if not (isinstance(batch, int) and 1 <= batch <= 64):
+            raise ValueError(f"batch must be an int in 1..64, got {batch!r}")
+        if batch > 1 and realtime:
+            raise ValueError("batch > 1 models a batching device in lockstep; it does not combine with realtime")
+        self.batch = batch
+        self._batch_cmd = np.zeros(N_AXES)
+        self._batch_q: list = []
         self.friction = friction
         self.control_period_s = control_period_s
         self.realtime = realtime
@@ -129,9 +145,11 @@ class SimBackend(DeviceBackend):
             self.sim.set_motor_force(self._zero)
 
     def reset(self) -> None:
-        """Home keyframe, zero state, unpowered."""
+        """Home keyframe, zero state, unpowered (a batch in flight is dropped)."""
         self.sim.reset()
         self._powered = False
+        self._batch_q.clear()
+        self._batch_cmd = self._zero
         self.sim.set_operator_wrench(self._operator * 0.0)
         self._reset_operator()
 
@@ -141,7 +159,14 @@ class SimBackend(DeviceBackend):
         self.sim.set_operator_wrench(self._operator)
 
     def write(self, effort: np.ndarray) -> None:
-        """Apply ``effort`` for one control period and advance the simulation by that period."""
+        """Apply ``effort`` for one control period and advance the simulation by that period (with
+        ``batch`` > 1: hold it as the newest command; ``read`` steps the next batch with it)."""
+        if self.batch > 1:
+            self._batch_cmd = np.array(effort, dtype=np.float64) if self._powered else self._zero
+            return
+        self._step(effort)
+
+    def _step(self, effort) -> None:
         sim = self.sim
         # MasterSim.actuate: set_motor_force's arithmetic in plain floats (the same values, a third
         # of the cost); it raises on a non-finite entry as set_motor_force does
@@ -152,6 +177,17 @@ class SimBackend(DeviceBackend):
         sim.step()
 
     def read(self) -> Sample:
+        if self.batch > 1:
+            q = self._batch_q
+            if not q:
+                for _ in range(self.batch):
+                    self._step(self._batch_cmd)
+                    q.append(self._sample())
+                q.reverse()
+            return q.pop()
+        return self._sample()
+
+    def _sample(self) -> Sample:
         sim = self.sim
         self._seq += 1
         t_host = time.monotonic() if self.realtime else sim.time_s

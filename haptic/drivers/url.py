@@ -3,7 +3,9 @@
 URLs:
 
 * ``sim://`` -- the in-process MuJoCo master (lockstep). Query options: ``friction=stiction|smooth|none``,
-  ``realtime=1`` (wall-clock pacing), ``period_s=4e-4``.
+  ``realtime=1`` (wall-clock pacing), ``period_s=4e-4``, ``batch=4`` (the device steps 4 periods
+  back to back with the newest command and answers them in a row, as the free-running emulator
+  does, deterministically).
 * ``udp://host:port`` -- a device speaking ``docs/protocol.md`` (e.g. ``haptic device-emulator``).
   Options: ``ttl_ms=50``, ``loss=0.1`` (injected on outgoing datagrams), ``delay_ms=20``,
   ``link_timeout_ms=100``, ``key_file=PATH`` (shared key of a device served beyond loopback:
@@ -60,8 +62,11 @@ def backend_from_url(url: str, *, faults: LinkFaults | None = None) -> DeviceBac
         from haptic.drivers.sim import SimBackend
         from haptic.params import CONTROL_PERIOD_S
 
+        batch = _float(q, "batch", 1.0)
+        if batch != int(batch):
+            raise ValueError(f"URL option batch={q['batch']!r} must be a whole number of periods")
         return SimBackend(friction=q.get("friction", "stiction"), realtime=q.get("realtime", "0") in ("1", "true"),
-                          control_period_s=_float(q, "period_s", CONTROL_PERIOD_S))
+                          control_period_s=_float(q, "period_s", CONTROL_PERIOD_S), batch=int(batch))
     if scheme == "udp":
         from haptic.drivers.udp import UdpBackend, parse_udp_url
 
