@@ -185,8 +185,23 @@ class UdpBackend(UdpReceiver, DeviceBackend):
         wait for the answer to the last command."""
         self._queue: collections.deque = collections.deque(maxlen=4096)
         self.max_backlog = 8
-        """With ``wait_for_new``: more queued STATEs than this -> skip to the newest (3.2 ms at 2.5 kHz)."""
+        """With ``wait_for_new``: more queued STATEs than this -> skip to the newest (3.2 ms at 2.5 kHz):
+        after a host stall a fresh command matters more than the samples in between (reading them in
+        order would keep the device on a stale command while the host catches up). Up to it every
+        STATE is returned in order (the free-running emulator sends its STATEs in bursts of 4). A
+        skip shows in ``Sample.t_device_s``: a law must differentiate over the time that passed
+        (``haptic.experiments.bilateral_device`` tells its compensators, ``AxisModelFollowing.elapsed``)."""
+        self.supersede_s = 0.5 * max_state_age_s
+        """With ``wait_for_new``: a COMMAND computed while a newer STATE is already queued is superseded
+        (not sent: the next tick's command, from the newer sample, replaces it before the device can
+        use it) as long as the last COMMAND sent is younger than this [s]; older, it is sent anyway,
+        so the device's command never ages past this plus the host's own lateness."""
         self._unanswered = False
+        # device time of the sample each COMMAND was computed from (by seq, a ring), and how old that
+        # sample was when the device applied the command (STATE.cmd_seq): the loop's true latency
+        self._cmd_src_us = np.full(4096, -1, dtype=np.int64)
+        self._returned_t_us = -1
+        self._cmd_ages: list[int] = []
         self._sock: socket.socket | None = None
         self._link: FaultyLink | None = None
         self._addr: tuple[str, int] | None = None
@@ -366,7 +381,8 @@ class UdpBackend(UdpReceiver, DeviceBackend):
     def enable(self) -> None:
         self._powered = True
         self._poll(0.0)
-        if len(self._queue) > 1:  # start in step with the device, not behind it
+        if len(self._queue) > self.max_backlog:  # start in step with the device, not far behind it
+            # (a short backlog is read in order: the sample the host holds is the one before it)
             last = self._queue[-1]
             self._queue.clear()
             self._queue.append(last)
@@ -449,6 +465,7 @@ class UdpBackend(UdpReceiver, DeviceBackend):
             seq = self._tx_seq
             self._tx_seq += 1
             self._cmd_sent_s = time.monotonic()  # a retransmission keeps the first send's time
+            self._cmd_src_us[seq & 4095] = self._returned_t_us
         ttl = self.lockstep_ttl_s if self.lockstep else self.ttl_s
         ttl = min(ttl, getattr(self, "_max_ttl_s", ttl))
         data = proto.encode_command(seq, _now_us(), effort, ttl_us=max(1, int(ttl * 1e6)),
@@ -487,6 +504,12 @@ class UdpBackend(UdpReceiver, DeviceBackend):
         if self._powered and not self._fresh():
             self.counters["unpowered_stale"] += 1
             self._send_command(np.zeros(6), powered=False)  # late data never drives force
+            return
+        if (self._powered and self._queue and self.wait_for_new and not self.lockstep
+                and time.monotonic() - self._cmd_sent_s < self.supersede_s):
+            # catching up (a burst, or after a host stall): a newer sample is already here and the
+            # next tick's command, computed from it, is the one the device should get
+            self.counters["superseded"] = self.counters.get("superseded", 0) + 1
             return
         self._send_command(effort if self._powered else np.zeros(6))
 
@@ -561,6 +584,7 @@ class UdpBackend(UdpReceiver, DeviceBackend):
         if st is None or (not self.lockstep and now - self._state_rx_s > self.link_timeout_s):
             return invalid_sample(now)
         self._returned_seq = st.seq
+        self._returned_t_us = st.t_device_us
         v = np.asarray(st.values, dtype=np.float64)
         return Sample(st.seq, st.t_device_us * 1e-6, rx_s, True, v[0:6], v[6:12], v[12:18], v[18:24])
 
@@ -616,6 +640,13 @@ class UdpBackend(UdpReceiver, DeviceBackend):
             c["rtt_p50_ms"] = float(np.percentile(r, 50) * 1e3)
             c["rtt_p99_ms"] = float(np.percentile(r, 99) * 1e3)
             c["rtt_max_ms"] = float(r.max() * 1e3)
+        if self._cmd_ages:
+            # how many device periods old the sample was that the command in force came from (1: the
+            # ideal loop, the command of sample k acts over period k; a rig's latency adds to it)
+            a = np.asarray(self._cmd_ages) * 1e-6 * self.spec.nominal_rate_hz
+            c["cmd_age_p50_periods"] = float(np.percentile(a, 50))
+            c["cmd_age_p99_periods"] = float(np.percentile(a, 99))
+            c["cmd_age_max_periods"] = float(a.max())
         c["link"] = self.link_state().value
         if self._link is not None and self.faults.active:
             c["injected_dropped"] = self._link.dropped

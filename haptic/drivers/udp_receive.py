@@ -151,6 +151,10 @@ class UdpReceiver:
             self._queue.append((pkt, now))
             if len(self._queue) > c.get("backlog_max", 0):
                 c["backlog_max"] = len(self._queue)
+        if pkt.cmd_valid and self._powered and pkt.cmd_seq < self._tx_seq <= pkt.cmd_seq + 4096:
+            src = int(self._cmd_src_us[pkt.cmd_seq & 4095])
+            if 0 <= src <= pkt.t_device_us and len(self._cmd_ages) < 1_000_000:
+                self._cmd_ages.append(pkt.t_device_us - src)
         if pkt.cmd_valid and pkt.t_echo_us:
             rtt = (time.monotonic_ns() // 1000 - pkt.t_echo_us - pkt.echo_hold_us) * 1e-6
             if 0.0 <= rtt < 10.0:
