@@ -10,8 +10,9 @@ sees, velocity ``v`` the law measured), it watches three things:
   margin). A passive device whose stored energy is at most that keeps ``E >= 0`` (after each cap
   the inequality restarts from at least the stored energy), so ``E < 0`` means the controller put
   energy into the hand;
-* **saturation**: ``|F_mot|`` within 2 % of the motor limit for ``saturation_s``;
-* **oscillation**: the RMS of the motor command above ~50 Hz (first-order high-pass, RMS over
+* **saturation**: ``|F_mot|`` within 2 % of the motor limit for ``saturation_s`` (the compensator) or
+  ``pd_saturation_s`` (PD: a saturated PD still helps the hand through a fast motion's peaks);
+* **oscillation**: the RMS of the motor command (clipped at the limit) above ~50 Hz (first-order high-pass, RMS over
   ``oscillation_window_s``) beyond ``oscillation_fraction`` of the motor limit, or a felt limit
   cycle: the port force above ~50 Hz swinging beyond +-``felt_oscillation_n`` and back
   ``felt_alternations`` times within ``felt_window_s`` (a firm grip's 90-130 Hz mode, caught
@@ -56,7 +57,15 @@ class NetParams:
     stored: with m / (1 + K_p) a PD that took over from the legacy design's chatter tripped to motors
     off 80 ms later and the hand felt the bare mechanism, 32 N on Y)."""
     saturation_s: float = 10.0e-3
-    """Time at the motor limit that trips [s]."""
+    """Time at the motor limit that trips the compensator [s] (it winds up on saturated motors: the 2.4 Hz
+    spiral unguarded, Y 121-136 N against the motors-off 36-71 N)."""
+    pd_saturation_s: float = 0.2
+    """Time at the motor limit that trips PD to motors off [s]. A PD on saturated motors still carries part
+    of the mechanism for the hand (measured, the 2.4 Hz spiral where the hand asks Y for ~100 N: PD unguarded
+    21-31 N against the motors-off 36-71 N; with 10 ms here the net turned the motors off and the hand felt
+    the motion the light rendering had left behind, 57-72 N). A hand's periodic motion saturates the motors
+    for part of each half period, ``(pi - 2 asin(L / D)) / (2 pi f)``: 0.13 s at 2.4 Hz (demand D ~ 104 N,
+    limit L 60 N), 0.14 s at 3 Hz (D ~ 280 N); a fault saturates them for good."""
     oscillation_cutoff_hz: float = 50.0
     """High-pass corner of the oscillation detector [Hz]."""
     oscillation_window_s: float = 50.0e-3
@@ -120,8 +129,8 @@ class AxisNet:
     """
 
     __slots__ = ("p", "dt_s", "lim", "m_store", "e_tol", "hp_a", "rms_a", "osc_sq", "sat_n", "ramp_d",
-                 "clear_n", "e", "level", "target", "mix", "sat_count", "hp_y", "hp_u", "osc", "quiet",
-                 "trips", "last_trip", "transitions", "realign", "floor", "settle_n", "settle", "v_rest", "rest_n", "at_rest", "f_rest", "e_tols",
+                 "clear_n", "e", "level", "target", "mix", "sat_count", "hp_y", "hp_u", "hp2_y", "hp2_u", "osc", "quiet",
+                 "trips", "last_trip", "sat_pd_n", "transitions", "realign", "floor", "settle_n", "settle", "v_rest", "rest_n", "at_rest", "f_rest", "e_tols",
                  "fe_y", "fe_u", "felt", "felt_a", "felt_lim", "felt_sign")
 
     def __init__(self, params: NetParams, dt_s: float, motor_limit: float, masses: tuple[float, float, float],
@@ -141,6 +150,7 @@ class AxisNet:
         self.felt_a = math.exp(-dt_s / params.felt_window_s)
         self.felt_lim = params.felt_oscillation_n * (params.rotation_felt_scale if rotation else 1.0)
         self.sat_n = max(1, round(params.saturation_s / dt_s))
+        self.sat_pd_n = max(1, round(params.pd_saturation_s / dt_s))
         self.ramp_d = dt_s / params.ramp_s
         self.clear_n = max(1, round(params.clear_s / dt_s))
         self.settle_n = max(1, round(params.settle_s / dt_s))
@@ -160,6 +170,8 @@ class AxisNet:
         self.sat_count = 0
         self.hp_y = 0.0
         self.hp_u = 0.0
+        self.hp2_y = 0.0
+        self.hp2_u = 0.0
         self.osc = 0.0
         self.fe_y = 0.0
         self.fe_u = 0.0
@@ -188,10 +200,18 @@ class AxisNet:
             f = (1.0 - mix) * f_sm + mix * f_pd
         else:
             f = (2.0 - mix) * f_pd + (mix - 1.0) * f_off
-        # saturation and oscillation of what the motors are told
+        # saturation and oscillation of what the motors are told; the oscillation detector sees what they
+        # can apply (clipped at the limit): the demand beyond it is no oscillation (measured: the 2.4 Hz
+        # spiral asks Y for +-200 N, whose 2.4 Hz swing leaked 7-17 N RMS through the 50 Hz high-pass and
+        # tripped the PD to motors off)
         self.sat_count = self.sat_count + 1 if abs(f) >= 0.98 * self.lim else 0
-        y = self.hp_a * (self.hp_y + f - self.hp_u)
-        self.hp_y, self.hp_u = y, f
+        lim = self.lim
+        fc = lim if f > lim else (-lim if f < -lim else f)
+        y = self.hp_a * (self.hp_y + fc - self.hp_u)
+        self.hp_y, self.hp_u = y, fc
+        y2 = self.hp_a * (self.hp2_y + y - self.hp2_u)
+        self.hp2_y, self.hp2_u = y2, y
+        y = y2
         self.osc = osc = self.rms_a * self.osc + (1.0 - self.rms_a) * y * y
         y = self.hp_a * (self.fe_y + f_e - self.fe_u)
         self.fe_y, self.fe_u = y, f_e
@@ -208,21 +228,21 @@ class AxisNet:
         cause = ""
         if self.settle > 0:  # a level change is blending or has just completed: detectors at rest
             self.settle -= 1
-            self.e = self.e_tols[self.level]
+            self.e = cap  # the credit restarts from what the mechanism now stores (capped as every tick)
             self.sat_count = 0
             self.osc = 0.0
             self.felt = 0.0
         elif e < 0.0:
             cause = TRIP_ENERGY
-        elif self.sat_count >= self.sat_n:
+        elif self.sat_count >= (self.sat_n if self.target == 0 else self.sat_pd_n):
             cause = TRIP_SATURATION
         elif osc > self.osc_sq or (felt >= self.p.felt_alternations and self.target == 0):
             cause = TRIP_OSCILLATION
         self.realign = False
         if cause and self.target < 2:
-            # one level down; a PD that saturates too goes on to motors off (a PD on saturated motors
-            # pushes the hand harder than the bare mechanism: the 2.4 Hz spiral, Y PD 59.6 N against
-            # 56.8 N with the motors off). Straight to motors off from the compensator was tried: an
+            # one level down; a PD that stays saturated (pd_saturation_s) goes on to motors off (a fault
+            # such as a PD amplifying a sensor's bias saturates for good). Straight to motors off from the
+            # compensator was tried: an
             # axis whose compensator saturated where PD would not (Z, 2 periods, 3 um, firm grip,
             # 2.4 Hz) then felt the bare mechanism's 47 N instead of PD's 4 N.
             self.target += 1
@@ -239,7 +259,9 @@ class AxisNet:
             self.osc = 0.0
             self.felt = 0.0
         else:
-            self.quiet += 1
+            # a level is not quiet while its motors are at the limit (a saturated PD must not hand back to
+            # the compensator before pd_saturation_s has decided)
+            self.quiet = self.quiet + 1 if self.sat_count == 0 else 0
             back = self.clear_n << min(self.trips, self.p.max_backoff)
             if self.target > self.floor and self.quiet >= back and (self.target > 1 or self.at_rest >= self.rest_n):
                 self.target -= 1

@@ -121,7 +121,7 @@ def test_saturation_steps_down_twice_and_the_compensator_returns_only_at_rest():
             break
     assert k >= n_ramp
     assert net.trips == 1 and net.last_trip == "saturation" and net.target == 1  # the compensator saturated: PD
-    for _ in range(round(0.2 / DT)):  # PD saturates too: motors off
+    for _ in range(round(0.5 / DT)):  # PD stays saturated (ramp, settle, then pd_saturation_s): motors off
         net.step(0.0, 0.0, 0.0, 60.0, 0.0)
     assert net.trips == 2 and net.target == 2
     # moving: back to PD after the quiet time, never to the compensator
@@ -144,6 +144,64 @@ def test_a_pd_law_trips_to_motors_off_and_never_to_the_compensator():
     for _ in range(round(3.0 / DT)):
         net.step(0.0, 0.0, 0.0, 3.0, -1.0)
     assert net.target == 1  # back to PD, the floor
+
+
+def _pd_net() -> AxisNet:
+    return AxisNet(NetParams(), DT, 60.0, (0.05, 0.2, 2.8), floor=1)
+
+
+def _saturate(net: AxisNet, hold_s: float) -> int:
+    """A slow ramp to the limit (no content above 50 Hz), held ``hold_s``, a slow ramp back; trips."""
+    n_ramp = round(0.2 / DT)
+    seq = ([60.0 * k / n_ramp for k in range(n_ramp)] + [60.0] * round(hold_s / DT)
+           + [60.0 * (1 - k / n_ramp) for k in range(n_ramp)])
+    for f in seq:
+        net.step(1.0, 0.1, 0.0, f, 0.0)  # the hand pushes along the motion: power in, no energy trip
+    return net.trips
+
+
+def test_a_pd_rides_through_a_fast_motions_saturation_and_not_through_a_lasting_one():
+    p = NetParams()
+    assert p.saturation_s < p.pd_saturation_s
+    # a hand's periodic motion keeps the motors at the limit for part of a half period (0.13 s at 2.4 Hz)
+    assert _saturate(_pd_net(), 0.5 * p.pd_saturation_s) == 0
+    net = _pd_net()
+    assert _saturate(net, 2.0 * p.pd_saturation_s) == 1 and net.target == 2 and net.last_trip == "saturation"
+
+
+def test_the_oscillation_detector_sees_what_the_motors_can_apply():
+    # a demand swinging far beyond the limit at a hand's frequency is clipped before the high-pass: a
+    # 2.4 Hz, 300 N demand (unclipped, its slope leaks ~14 N through the 50 Hz high-pass) does not trip
+    # it, a 20 N swing at 160 Hz does (the saturation detector held off: only this detector can trip)
+    def run(freq, amp, ticks):
+        net = AxisNet(NetParams(pd_saturation_s=1.0), DT, 60.0, (0.05, 0.2, 2.8), floor=1)
+        for k in range(ticks):
+            net.step(0.0, 0.0, 0.0, amp * math.sin(2 * math.pi * freq * k * DT), 0.0)
+            if net.trips:
+                return net.last_trip
+        return ""
+
+    assert run(2.4, 300.0, round(0.1 / DT)) == ""
+    assert run(160.0, 20.0, round(0.1 / DT)) == "oscillation"
+
+
+def test_after_a_fallback_the_lower_level_is_credited_what_the_mechanism_stores():
+    # the compensator trips (energy) with the axis moving at 1 m/s; the PD level's observer restarts from
+    # the energy its mechanism stores, 1/2 m_store v^2 + E_tol: handing that back is passive, more is not
+    net = AxisNet(NetParams(), DT, 60.0, (0.05, 0.2, 2.8))
+    while net.trips == 0:
+        net.step(-5.0, 0.2, 0.0, 0.0, 0.0)
+    v = 1.0
+    for _ in range(net.settle):
+        net.step(0.0, v, 0.0, 0.0, 0.0)
+    credit = 0.5 * net.m_store[1] * v * v + net.e_tols[1]
+    p_out = 10.0  # W back to the hand
+    k = 0
+    while net.trips == 1 and k < 10 * round(credit / p_out / DT):
+        net.step(-p_out / v, v, 0.0, 0.0, 0.0)
+        k += 1
+    assert net.trips == 2 and net.last_trip == "energy"
+    assert k == pytest.approx(credit / p_out / DT, abs=2)
 
 
 # ------------------------------------------------------------------------------ closed loop
