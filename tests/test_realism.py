@@ -310,7 +310,7 @@ def test_stress_verdicts_and_one_real_cell():
     assert cell_verdict(cfg([0.05] * 3, [0.7] * 3, [9.0] * 3)) == (True, [])
     ok, why = cell_verdict(cfg([0.8, 0.05, math.nan], [0.7] * 3, [9.0] * 3))
     assert not ok and why[0].startswith("X 0.800 N > 1.1 x PD") and why[1] == "Z diverged"
-    assert len(stress_cells()) == 36
+    assert len(stress_cells()) == 48
     lab = RIG_PRESETS["lab-ethercat"]
     cell = {"latency_samples": 1.0, "encoder_um": 1.0, "ft_noise_mn": 5.0, "grip_damping_scale": 1.0,
             "grip_stiffness_scale": 1.0, "spiral_freq_hz": 1.2}

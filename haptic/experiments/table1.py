@@ -924,7 +924,7 @@ def _cmd(args: argparse.Namespace) -> int:
     if args.stress:
         from haptic.experiments.stress import print_stress, run_stress, stress_cells
 
-        dr = rig_from_options(args.design_rig or "lab-ethercat")
+        dr = rig_from_options(args.design_rig) if args.design_rig else None  # None: each cell's own rig (stress.py)
         prog = Progress(len(stress_cells()), "table1 --stress", quiet=args.quiet)
         grip = 3.0 if args.design_grip_max is None else args.design_grip_max
 
@@ -1155,7 +1155,7 @@ def register(subparsers) -> None:
     p.add_argument("--wrist-only", action="store_true", help="the wrist motion alone, the hand held at home")
     p.add_argument("--wrist-duration-s", type=float, default=4.0, metavar="T",
                    help="length of the --wrist-only path [s] (default 4)")
-    add_rig_arguments(p, design_rig="the --rig the run meets, with its overrides; --stress: lab-ethercat",
+    add_rig_arguments(p, design_rig="the --rig the run meets, with its overrides; --stress: each cell's own rig",
                       design_grip_max=None)
     p.add_argument("--no-net", action="store_true",
                    help="switch the runtime safety net off (evidence runs: what the design does unguarded)")
