@@ -435,25 +435,32 @@ class BilateralLoop(ControlLoop):
         environment: contact environment (default: read from the scene, enabled; Table 1 passes
             ``FREE_SPACE``).
         hand: a hand object instead of ``Operator(trajectory, params.hand)`` (the viewer's live hand).
+        slave: a slave side of its own instead of the scene's (``haptic.tele.link.TeleSlave``: the
+            slave across a link); the master then runs on ``scene_master.xml`` unless ``sim`` is given.
 
     Raises:
         ValueError: bad parameters, or a scene without the slave's joints/servos.
     """
 
     def __init__(self, params: BilateralParams | None = None, trajectory: Trajectory | None = None, *,
-                 sim: MasterSim | None = None, environment: SlaveEnvironment | None = None, hand=None) -> None:
+                 sim: MasterSim | None = None, environment: SlaveEnvironment | None = None, hand=None,
+                 slave=None) -> None:
         params = BilateralParams() if params is None else params  # the default design, built now
         self.params = params
         dt = CONTROL_PERIOD_S
-        sim = sim if sim is not None else MasterSim(friction=params.friction, scene="scene.xml")
+        if sim is None:
+            sim = MasterSim(friction=params.friction, scene="scene.xml" if slave is None else "scene_master.xml")
         if abs(sim.control_period_s - dt) > 1e-12:
             raise ValueError(f"MasterSim control period {sim.control_period_s} s != Ts {dt} s")
-        slave = Slave(params, sim.model, sim.data, dt, environment=environment)
+        if slave is None:
+            slave = Slave(params, sim.model, sim.data, dt, environment=environment)
+            self.environment = slave.environment
+        else:
+            self.environment = environment
         sim.set_mass_offsets(params.axis_mass_offsets_kg)
         self.sim = sim
         self.model, self.data = sim.model, sim.data
         self.trajectory = trajectory if trajectory is not None else hold_still(1.0, dt)
-        self.environment = slave.environment
         # "none": cancel MasterSim's electronics offset F_off (windings open: no current).
         law = force_law(params, dt, none_output=[-a.offset_n for a in sim.axes], motor_limit=sim.motor_limit)
         op = hand if hand is not None else Operator(self.trajectory, params.hand)

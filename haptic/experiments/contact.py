@@ -76,13 +76,16 @@ def _scaling(alpha_f: float) -> BilateralScaling:
 
 
 def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_log=None, rig=None,
-                design_rig=None) -> dict:
+                design_rig=None, architecture: str | None = None, channel=None) -> dict:
     """One configuration against one environment; return the metrics (module docstring).
 
     ``params`` (a ``BilateralParams``, default ``default_params(mode)``) gives the gains; the
     environment's force scaling replaces its scaling. ``on_log(log)`` (optional) gets the run's
     full-rate log (``haptic contact --export``). ``rig`` (``haptic.rig.RigParams``) puts the realism
     model between physics and law; ``design_rig`` makes the design for a rig (default: ``rig``).
+    ``architecture`` (``controllers.teleop.ARCHITECTURES``) with ``channel`` (a (down, up) pair of
+    ``haptic.tele.channel.ChannelParams``) puts the slave on its own scene across that channel;
+    both None: the slave inside the master's scene, as the paper's loop.
     """
     if env not in ENVIRONMENTS:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENVIRONMENTS)}")
@@ -105,7 +108,15 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
     k_env = e.wall_stiffness_n_per_m if env == "wall" else e.sample_stiffness_n_per_m
     contact_m = contact_slave / ALPHA_P
     traj, ph = contact_trajectory(axis, contact_m, depth_m)
-    loop = BilateralLoop(params, traj, environment=e)
+    tele = None
+    if architecture is not None or channel is not None:
+        from haptic.tele.link import InProcessLink, SlaveStation, TeleSlave
+
+        down, up = channel if channel is not None else (None, None)
+        arch = architecture or "position-force"
+        station = SlaveStation(params, arch, CONTROL_PERIOD_S, environment=e)
+        tele = TeleSlave(arch, InProcessLink(station, down, up), CONTROL_PERIOD_S)
+    loop = BilateralLoop(params, traj, environment=e, slave=tele)
     log = loop.run()
     if on_log is not None:
         on_log(log)
