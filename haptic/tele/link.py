@@ -56,16 +56,20 @@ class SlaveStation:
         dt_s: control period [s].
         environment: ``haptic.bilateral.SlaveEnvironment`` (default: the scene's, enabled).
         slave: an existing ``Slave`` with its own physics (default: ``Slave.local``).
+        arch_params: keyword arguments of the architecture's ports (JSON-able: a UDP master sends
+            them in its handshake), e.g. a wave impedance.
     """
 
-    def __init__(self, params, arch: str, dt_s: float, *, environment=None, slave=None) -> None:
+    def __init__(self, params, arch: str, dt_s: float, *, environment=None, slave=None,
+                 arch_params: dict | None = None) -> None:
         from haptic.bilateral import Slave
 
         self.slave = slave if slave is not None else Slave.local(params, dt_s, environment=environment)
         if not self.slave.own_physics:
             raise ValueError("a slave station needs a slave with its own physics (Slave.local)")
         self.arch = architecture(arch)
-        self.port = self.arch.SlavePort(dt_s)
+        self.arch_params = dict(arch_params or {})
+        self.port = self.arch.SlavePort(dt_s, **self.arch_params)
         self.dt_s = dt_s
         self._pos_inverse = params.scaling.position.inverse
         self.reset()
@@ -156,11 +160,13 @@ class TeleSlave:
         arch: architecture name.
         link: an :class:`InProcessLink` or a UDP link to ``haptic slave``.
         dt_s: control period [s].
+        arch_params: keyword arguments of the architecture's ports (the same as the station's).
     """
 
-    def __init__(self, arch: str, link, dt_s: float) -> None:
+    def __init__(self, arch: str, link, dt_s: float, *, arch_params: dict | None = None) -> None:
         self.arch = architecture(arch)
-        self.port = self.arch.MasterPort(dt_s)
+        self.arch_params = dict(arch_params or {})
+        self.port = self.arch.MasterPort(dt_s, **self.arch_params)
         self.link = link
         self.dt_s = dt_s
         self.reset()
