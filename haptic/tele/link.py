@@ -169,6 +169,9 @@ class TeleSlave:
         self.port = self.arch.MasterPort(dt_s, **self.arch_params)
         self.link = link
         self.dt_s = dt_s
+        self.on_advance = None
+        """Optional ``f(k)`` called after each tick's link step (an in-process run's metrics read the
+        station's own state there, on the slave's time base)."""
         self.reset()
 
     def reset(self) -> None:
@@ -206,6 +209,8 @@ class TeleSlave:
 
     def advance(self) -> None:
         self.link.step(self.k)
+        if self.on_advance is not None:
+            self.on_advance(self.k)
         self.k += 1
 
     def close(self) -> None:
