@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "haptic.experiments.table1",  # haptic table1
     "haptic.experiments.calibrate",  # haptic calibrate
     "haptic.experiments.contact",  # haptic contact
+    "haptic.experiments.tele",  # haptic tele-study
     "haptic.experiments.bilateral_device",  # haptic bilateral --device URL
     "haptic.sweep",  # haptic sweep
     "haptic.drivers.cli",  # haptic device-emulator, haptic run

@@ -76,7 +76,8 @@ def _scaling(alpha_f: float) -> BilateralScaling:
 
 
 def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_log=None, rig=None,
-                design_rig=None, architecture: str | None = None, channel=None) -> dict:
+                design_rig=None, architecture: str | None = None, channel=None,
+                arch_params: dict | None = None) -> dict:
     """One configuration against one environment; return the metrics (module docstring).
 
     ``params`` (a ``BilateralParams``, default ``default_params(mode)``) gives the gains; the
@@ -85,7 +86,10 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
     model between physics and law; ``design_rig`` makes the design for a rig (default: ``rig``).
     ``architecture`` (``controllers.teleop.ARCHITECTURES``) with ``channel`` (a (down, up) pair of
     ``haptic.tele.channel.ChannelParams``) puts the slave on its own scene across that channel;
-    both None: the slave inside the master's scene, as the paper's loop.
+    both None: the slave inside the master's scene, as the paper's loop. ``channel`` alone gets
+    ``controllers.teleop.DEFAULT_ARCHITECTURE``; ``arch_params`` (default: the architecture's
+    ``design`` for the channel's round trip and the environment's ``alpha_f alpha_p k_env``) go to
+    both ports. A tele run adds the ``tele`` entry to the metrics (``_tele_metrics``).
     """
     if env not in ENVIRONMENTS:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENVIRONMENTS)}")
@@ -109,15 +113,28 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
     contact_m = contact_slave / ALPHA_P
     traj, ph = contact_trajectory(axis, contact_m, depth_m)
     tele = None
+    k_ideal = alpha_f * ALPHA_P * k_env
     if architecture is not None or channel is not None:
+        from controllers.teleop import DEFAULT_ARCHITECTURE
+        from controllers.teleop import design as arch_design
         from haptic.tele.link import InProcessLink, SlaveStation, TeleSlave
 
         down, up = channel if channel is not None else (None, None)
-        arch = architecture or "position-force"
-        station = SlaveStation(params, arch, CONTROL_PERIOD_S, environment=e)
-        tele = TeleSlave(arch, InProcessLink(station, down, up), CONTROL_PERIOD_S)
+        arch = architecture or DEFAULT_ARCHITECTURE
+        rt = (down.delay_s if down is not None else 0.0) + (up.delay_s if up is not None else 0.0)
+        ap = arch_design(arch, rt, k_ideal) if arch_params is None else dict(arch_params)
+        station = SlaveStation(params, arch, CONTROL_PERIOD_S, environment=e, arch_params=ap)
+        link = InProcessLink(station, down, up)
+        tele = TeleSlave(arch, link, CONTROL_PERIOD_S, arch_params=ap)
+        trace = _TeleTrace(traj.n_steps, station, tele)
+        tele.on_advance = trace.sample
     loop = BilateralLoop(params, traj, environment=e, slave=tele)
-    log = loop.run()
+    try:
+        log = loop.run()
+    except FloatingPointError:
+        if tele is None:
+            raise
+        return _diverged(mode, env, k_env, alpha_f, k_ideal, arch, ap, link, trace)
     if on_log is not None:
         on_log(log)
     xm = log.master_pos[:, axis]
@@ -125,7 +142,6 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
     fr_scaled = alpha_f * log.slave_force[:, axis]
     pen = sign * (log.slave_pos[:, axis] - contact_slave)
     inside = pen > 1e-9
-    k_ideal = alpha_f * ALPHA_P * k_env
     if inside.sum() > 10:
         A = np.vstack([xm[inside], np.ones(inside.sum())]).T
         k_felt = float(np.linalg.lstsq(A, fo[inside], rcond=None)[0][0])
@@ -139,7 +155,7 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
     tail = fo[he - int(0.5 / CONTROL_PERIOD_S) : he]
     p2p = float(np.ptp(tail))
     mean_contact = float(np.mean(np.abs(tail)))
-    return {
+    out = {
         "mode": mode,
         "environment": env,
         "k_env_n_per_m": k_env,
@@ -156,12 +172,96 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
         "hold_force_p2p_n": p2p,
         "limit_cycle_free": bool(p2p < 0.1 + 0.05 * mean_contact),
         "contact_fraction": float(inside.mean()),
+        # the safety net's highest level on the push axis (0 compensator, 1 PD, 2 motors off): a trip
+        # is the loop's own oscillation, saturation or energy (controllers.passivity)
+        "net_level_max": int(np.max(log.flags[:, axis]) // 16),
         "slave_clamps": log.slave_clamps,
         "force_clamps": log.force_clamps,
         # Chatter (issue 9): RMS above 50 Hz per axis (AXIS_NAMES order) of the felt and motor force.
         "chatter_felt_rms_n": _hf_rms(log.operator_force, log.dt_s).tolist(),
         "chatter_motor_rms_n": _hf_rms(log.motor_force, log.dt_s).tolist(),
     }
+    if tele is not None:
+        out["tele"] = _tele_metrics(arch, ap, link, trace, log, axis, sign, alpha_f, contact_slave, ph)
+    return out
+
+
+class _TeleTrace:
+    """Per tick of an in-process tele run, on the slave's own time base (the station's state after
+    its period, i.e. at the start of the next tick) and the two ports' energy observers."""
+
+    def __init__(self, n: int, station, tele) -> None:
+        self.station, self.tele = station, tele
+        self.slave_pos = np.zeros((n + 1, 6))
+        self.slave_force = np.zeros((n + 1, 6))
+        self.channel_energy = np.zeros(n + 1)
+        self.n = 0
+
+    def sample(self, k: int) -> None:
+        if k + 1 >= len(self.slave_pos):
+            return
+        s = self.station.slave
+        self.slave_pos[k + 1] = s.pos_l
+        self.slave_force[k + 1] = s.f_r_l
+        self.channel_energy[k + 1] = _channel_energy(self.tele.port, self.station.port)
+        self.n = k + 2
+
+
+def _channel_energy(mp, sp) -> float:
+    """Energy the channel generated so far: out minus in over both ports and all axes [J]."""
+    return float(mp.e_out.sum() + sp.e_out.sum() - mp.e_in.sum() - sp.e_in.sum())
+
+
+#: Energy the channel may "generate" and still count as passive: the observers' arithmetic is exact
+#: (each port's controller acts on exactly what it counts), so what is left is float rounding of
+#: sums of ~1e4 products of ~1e-3 J: 1e-9 J.
+PASSIVE_TOL_J = 1.0e-9
+
+
+def _tele_metrics(arch, ap, link, trace, log, axis, sign, alpha_f, contact_slave, ph) -> dict:
+    """The tele run's own figures (docs/teleoperation.md). Slave-side signals are the station's, on
+    the slave's time base (the master's record holds the slave as the last up message reported it)."""
+    n = len(log.master_pos)
+    xs = trace.slave_pos[:n, axis]
+    fr = trace.slave_force[:n, axis]
+    xm = log.master_pos[:, axis]
+    fo = log.operator_force[:, axis]
+    e_x = xs - ALPHA_P * xm
+    pen = sign * (xs - contact_slave)
+    inside = pen > 1e-9
+    e_f = fo[inside] - alpha_f * fr[inside] if inside.any() else np.zeros(0)
+    he = ph["hold_end"]
+    sp, mp = link.station.port, trace.tele.port
+    ce = trace.channel_energy[: trace.n]
+    return {
+        "architecture": arch,
+        "arch_params": ap,
+        "channel": {"down": link.down.params.summary(), "up": link.up.params.summary()},
+        "counters": link.stats(),
+        "slave_tracking_rms_m": float(np.sqrt(np.mean(e_x**2))),
+        "force_error_rms_n": float(np.sqrt(np.mean(e_f**2))) if len(e_f) else math.nan,
+        "drift_hold_end_m": float(trace.slave_pos[he, axis] - ALPHA_P * log.master_pos[he, axis]),
+        "drift_end_m": float(trace.slave_pos[n - 1, axis] - ALPHA_P * log.master_pos[n - 1, axis]),
+        "channel_energy_generated_j": float(ce[-1]) if len(ce) else 0.0,
+        "channel_energy_generated_max_j": float(ce.max()) if len(ce) else 0.0,
+        "channel_energy_in_j": float(mp.e_in.sum() + sp.e_in.sum()),
+        "passive": bool(len(ce) == 0 or ce.max() <= PASSIVE_TOL_J),
+        "pc_dissipated_j": float(mp.dissipated.sum() + sp.dissipated.sum()),
+        "pc_ticks_master": int(mp.pc_ticks),
+        "pc_ticks_slave": int(sp.pc_ticks),
+        "diverged": False,
+    }
+
+
+def _diverged(mode, env, k_env, alpha_f, k_ideal, arch, ap, link, trace) -> dict:
+    """The row of a tele run that went to NaN/inf (an unstable loop): no figures, the verdict."""
+    ce = trace.channel_energy[: trace.n]
+    return {"mode": mode, "environment": env, "k_env_n_per_m": k_env, "alpha_f": alpha_f, "alpha_p": ALPHA_P,
+            "k_felt_n_per_m": math.nan, "k_ideal_n_per_m": k_ideal, "limit_cycle_free": False,
+            "hold_force_p2p_n": math.nan, "max_operator_force_n": math.nan,
+            "tele": {"architecture": arch, "arch_params": ap, "counters": link.stats(), "diverged": True,
+                     "channel_energy_generated_max_j": float(ce.max()) if len(ce) else math.nan,
+                     "passive": False}}
 
 
 #: What the table's columns are, printed under it.
@@ -175,8 +275,9 @@ none: no controller, so no force is reflected to the operator: F_o is the master
   (~100 %: nothing of the environment is felt) say the contact is not felt at all, not a negative stiffness."""
 
 
-def _check_args(args) -> None:
-    """Every input check of ``haptic contact``, before any work."""
+def _check_args(args):
+    """Every input check of ``haptic contact``, before any work; returns the tele link's
+    (architecture, channel, round-trip ms) (``haptic.experiments.tele.channel_from_args``)."""
     from haptic.cliutil import check_output_dir, check_output_file
 
     if not (math.isfinite(args.depth_mm) and args.depth_mm > 0):
@@ -191,6 +292,9 @@ def _check_args(args) -> None:
             raise ValueError(f"--depth-mm {args.depth_mm:g}: {exc}") from None
     check_output_file("--json", args.json)
     check_output_dir("--export", args.export)
+    from haptic.experiments.tele import channel_from_args
+
+    return channel_from_args(args)
 
 
 def _envs(args) -> tuple[str, ...]:
@@ -226,7 +330,7 @@ def _push_axis(row: dict, key: str) -> float:
 def _cmd(args: argparse.Namespace) -> int:
     from haptic.cliutil import Progress, record_params, run_config_record, write_json
 
-    _check_args(args)
+    arch, channel, delay_ms = _check_args(args)
     rows = []
     from haptic.rig import rig_from_args
 
@@ -242,7 +346,7 @@ def _cmd(args: argparse.Namespace) -> int:
         for mode in modes:
             logs = []
             r = run_contact(mode, env, depth_m=args.depth_mm * 1e-3, on_log=logs.append if args.export else None,
-                            rig=rig, design_rig=rig)
+                            rig=rig, design_rig=rig, architecture=arch, channel=channel)
             if args.export:
                 written += _export(Path(args.export), env, mode, logs[0])
             rows.append(r)
@@ -258,16 +362,38 @@ def _cmd(args: argparse.Namespace) -> int:
         print(f"{rig.describe()}; the design made for it (haptic.design.design_for_rig)")
     print("\n".join([hdr] + lines))
     print(_LEGEND)
+    if arch is not None:
+        d, u = channel
+        print(f"tele link: {arch} {rows[0]['tele']['arch_params']}, round trip {delay_ms:g} ms (one way "
+              f"{d.delay_s * 1e3:g} ms each), loss {d.loss:g}, jitter {2e3 * d.jitter_s:g} ms, delay variation "
+              f"{2e3 * d.delay_variation_s:g} ms, duplicate {d.duplicate:g}, seed {args.channel_seed or 0}")
+        print(f"{'env':7s} {'config':6s} {'E_gen max':>10s} {'E_in':>9s} {'drift hold':>11s} {'drift end':>10s} "
+              f"{'e_x rms':>10s} {'net':>3s} {'lost d/u':>9s}   (slave side on the slave's own time base)")
+        for r in rows:
+            t = r["tele"]
+            if t.get("diverged"):
+                print(f"{r['environment']:7s} {r['mode']:6s} diverged (NaN/inf)")
+                continue
+            c = t["counters"]
+            print(f"{r['environment']:7s} {r['mode']:6s} {t['channel_energy_generated_max_j'] * 1e3:7.3f} mJ "
+                  f"{t['channel_energy_in_j'] * 1e3:6.0f} mJ {t['drift_hold_end_m'] * 1e9:8.1f} nm "
+                  f"{t['drift_end_m'] * 1e9:7.1f} nm {t['slave_tracking_rms_m'] * 1e9:7.1f} nm {r['net_level_max']:3d} "
+                  f"{c['down']['lost']:4d}/{c['up']['lost']:<4d}")
+        print("E_gen max: the most energy the channel had generated at any tick (out - in, both ports, all axes; <= 0:"
+              " passive). drift: slave - alpha_p x_m at the end of the hold / of the run. net: the safety net's"
+              " highest level on the push axis (0 compensator, 1 PD, 2 motors off).")
     for p in written:
         print(f"wrote {p}")
     if args.json:
         cfg = run_config_record("contact", record_params(args))
-        cfg["resolved"] = {"alpha_p": ALPHA_P, "environments": {e: dict(zip(("axis", "push_sign", "alpha_f"),
+        cfg["resolved"] = {"alpha_p": ALPHA_P, "architecture": arch,
+                           "channel": None if channel is None else [c.summary() for c in channel], "environments": {e: dict(zip(("axis", "push_sign", "alpha_f"),
                                                                           ENVIRONMENTS[e])) for e in envs},
                            "control_period_s": CONTROL_PERIOD_S, "depth_m": args.depth_mm * 1e-3,
                            "rig": rig.summary()}
         write_json(args.json, {"config": cfg, "rows": rows})
-    cycling = [f"{r['environment']}/{r['mode']}" for r in rows if not r["limit_cycle_free"]]
+    cycling = [f"{r['environment']}/{r['mode']}" for r in rows
+               if not r["limit_cycle_free"] or r.get("tele", {}).get("diverged")]
     if cycling:
         print(f"haptic contact: limit-cycle check failed for {', '.join(cycling)} (hold p-p >= 0.1 N + 5 % of the "
               "mean contact force)", file=sys.stderr)
@@ -297,6 +423,9 @@ def register(subparsers) -> None:
     from haptic.rig import add_rig_arguments
 
     add_rig_arguments(p)
+    from haptic.experiments.tele import add_channel_arguments
+
+    add_channel_arguments(p)
     add_json_option(p, "the rows (one per environment and configuration)")
     p.add_argument("--export", default=None, metavar="DIR",
                    help="write every run's time series into DIR as .npz (all axes) and .csv (the contact axis)")
