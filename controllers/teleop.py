@@ -80,14 +80,15 @@ __all__ = [
 #: Header of every message: sender's tick (sequence), flag bits, two counters.
 HEADER = ("seq", "flags", "count_a", "count_b")
 #: master -> slave: displacement from the start [m, rad], velocity [m/s, rad/s], a wave variable,
-#: the port's cumulative energy in (``energy``) and out (``aux``) [J], and the cumulative energy of the
-#: waves it sent (``wave_energy``, sum of w^2/2 Ts: the receiver's hold budget), all in master units.
-DOWN_BLOCKS = ("x_m", "v_m", "wave", "energy", "aux", "wave_energy")
+#: the port's cumulative energy in (``energy``) and out (``aux``) [J], and the cumulative energy it
+#: grants the receiver (``budget``; wave: of the waves sent, sum w^2/2 Ts; passivity: its input energy
+#: less what it keeps in its own reservoir), all in master units.
+DOWN_BLOCKS = ("x_m", "v_m", "wave", "energy", "aux", "budget")
 #: slave -> master: scaled force F_rm [N, N m] (master units), slave pose x_s [m, rad] (slave
 #: units), its servo reference after the limiter (slave units), the sensor's F_r [N, N m] (slave
 #: units), a wave variable (position-position: the slave's coupling point x_c), the port's cumulative
-#: energy in (``energy``) and out (``aux``) [J] and of the waves it sent (``wave_energy``), master units.
-UP_BLOCKS = ("f_rm", "x_s", "x_s_ref", "f_r", "wave", "energy", "aux", "wave_energy")
+#: energy in (``energy``) and out (``aux``) [J] and the energy it grants the master (``budget``), master units.
+UP_BLOCKS = ("f_rm", "x_s", "x_s_ref", "f_r", "wave", "energy", "aux", "budget")
 DOWN_LEN = len(HEADER) + 6 * len(DOWN_BLOCKS)
 UP_LEN = len(HEADER) + 6 * len(UP_BLOCKS)
 _H = len(HEADER)
@@ -328,12 +329,19 @@ class Passivity:
     * Slave PC (admittance causality: force in, position command out): the commanded velocity
       ``v_d`` is scaled by ``c`` in [0, 1] when ``F_s v_d`` would exceed the energy available (a
       series damper ``v_c = v_d - alpha F_s``, ``alpha >= 0``).
-    * Position drift (the slave PC holds back the command): ``v_d = (x_d[k] - x_d[k-1]) / Ts + (x_d -
-      x_c) / drift_tau_s``, so the drift decays with ``drift_tau_s`` whenever the energy allows it
-      (always in free space or while retracting, where the force does no work against it).
+    * Position drift (the slave PC holds back the command): the slave follows the master's increments
+      ``x_d[k] - x_d[k-1]`` first (a retreat returns energy and is always allowed), then ``(x_d -
+      x_c) / drift_tau_s`` from what is left of the budget (never from this tick's retreat), so the
+      drift decays whenever the energy allows it (always in free space, where the force does no work).
+    * Optional master reservoir (``reservoir_share`` of each input increment, while the master holds
+      less than ``reservoir_j``): the master grants the slave only its input less what it keeps
+      (sent as ``budget``, non-decreasing) and may spend what it keeps itself, so it can pay a retreat
+      before the slave's returned energy arrives; still passive (``e_out_m <= e_in_s + kept``,
+      ``e_out_s <= e_in_m - kept``). Off by default (share 0).
 
-    Parameters: ``drift_tau_s`` (0.05 s). Valid for any delay; what the delay costs is transparency
-    (the slave PC holds the slave back while the master's energy is in flight), not stability.
+    Parameters: ``drift_tau_s``, ``force_rate_n_per_s``, ``energy_tol_j`` (the declared initial storage
+    per port and axis), ``reservoir_j``, ``reservoir_share``. Passive for any delay; see
+    docs/teleoperation.md for what the loop does with it.
     """
 
     name = "passivity"
@@ -343,23 +351,44 @@ class Passivity:
         """The drift time constant: ten times the round trip, at least 50 ms (drift correction slower
         than the loop's own delay, so it does not excite it)."""
         rt = _finite("round_trip_s", round_trip_s, nonnegative=True)
-        return {"drift_tau_s": max(0.05, 10.0 * rt)}
+        return {"drift_tau_s": max(0.05, 10.0 * rt), "force_rate_n_per_s": 2000.0, "energy_tol_j": 1.0e-4,
+                "reservoir_j": 0.01, "reservoir_share": 0.0}
 
     class MasterPort(_MasterPort):
         def __init__(self, dt_s: float, drift_tau_s: float = 0.05, force_rate_n_per_s: float = 2000.0,
-                     energy_tol_j: float = 1.0e-4) -> None:
+                     energy_tol_j: float = 1.0e-4, reservoir_j: float = 0.01, reservoir_share: float = 0.0) -> None:
             _finite("drift_tau_s", drift_tau_s, positive=True)
             self.rate = _finite("force_rate_n_per_s", force_rate_n_per_s, positive=True)
             self.energy_tol_j = _finite("energy_tol_j", energy_tol_j, nonnegative=True)
+            self.reservoir_j = _finite("reservoir_j", reservoir_j, nonnegative=True)
+            self.reservoir_share = _finite("reservoir_share", reservoir_share, nonnegative=True)
+            if self.reservoir_share > 1.0:
+                raise ValueError(f"architecture parameter reservoir_share must be from 0 to 1, got {reservoir_share!r}")
             super().__init__(dt_s)
 
         def _reset(self) -> None:
             self._f_new = np.zeros(6)
             self.beta = np.zeros(6)
             """The damping the master PC added on the last tick [N s/m] (>= 0)."""
+            self.reserved = np.zeros(6)
+            """Input energy kept in the master's own reservoir, cumulative [J] (never granted to the slave)."""
 
         def _read(self, up: np.ndarray) -> None:
             self._f_new = block(up, "f_rm").copy()
+
+        def _account(self, f: np.ndarray) -> None:
+            # a share of the input goes to the master's own reservoir while it is below reservoir_j: it
+            # pays the master's output in the round trip before the slave's returned energy arrives
+            p = f * self.v * self.dt_s
+            gain = np.maximum(p, 0.0)
+            level = self.peer_e_in + self.reserved - self.e_out
+            keep = np.minimum(self.reservoir_share * gain, np.maximum(self.reservoir_j - level, 0.0))
+            self.reserved += keep
+            self.e_in += gain
+            self.e_out += np.maximum(-p, 0.0)
+
+        def _fill(self, m: np.ndarray) -> None:
+            block(m, "budget")[:] = self.e_in - self.reserved
 
         def _force(self) -> np.ndarray:
             fd = self._f_new
@@ -371,7 +400,7 @@ class Passivity:
             acted = False
             step = self.rate * dt
             for i in range(6):
-                strict = self.peer_e_in[i] - self.e_out[i]
+                strict = self.peer_e_in[i] + self.reserved[i] - self.e_out[i]
                 # the target: the received force, or as much of it as the energy that came back allows
                 target = fd[i]
                 if -p[i] > max(strict, 0.0):
@@ -398,19 +427,27 @@ class Passivity:
 
     class SlavePort(_SlavePort):
         def __init__(self, dt_s: float, drift_tau_s: float = 0.05, force_rate_n_per_s: float = 2000.0,
-                     energy_tol_j: float = 1.0e-4) -> None:
+                     energy_tol_j: float = 1.0e-4, reservoir_j: float = 0.01, reservoir_share: float = 0.0) -> None:
             self.drift_tau_s = _finite("drift_tau_s", drift_tau_s, positive=True)
             _finite("force_rate_n_per_s", force_rate_n_per_s, positive=True)
             self.energy_tol_j = _finite("energy_tol_j", energy_tol_j, nonnegative=True)
+            _finite("reservoir_j", reservoir_j, nonnegative=True)
+            _finite("reservoir_share", reservoir_share, nonnegative=True)
             super().__init__(dt_s)
 
+        def _read(self, down: np.ndarray) -> None:
+            self.granted = block(down, "budget").copy()
+
         def _reset(self) -> None:
+            self.granted = np.zeros(6)
+            """The energy the master grants (its input less its reservoir), as its newest message said."""
             self.scale = np.ones(6)
             """The slave PC's factor on the commanded velocity on the last tick (in [0, 1])."""
 
         def _command(self, f: np.ndarray) -> np.ndarray:
             dt = self.dt_s
-            if np.array_equal(self.x_c, self._dx_last):
+            drift_free = np.array_equal(self.x_c, self._dx_last)
+            if drift_free:
                 # no drift: the master's increment alone (position-force's command when it is allowed)
                 v1 = (self.dx - self.x_c) / dt
                 v2 = np.zeros(6)
@@ -418,15 +455,16 @@ class Passivity:
                 v1 = (self.dx - self._dx_last) / dt
                 v2 = (self._dx_last - self.x_c) / max(self.drift_tau_s, dt)
             # the master's increment first (a retreat returns energy and is always allowed), then the
-            # drift correction from what is left
-            avail = self.peer_e_in + self.energy_tol_j - self.e_out
+            # drift correction from what is left of the budget -- never from what this tick's retreat
+            # returns: that energy is the master's, which it needs before the slave's force can leave
+            # it (a correction that spent it kept a lagging slave from retreating at all)
+            avail = self.granted + self.energy_tol_j - self.e_out
             self.scale[:] = 1.0
             acted = False
             for v in (v1, v2):
                 o = f * v * dt
                 for i in range(6):
                     if o[i] <= 0.0:
-                        avail[i] -= o[i]
                         continue
                     if o[i] > avail[i]:
                         c = max(avail[i], 0.0) / o[i]
@@ -437,7 +475,7 @@ class Passivity:
                         v[i] *= c
                     avail[i] -= f[i] * v[i] * dt
             self.pc_ticks += acted
-            if not v2.any() and not acted:
+            if drift_free and not acted:
                 return self.dx.copy()
             return self.x_c + (v1 + v2) * dt
 
@@ -469,6 +507,7 @@ class WaveVariables:
     name = "wave"
     B_MAX = 10.0
     M_MAX = 0.5
+    VELOCITY_CUTOFF_HZ = 50.0
 
     @staticmethod
     def design(round_trip_s: float = 0.0, k_env_n_per_m: float = K_ENV_MASTER) -> dict:
@@ -476,7 +515,8 @@ class WaveVariables:
         k = _finite("k_env_n_per_m", k_env_n_per_m, positive=True)
         T = 0.5 * rt
         b = WaveVariables.B_MAX if T * WaveVariables.B_MAX <= WaveVariables.M_MAX else WaveVariables.M_MAX / T
-        return {"b": b, "drift_tau_s": max(0.05, 10.0 * rt)}
+        return {"b": b, "drift_tau_s": max(0.05, 10.0 * rt), "energy_tol_j": 2.0e-3,
+                "velocity_cutoff_hz": WaveVariables.VELOCITY_CUTOFF_HZ}
 
     class _Hold:
         """Energy-supervised hold of a received wave (six axes): the budget is the sender's cumulative
@@ -492,7 +532,7 @@ class WaveVariables:
 
         def take(self, msg: np.ndarray) -> None:
             self.w = block(msg, "wave").copy()
-            self.budget = block(msg, "wave_energy").copy()
+            self.budget = block(msg, "budget").copy()
 
         def use(self) -> np.ndarray:
             w = self.w
@@ -506,11 +546,21 @@ class WaveVariables:
             return out
 
     class MasterPort(_MasterPort):
-        def __init__(self, dt_s: float, b: float = 10.0, drift_tau_s: float = 0.05, energy_tol_j: float = 2.0e-3) -> None:
+        def __init__(self, dt_s: float, b: float = 10.0, drift_tau_s: float = 0.05, energy_tol_j: float = 2.0e-3,
+                     velocity_cutoff_hz: float = 0.0) -> None:
             self.b = _finite("b", b, positive=True)
             _finite("drift_tau_s", drift_tau_s, positive=True)
             self.energy_tol_j = _finite("energy_tol_j", energy_tol_j, nonnegative=True)
+            fc = _finite("velocity_cutoff_hz", velocity_cutoff_hz, nonnegative=True)
+            self._va = math.exp(-2.0 * math.pi * fc * dt_s) if fc > 0.0 else 0.0
             super().__init__(dt_s)
+
+        def message(self, k: int, dx_m) -> np.ndarray:
+            v_prev = self.v
+            m = super().message(k, dx_m)
+            if self._va:  # the port's velocity: the backward difference through a first-order low-pass
+                self.v = self._va * v_prev + (1.0 - self._va) * self.v
+            return m
 
         def _reset(self) -> None:
             self._hold = WaveVariables._Hold(self.dt_s, self.energy_tol_j)
@@ -532,11 +582,13 @@ class WaveVariables:
 
         def _fill(self, m: np.ndarray) -> None:
             block(m, "wave")[:] = self.u
-            block(m, "wave_energy")[:] = self.sent
+            block(m, "budget")[:] = self.sent
 
     class SlavePort(_SlavePort):
-        def __init__(self, dt_s: float, b: float = 10.0, drift_tau_s: float = 0.05, energy_tol_j: float = 2.0e-3) -> None:
+        def __init__(self, dt_s: float, b: float = 10.0, drift_tau_s: float = 0.05, energy_tol_j: float = 2.0e-3,
+                     velocity_cutoff_hz: float = 0.0) -> None:
             self.b = _finite("b", b, positive=True)
+            _finite("velocity_cutoff_hz", velocity_cutoff_hz, nonnegative=True)
             self.drift_tau_s = _finite("drift_tau_s", drift_tau_s, positive=True)
             self.energy_tol_j = _finite("energy_tol_j", energy_tol_j, nonnegative=True)
             super().__init__(dt_s)
@@ -563,15 +615,15 @@ class WaveVariables:
             c = (self.dx - (self.x_c + v * dt)) / max(self.drift_tau_s, dt)
             e = f * c * dt
             for i in range(6):
-                if e[i] > self.credit[i]:
+                if e[i] > 0.0 and e[i] > self.credit[i]:
                     c[i] *= max(self.credit[i], 0.0) / e[i]
-                    e[i] = f[i] * c[i] * dt
-            self.credit -= e
+                    e[i] = min(f[i] * c[i] * dt, max(self.credit[i], 0.0))
+            self.credit = np.maximum(self.credit - e, 0.0)
             return self.x_c + (v + c) * dt
 
         def _fill(self, up: np.ndarray) -> None:
             block(up, "wave")[:] = self.w
-            block(up, "wave_energy")[:] = self.sent
+            block(up, "budget")[:] = self.sent
 
 
 class PositionPosition:
@@ -587,14 +639,16 @@ class PositionPosition:
     Design (:meth:`design`): the P+d controller is stable for constant delays ``T_1``, ``T_2`` when
     ``4 B_m b_s > K_c^2 (T_1^2 + T_2^2)`` (Nuno, Ortega, Barabanov, Basanez, IEEE T-RO 24(3) 2008);
     with ``T_1 = T_2 = T`` and a factor 2 of margin, ``B_m b_s = K_c^2 T^2``. ``b_s = 20 N s/m`` (the
-    slave's admittance at least 5 ms slow against ``K_c + k`` with ``K_c <= 3000``, five times the
+    slave's admittance at least 8 ms slow against ``K_c + k`` with ``K_c <= 1500``, eight times the
     force sensor's 1 ms), ``B_m <= 10 N s/m`` (drag the operator feels in free space), hence
-    ``K_c = min(3000, sqrt(B_max b_s) / T)`` and ``B_m = max(1, K_c^2 T^2 / b_s)``. No energy
-    guarantee under loss or time-varying delay (use ``passivity`` there).
+    ``K_c = min(1500, sqrt(B_max b_s) / T)`` and ``B_m = max(1, K_c^2 T^2 / b_s)``. ``K_c = 1500`` is
+    the master's limit, not the theory's: at zero delay 3000 N/m (with ``B_m`` 3) tripped the master's
+    safety net (its sampled law sees the coupling one period late). No energy guarantee under loss
+    or time-varying delay.
     """
 
     name = "position-position"
-    K_MAX = 3000.0
+    K_MAX = 1500.0
     B_MAX = 10.0
     B_SLAVE = 20.0
     B_MIN = 1.0
@@ -610,7 +664,7 @@ class PositionPosition:
         return {"k_c": k_c, "b_m": b_m, "b_s": P.B_SLAVE}
 
     class MasterPort(_MasterPort):
-        def __init__(self, dt_s: float, k_c: float = 3000.0, b_m: float = 1.0, b_s: float = 20.0) -> None:
+        def __init__(self, dt_s: float, k_c: float = 1500.0, b_m: float = 1.0, b_s: float = 20.0) -> None:
             self.k_c = _finite("k_c", k_c, positive=True)
             self.b_m = _finite("b_m", b_m, nonnegative=True)
             _finite("b_s", b_s, positive=True)
@@ -626,7 +680,7 @@ class PositionPosition:
             return self.k_c * (self.dx - self.x_c) + self.b_m * self.v
 
     class SlavePort(_SlavePort):
-        def __init__(self, dt_s: float, k_c: float = 3000.0, b_m: float = 1.0, b_s: float = 20.0) -> None:
+        def __init__(self, dt_s: float, k_c: float = 1500.0, b_m: float = 1.0, b_s: float = 20.0) -> None:
             self.k_c = _finite("k_c", k_c, positive=True)
             _finite("b_m", b_m, nonnegative=True)
             self.b_s = _finite("b_s", b_s, positive=True)

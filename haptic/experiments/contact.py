@@ -212,10 +212,16 @@ def _channel_energy(mp, sp) -> float:
     return float(mp.e_out.sum() + sp.e_out.sum() - mp.e_in.sum() - sp.e_in.sum())
 
 
-#: Energy the channel may "generate" and still count as passive: the observers' arithmetic is exact
+#: Energy the channel may "generate" and still count as passive, beyond the architecture's declared
+#: initial storage (``energy_tol_j`` per port and axis: 12 of them): the observers' arithmetic is exact
 #: (each port's controller acts on exactly what it counts), so what is left is float rounding of
 #: sums of ~1e4 products of ~1e-3 J: 1e-9 J.
 PASSIVE_TOL_J = 1.0e-9
+
+
+def declared_storage_j(arch_params: dict) -> float:
+    """The channel's declared initial storage [J]: ``energy_tol_j`` per port (2) and axis (6)."""
+    return 12.0 * float(arch_params.get("energy_tol_j", 0.0))
 
 
 def _tele_metrics(arch, ap, link, trace, log, axis, sign, alpha_f, contact_slave, ph) -> dict:
@@ -245,7 +251,8 @@ def _tele_metrics(arch, ap, link, trace, log, axis, sign, alpha_f, contact_slave
         "channel_energy_generated_j": float(ce[-1]) if len(ce) else 0.0,
         "channel_energy_generated_max_j": float(ce.max()) if len(ce) else 0.0,
         "channel_energy_in_j": float(mp.e_in.sum() + sp.e_in.sum()),
-        "passive": bool(len(ce) == 0 or ce.max() <= PASSIVE_TOL_J),
+        "declared_storage_j": declared_storage_j(ap),
+        "passive": bool(len(ce) == 0 or ce.max() <= declared_storage_j(ap) + PASSIVE_TOL_J),
         "pc_dissipated_j": float(mp.dissipated.sum() + sp.dissipated.sum()),
         "pc_ticks_master": int(mp.pc_ticks),
         "pc_ticks_slave": int(sp.pc_ticks),
