@@ -141,6 +141,14 @@ def _finite(name: str, value, *, positive: bool = False, nonnegative: bool = Fal
     return v
 
 
+def _six(name: str, value) -> np.ndarray:
+    """A per-axis parameter: one number for every axis or six (AXIS_NAMES order), each finite and > 0."""
+    vals = [value] * 6 if isinstance(value, (int, float)) else list(value)
+    if len(vals) != 6:
+        raise ValueError(f"architecture parameter {name} must be one number or six, got {value!r}")
+    return np.array([_finite(name, v, positive=True) for v in vals])
+
+
 class _MasterPort:
     """What every master port shares: newest-by-seq, the displacement and velocity it sends, its
     energy observer (module docstring). Subclasses set ``_read(up)`` and ``_force() -> F_m``."""
@@ -497,16 +505,19 @@ class WaveVariables:
     pushes into it spends only what earlier corrections took out), so it never adds energy.
 
     Design (:meth:`design`): in contact the channel is a spring ``b / T`` (``T`` the one-way
-    delay) in series with the environment, in free space a mass ``b T``. ``b = clip(4 k_env T,
-    b_min, b_max)``: the channel spring four times the environment (felt stiffness 0.8 k_env) when
-    that is within ``b_max = 10 N s/m`` (the master's sampled loop adds ``b`` as damping through its
-    force gain: 10 N s/m x 12.5 / 0.05 kg x 0.4 ms = 1, the edge of the explicit step's stability),
-    ``b_min = 2 N s/m`` below ~0.5 ms one way.
+    delay) in series with the environment, in free space a mass ``b T``. Per axis, ``b = B_MAX``
+    (the largest the master's law takes, measured) while ``b T <= M_MAX`` (the hand's own mass),
+    else ``M_MAX / T``. The environment does not change the choice (the felt stiffness
+    ``k (b/T) / (k + b/T)`` grows with ``b`` for any ``k``). ``b`` may be one number or six.
     """
 
     name = "wave"
-    B_MAX = 10.0
-    M_MAX = 0.5
+    #: the largest b each axis' master law takes [N s/m; N m s/rad] (measured: x 10 in contact at zero
+    #: delay, 20 tripped the safety net; z 10 tripped it at the palpation's start on the sample, 5 did
+    #: not; y taken as z; the wrist scaled by its hand inertia, 5e-4 kg m^2 against 0.5 kg)
+    B_MAX = (10.0, 5.0, 5.0, 0.01, 0.01, 0.01)
+    #: the largest felt channel mass b T per axis [kg; kg m^2]: the hand's own
+    M_MAX = (0.5, 0.5, 0.5, 5.0e-4, 5.0e-4, 5.0e-4)
     VELOCITY_CUTOFF_HZ = 50.0
 
     @staticmethod
@@ -514,7 +525,8 @@ class WaveVariables:
         rt = _finite("round_trip_s", round_trip_s, nonnegative=True)
         k = _finite("k_env_n_per_m", k_env_n_per_m, positive=True)
         T = 0.5 * rt
-        b = WaveVariables.B_MAX if T * WaveVariables.B_MAX <= WaveVariables.M_MAX else WaveVariables.M_MAX / T
+        W = WaveVariables
+        b = [bm if T * bm <= mm else mm / T for bm, mm in zip(W.B_MAX, W.M_MAX)]
         return {"b": b, "drift_tau_s": max(0.05, 10.0 * rt), "energy_tol_j": 2.0e-3,
                 "velocity_cutoff_hz": WaveVariables.VELOCITY_CUTOFF_HZ}
 
@@ -548,7 +560,7 @@ class WaveVariables:
     class MasterPort(_MasterPort):
         def __init__(self, dt_s: float, b: float = 10.0, drift_tau_s: float = 0.05, energy_tol_j: float = 2.0e-3,
                      velocity_cutoff_hz: float = 0.0) -> None:
-            self.b = _finite("b", b, positive=True)
+            self.b = _six("b", b)
             _finite("drift_tau_s", drift_tau_s, positive=True)
             self.energy_tol_j = _finite("energy_tol_j", energy_tol_j, nonnegative=True)
             fc = _finite("velocity_cutoff_hz", velocity_cutoff_hz, nonnegative=True)
@@ -574,7 +586,7 @@ class WaveVariables:
 
         def _force(self) -> np.ndarray:
             w = self._hold.use()
-            r = math.sqrt(2.0 * self.b)
+            r = np.sqrt(2.0 * self.b)
             f = self.b * self.v - r * w
             self.u = r * self.v - w
             self.sent += 0.5 * self.u * self.u * self.dt_s
@@ -587,7 +599,7 @@ class WaveVariables:
     class SlavePort(_SlavePort):
         def __init__(self, dt_s: float, b: float = 10.0, drift_tau_s: float = 0.05, energy_tol_j: float = 2.0e-3,
                      velocity_cutoff_hz: float = 0.0) -> None:
-            self.b = _finite("b", b, positive=True)
+            self.b = _six("b", b)
             _finite("velocity_cutoff_hz", velocity_cutoff_hz, nonnegative=True)
             self.drift_tau_s = _finite("drift_tau_s", drift_tau_s, positive=True)
             self.energy_tol_j = _finite("energy_tol_j", energy_tol_j, nonnegative=True)
@@ -609,8 +621,8 @@ class WaveVariables:
             u = self._hold.use()
             # impedance matched: a virtual damper b beside the servo, F' = F + b v, so that a free
             # slave returns no wave (v_s = -F / sqrt(2b)) and the line does not ring between the ends
-            v = (math.sqrt(2.0 * b) * u - f) / (2.0 * b)
-            self.w = -f / math.sqrt(2.0 * b)
+            v = (np.sqrt(2.0 * b) * u - f) / (2.0 * b)
+            self.w = -f / np.sqrt(2.0 * b)
             self.sent += 0.5 * self.w * self.w * dt
             c = (self.dx - (self.x_c + v * dt)) / max(self.drift_tau_s, dt)
             e = f * c * dt

@@ -61,9 +61,9 @@ def test_position_position_design_meets_nuno_with_margin(rt_s):
 
 def test_wave_design_stays_within_the_master_loop_and_the_mass_budget():
     for rt in (0.0, 0.002, 0.01, 0.05, 0.2, 2.0):
-        b = WaveVariables.design(rt)["b"]
-        assert 0 < b <= WaveVariables.B_MAX
-        assert b * rt / 2 <= WaveVariables.M_MAX * (1 + 1e-12)
+        for b, bm, mm in zip(WaveVariables.design(rt)["b"], WaveVariables.B_MAX, WaveVariables.M_MAX):
+            assert 0 < b <= bm
+            assert b * rt / 2 <= mm * (1 + 1e-12)
 
 
 def test_bad_architecture_parameters_are_refused_by_name():
@@ -234,5 +234,5 @@ def test_contact_at_50_ms_channel_energy(arch):
     if arch == "wave":
         assert r["limit_cycle_free"] and r["net_level_max"] == 0 and r["k_felt_n_per_m"] > 0
         # felt stiffness: the channel's spring b/T in series with the environment (within 20 %)
-        b, T, k = t["arch_params"]["b"], 0.025, r["k_ideal_n_per_m"]
+        b, T, k = t["arch_params"]["b"][0], 0.025, r["k_ideal_n_per_m"]
         assert r["k_felt_n_per_m"] == pytest.approx(k * (b / T) / (k + b / T), rel=0.2)
