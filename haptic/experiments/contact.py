@@ -13,6 +13,10 @@ k = 100 N/m at -20 um on z with alpha_f = 1e5; alpha_p = 1e-4) it reports
   alpha_f F_r);
 * limit cycles: the peak-to-peak of F_o over the last 0.5 s of the hold (intent constant); the loop
   is called free of limit cycles when it is below 0.1 N + 5 % of the mean contact force.
+
+With ``--delay-ms``, ``--loss`` (and ``--jitter-ms``, ``--delay-variation-ms``, ``--duplicate``,
+``--channel-seed``, ``--architecture``) the slave runs on its own scene behind an in-process channel
+and a second table gives the channel's energy, the drift and the net's level (docs/teleoperation.md).
 """
 
 from __future__ import annotations

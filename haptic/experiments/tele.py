@@ -239,6 +239,7 @@ def plot(rows: list[dict], out_dir: Path) -> list[Path]:
         axes[1, j].set_title(f"{env}: |drift| at the end of the hold")
         axes[1, j].set_ylabel("drift [nm]")
         axes[1, j].set_yscale("symlog", linthresh=10.0)
+        axes[1, j].set_ylim(bottom=0.0)
         for a in axes[:, j]:
             a.set_xscale("symlog", linthresh=1.0)
             a.grid(True, which="both", alpha=0.3)
