@@ -38,11 +38,12 @@ one's parameters for a declared round-trip delay; docs/teleoperation.md has the 
 
 * :class:`PositionForce` ``position-force`` -- paper Fig. 3, unguarded (observers only).
 * :class:`Passivity` ``passivity`` -- position-force with a passivity observer/controller at each
-  port (Ryu, Artigas, Preusche 2010) and energy-gated position-drift compensation: valid for any
-  delay, time-varying delay, loss, reordering and duplication. The default.
-* :class:`WaveVariables` ``wave`` -- Niemeyer and Slotine 1991 wave transform with impedance ``b``
-  designed for the delay and the environment, energy-limited hold on loss, energy-gated drift
-  compensation.
+  port (Ryu, Artigas, Preusche 2010) and energy-gated position-drift compensation: the channel is
+  passive for any delay, time-varying delay, loss, reordering and duplication (with this master the
+  loop is not stable in contact beyond zero delay: docs/teleoperation.md).
+* :class:`WaveVariables` ``wave`` -- Niemeyer and Slotine 1991 wave transform, impedance matched at
+  the slave, with impedance ``b`` per axis designed for the delay, energy-supervised hold on loss,
+  energy-gated drift compensation. The default (:data:`DEFAULT_ARCHITECTURE`).
 * :class:`PositionPosition` ``position-position`` -- symmetric P+d coupling (stiffness ``K_c``,
   master damping ``B_m``) with the slave made compliant by an admittance on its force sensor
   (damping ``b_s``); stable for constant delay when ``4 B_m b_s > K_c^2 (T_1^2 + T_2^2)`` (Nuno,
