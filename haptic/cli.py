@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "haptic.experiments.bilateral_device",  # haptic bilateral --device URL
     "haptic.sweep",  # haptic sweep
     "haptic.drivers.cli",  # haptic device-emulator, haptic run
+    "haptic.tele.server",  # haptic slave
     "viewer.cli",  # haptic serve
 )
 

@@ -76,7 +76,7 @@ def _scaling(alpha_f: float) -> BilateralScaling:
 
 
 def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_log=None, rig=None,
-                design_rig=None, architecture: str | None = None, channel=None) -> dict:
+                design_rig=None, architecture: str | None = None, channel=None, slave_url: str | None = None) -> dict:
     """One configuration against one environment; return the metrics (module docstring).
 
     ``params`` (a ``BilateralParams``, default ``default_params(mode)``) gives the gains; the
@@ -85,7 +85,10 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
     model between physics and law; ``design_rig`` makes the design for a rig (default: ``rig``).
     ``architecture`` (``controllers.teleop.ARCHITECTURES``) with ``channel`` (a (down, up) pair of
     ``haptic.tele.channel.ChannelParams``) puts the slave on its own scene across that channel;
-    both None: the slave inside the master's scene, as the paper's loop.
+    both None: the slave inside the master's scene, as the paper's loop. ``slave_url``
+    (``udp://HOST:PORT``, ``haptic slave``) puts the slave in another process across UDP instead
+    (its fault options are the channel; ``haptic.tele.udp``); a slave link that goes down ends the
+    run at zero force with ``haptic.tele.link.LinkDown``.
     """
     if env not in ENVIRONMENTS:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENVIRONMENTS)}")
@@ -108,18 +111,32 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
     k_env = e.wall_stiffness_n_per_m if env == "wall" else e.sample_stiffness_n_per_m
     contact_m = contact_slave / ALPHA_P
     traj, ph = contact_trajectory(axis, contact_m, depth_m)
-    tele = None
-    if architecture is not None or channel is not None:
+    tele = sim = None
+    if slave_url is not None:
+        from haptic.tele.udp import udp_slave
+
+        if channel is not None:
+            raise ValueError("a slave across UDP brings its own channel (haptic slave --delay-ms ...): pass no channel")
+        tele, sim = udp_slave(slave_url, params, architecture or "position-force", env, CONTROL_PERIOD_S)
+    elif architecture is not None or channel is not None:
         from haptic.tele.link import InProcessLink, SlaveStation, TeleSlave
 
         down, up = channel if channel is not None else (None, None)
         arch = architecture or "position-force"
         station = SlaveStation(params, arch, CONTROL_PERIOD_S, environment=e)
         tele = TeleSlave(arch, InProcessLink(station, down, up), CONTROL_PERIOD_S)
-    loop = BilateralLoop(params, traj, environment=e, slave=tele)
-    log = loop.run()
+    try:
+        loop = BilateralLoop(params, traj, environment=e, slave=tele, sim=sim)
+        log = loop.run()
+    finally:
+        if tele is not None:
+            tele.close()
     if on_log is not None:
         on_log(log)
+    if log.fault:
+        from haptic.tele.link import LinkDown
+
+        raise LinkDown(log.fault)
     xm = log.master_pos[:, axis]
     fo = log.operator_force[:, axis]
     fr_scaled = alpha_f * log.slave_force[:, axis]
@@ -191,6 +208,22 @@ def _check_args(args) -> None:
             raise ValueError(f"--depth-mm {args.depth_mm:g}: {exc}") from None
     check_output_file("--json", args.json)
     check_output_dir("--export", args.export)
+    if getattr(args, "slave", None) is not None:
+        from haptic.tele.udp import parse_slave_url
+
+        parse_slave_url(args.slave)
+        _slave_kw(args)
+
+
+def _slave_kw(args) -> dict:
+    """``--slave URL``: the slave in another process across UDP (``haptic slave``; its options inject the channel)."""
+    if getattr(args, "slave", None) is None:
+        return {}
+    for opt in ("delay_ms", "loss", "jitter_ms"):
+        if getattr(args, opt, None):
+            raise ValueError(f"--{opt.replace('_', '-')} is the in-process channel; with --slave the slave injects it "
+                             f"(haptic slave --{opt.replace('_', '-')} ...)")
+    return {"slave_url": args.slave}
 
 
 def _envs(args) -> tuple[str, ...]:
@@ -227,6 +260,8 @@ def _cmd(args: argparse.Namespace) -> int:
     from haptic.cliutil import Progress, record_params, run_config_record, write_json
 
     _check_args(args)
+    from haptic.tele.link import LinkDown
+
     rows = []
     from haptic.rig import rig_from_args
 
@@ -241,8 +276,13 @@ def _cmd(args: argparse.Namespace) -> int:
     for env in envs:
         for mode in modes:
             logs = []
-            r = run_contact(mode, env, depth_m=args.depth_mm * 1e-3, on_log=logs.append if args.export else None,
-                            rig=rig, design_rig=rig)
+            try:
+                r = run_contact(mode, env, depth_m=args.depth_mm * 1e-3, on_log=logs.append if args.export else None,
+                                rig=rig, design_rig=rig, **_slave_kw(args))
+            except LinkDown as exc:  # the slave's process died or its link failed: zero force, exit 1
+                progress.close()
+                print(f"haptic contact: {env} {mode}: the run ended on a slave link fault: {exc}", file=sys.stderr)
+                return 1
             if args.export:
                 written += _export(Path(args.export), env, mode, logs[0])
             rows.append(r)
@@ -297,6 +337,9 @@ def register(subparsers) -> None:
     from haptic.rig import add_rig_arguments
 
     add_rig_arguments(p)
+    p.add_argument("--slave", default=None, metavar="udp://HOST:PORT",
+                   help="the slave in another process across UDP (haptic slave; options ?key_file=PATH&ttl_ms=N); "
+                        "default: in process")
     add_json_option(p, "the rows (one per environment and configuration)")
     p.add_argument("--export", default=None, metavar="DIR",
                    help="write every run's time series into DIR as .npz (all axes) and .csv (the contact axis)")
