@@ -49,7 +49,8 @@ def device_params(mode: str) -> BilateralParams:
     return default_params(mode)
 
 
-def device_loop(device, params: BilateralParams, *, ttl_s: float | None = None, environment=None) -> ControlLoop:
+def device_loop(device, params: BilateralParams, *, ttl_s: float | None = None, environment=None,
+                slave_url: str | None = None) -> ControlLoop:
     """The spine with ``device`` (an open ``SafeDevice``) as master and a local slave.
 
     The safety net (``params.net``) watches the law against the host's effort limits; a realism
@@ -60,7 +61,13 @@ def device_loop(device, params: BilateralParams, *, ttl_s: float | None = None, 
     # The device's enable ramp runs before the law's first tick (as in the pulse runs): a law that
     # ran through it would wind its compensator up against motors that are not yet at full force.
     master = DeviceMaster(device, ttl_s=ttl_s, ramp_in_on_reset=True)
-    slave = Slave.local(params, master.dt_s, environment=environment)
+    if slave_url is not None:
+        # the slave in another process across UDP (haptic slave): its link going down e-stops the device
+        from haptic.tele.udp import udp_slave
+
+        slave, master = udp_slave(slave_url, params, "position-force", "scene", master.dt_s, master=master)
+    else:
+        slave = Slave.local(params, master.dt_s, environment=environment)
     limit = [float(v) for v in device.limits.host_effort_limit]
     rig = None if params.rig.ideal else RigStage(params.rig, master.dt_s, limit)
     return ControlLoop(master, force_law(params, master.dt_s, motor_limit=limit), slave=slave, rig=rig)
@@ -111,7 +118,8 @@ def _backend(url: str, operator: str, spiral_freq_hz: float, start_delay_s: floa
 def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: str = "spiral",
                          spiral_freq_hz: float = 1.2, start_delay_s: float = 1.0, seed: int = 0,
                          limits=None, max_force_rate_n_per_s: float | None = None,
-                         on_progress=None, rig=None, design_rig=None, catch_interrupt: bool = False) -> RunRecord:
+                         on_progress=None, rig=None, design_rig=None, catch_interrupt: bool = False,
+                         slave_url: str | None = None) -> RunRecord:
     """Open ``url``, run the bilateral loop in ``mode`` for ``duration_s``, close; return the record.
 
     Args:
@@ -128,6 +136,8 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
             default design).
         catch_interrupt: Ctrl-C ends the run and returns the ticks that ran (``interrupted``)
             instead of raising (the device is disabled and closed either way).
+        slave_url: ``udp://HOST:PORT`` of ``haptic slave`` (None: the slave in process); a slave
+            link that goes down e-stops the device and ends the run with the link named in ``fault``.
 
     Returns:
         The ``RunRecord``; ``info`` holds ``mode``, ``url``, ``device_state``, ``device_stats``
@@ -163,8 +173,9 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
         # A free-running network device paces the loop (as in ``haptic run``): each tick consumes
         # the next STATE in order, so one tick is one device period, never a reused stale sample.
         backend.wait_for_new = True
+    loop = None
     try:
-        loop = device_loop(dev, params)
+        loop = device_loop(dev, params, slave_url=slave_url)
         n = max(int(round(duration_s / loop.dt_s)), 1)
         rec = loop.run(n, on_progress=None if on_progress is None else (lambda k: on_progress(k, n)),
                        catch_interrupt=catch_interrupt)
@@ -179,8 +190,12 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
         except Exception:  # noqa: BLE001 -- a dead device is already at zero and reported
             pass
         rec.info["device_stats"] = dev.stats()
+        if slave_url is not None:
+            rec.info["slave_link"] = loop.slave.link.stats()
         return rec
     finally:
+        if slave_url is not None and loop is not None:
+            loop.slave.close()
         dev.close()
 
 
@@ -210,6 +225,8 @@ def _print(rec: RunRecord, met: dict) -> None:
         else:
             print("safety net: never tripped")
     print("link/device stats():", json.dumps(stats, default=float))
+    if "slave_link" in rec.info:
+        print("slave link stats():", json.dumps(rec.info["slave_link"], default=float))
 
 
 def _cmd(args: argparse.Namespace) -> int:
@@ -223,6 +240,10 @@ def _cmd(args: argparse.Namespace) -> int:
     check_output_file("--json", args.json)
     check_output_file("--save", args.save)
     rig_from_args(args)  # checked before the device is opened
+    if args.slave is not None:
+        from haptic.tele.udp import parse_slave_url
+
+        parse_slave_url(args.slave)
     try:
         from haptic.cliutil import Progress
 
@@ -235,7 +256,8 @@ def _cmd(args: argparse.Namespace) -> int:
                                        on_progress=lambda k, n: progress.advance(k - progress.done),
                                        rig=rig_from_args(args),
                                        design_rig=None if args.design_rig is None else rig_from_options(args.design_rig),
-                                       catch_interrupt=True)  # Ctrl-C: the ticks that ran are still reported
+                                       catch_interrupt=True,  # Ctrl-C: the ticks that ran are still reported
+                                       slave_url=args.slave)
         finally:
             progress.close()
     except DeviceError as exc:
@@ -264,7 +286,8 @@ def _cmd(args: argparse.Namespace) -> int:
               + (" and written" if args.json or args.save else ""), file=sys.stderr)
         return 130
     if rec.fault:
-        print(f"haptic bilateral: the run ended on a device fault: {rec.fault}", file=sys.stderr)
+        what = "a slave link fault" if rec.fault.startswith("slave link") else "a device fault"
+        print(f"haptic bilateral: the run ended on {what}: {rec.fault}", file=sys.stderr)
         return 1
     return 0
 
@@ -285,6 +308,9 @@ def register(subparsers) -> None:
     p.add_argument("--device", default="sim://",
                    help="sim:// (in-process, the hand options below apply) or udp://host:port "
                         "(e.g. haptic device-emulator --lockstep --operator spiral)")
+    p.add_argument("--slave", default=None, metavar="udp://HOST:PORT",
+                   help="the slave in another process across UDP (haptic slave; options ?key_file=PATH&ttl_ms=N); "
+                        "default: in process")
     p.add_argument("--mode", choices=MODES, default="pd_sm", help="master force control")
     p.add_argument("--duration-s", type=positive_float, default=5.0, help=f"run length [s], at most {MAX_DURATION_S:g}")
     p.add_argument("--operator", choices=["none", "spiral", "freehand"], default="spiral",

@@ -201,6 +201,8 @@ class SlaveServer:
         self._refuse_t = time.monotonic()
         self._peer_refused: collections.OrderedDict = collections.OrderedDict()
         self._base_params = None
+        self.on_event = None
+        """Optional ``callable(str)``: a session granted, ended, expired; a master silent beyond its TTL."""
         self.counters = {
             "sessions": 0, "sessions_expired": 0, "refused_hellos": 0, "bad_configs": 0, "resets": 0,
             "steps": 0, "rx_downs": 0, "tx_ups": 0, "duplicated": 0, "out_of_order": 0, "seq_jumps": 0,
@@ -240,6 +242,10 @@ class SlaveServer:
     @property
     def session(self) -> _Session | None:
         return self._s
+
+    def _event(self, text: str) -> None:
+        if self.on_event is not None:
+            self.on_event(text)
 
     # ----------------------------------------------------------------------------- sending
     def _send(self, data: bytes, addr) -> None:
@@ -366,7 +372,7 @@ class SlaveServer:
             return
         if s is not None:
             c["sessions_expired"] += 1
-            self._end_session()
+            self._end_session("expired (taken over by a new HELLO)")
         from controllers.teleop import ARCHITECTURES  # noqa: F401 -- checked in check_hello
         from haptic.scaling import AxisScaling, BilateralScaling, LinearScale
         from haptic.tele.channel import Channel
@@ -385,6 +391,9 @@ class SlaveServer:
         self._info_seq = 0
         self._tx_seq = 0
         self._send_info(self._s)
+        self._event(f"session 0x{token:08x} for {addr[0]}:{addr[1]}: {h.architecture} {h.arch_params}, environment "
+                    f"{tp.ENVIRONMENTS[h.environment]}, alpha_p {h.alpha_p:g}/{h.alpha_p_rot:g}, alpha_f "
+                    f"{h.alpha_f:g}/{h.alpha_f_rot:g}, TTL {h.ttl_us / 1e3:g} ms")
 
     def _send_info(self, s: _Session) -> None:
         f = self.faults
@@ -396,18 +405,19 @@ class SlaveServer:
         self._info_seq += 1
         self._send(data, s.addr)
 
-    def _end_session(self) -> None:
+    def _end_session(self, why: str = "ended") -> None:
         s = self._s
         if s is not None:
             self._ended.append(s.token)
             s.station.reset()  # at rest
+            self._event(f"session 0x{s.token:08x} {why} after {s.tick} ticks of epoch {s.epoch}; the slave is at rest")
         self._s = None
 
     def _on_control(self, s: _Session, pkt: tp.Control) -> None:
         c = self.counters
         if pkt.op is tp.ControlOp.BYE:
             if pkt.epoch == s.epoch:
-                self._end_session()
+                self._end_session("ended by the master (BYE)")
             else:
                 c["replayed_controls"] += 1
             return
@@ -503,7 +513,7 @@ class SlaveServer:
         silent = now - s.rx_s
         if self._expired(s, now):
             self.counters["sessions_expired"] += 1
-            self._end_session()
+            self._end_session(f"expired: the master was silent for {silent:.2f} s")
             return
         if s.dead or self.lockstep:
             return
@@ -512,9 +522,11 @@ class SlaveServer:
             s.dead = True  # the epoch is over: the master must RESET
             self.counters["rests"] += 1
             s.station.port.reset()  # the servo's reference back to home, through its rate limiter
+            self._event(f"master silent {silent * 1e3:.0f} ms (> 2 TTL): the servo goes back to rest; epoch {s.epoch} over")
         elif silent > s.ttl_s and not s.hold:
             s.hold = True
             self.counters["holds"] += 1
+            self._event(f"master silent {silent * 1e3:.0f} ms (> TTL): the servo holds its last reference")
 
     def _rt_tick(self) -> None:
         with self._lock:
@@ -564,7 +576,7 @@ class SlaveServer:
             return
         finally:
             with self._lock:
-                self._end_session()
+                self._end_session("ended: the slave stops")
 
     def start(self) -> "SlaveServer":
         """Bind and serve in a background thread (tests); ``stop()`` ends it."""
@@ -691,7 +703,8 @@ def _cmd(args) -> int:
     import signal
 
     signal.signal(signal.SIGTERM, lambda signum, frame: srv.request_stop())
-    mode = "lockstep (one period per master message)" if args.lockstep else f"real time, {srv.rate_hz:g} Hz"
+    srv.on_event = lambda text: print(f"haptic slave: {text}", flush=True)
+    mode = "lockstep: one period per master message" if args.lockstep else f"real time: {srv.rate_hz:g} Hz on its own clock"
     print(f"haptic slave: serving the slave micromanipulator on udp://{srv.host}:{port} ({mode}); Ctrl-C stops",
           flush=True)
     f = srv.faults

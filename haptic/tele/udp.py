@@ -52,6 +52,9 @@ DEFAULT_TTL_MS: float = 250.0
 """Default TTL of the link [ms]: generous for a shared machine; a rig on a quiet network can use 10-50."""
 URL_OPTIONS = ("key_file", "ttl_ms", "connect_timeout_ms")
 WINDOW = 64
+TTL_MARGIN_S: float = 1.0e-3
+"""The link goes down this long before one TTL of silence: the tick that turns the motors off then
+still ends within the TTL (its compute is ~0.1 ms)."""
 
 
 class SlaveLinkError(ValueError):
@@ -254,10 +257,15 @@ class UdpLink:
     def _go_down(self, why: str) -> None:
         if not self.down:
             self.down = True
-            silent = time.monotonic() - self.last_rx_s
-            self.down_reason = (f"slave link {self.name} down: {why} (TTL {self.ttl_s * 1e3:g} ms; the slave's last "
-                                f"message {silent * 1e3:.1f} ms ago)")
             self.down_s = time.monotonic()
+            silent = self.down_s - self.last_rx_s
+            self.down_reason = f"slave link {self.name} down: {why}, silent {silent * 1e3:.1f} ms (TTL {self.ttl_s * 1e3:g} ms)"
+
+    @property
+    def _deadline_s(self) -> float:
+        """When the slave's silence makes the link down: ``TTL_MARGIN_S`` before one TTL after its last
+        message, so the motors are off (on the next tick's actuation) within one TTL of it."""
+        return self.last_rx_s + self.ttl_s - TTL_MARGIN_S
 
     # ----------------------------------------------------------------------------- receive
     def _read(self, timeout_s: float, *, raw: bool = False) -> list:
@@ -320,8 +328,9 @@ class UdpLink:
             ups.append(a)
         return ups
 
-    def _await(self, ack: int, max_tick: float, resend, what: str) -> list | None:
-        """Lockstep: every part of the answer ``ack``; resend every ``retx`` s; None after the TTL."""
+    def _await(self, ack: int, max_tick: float, resend, what: str, since: float = 0.0) -> list | None:
+        """Lockstep: every part of the answer ``ack``; resend every ``retx`` s; None once the slave was
+        silent for the TTL (counted from ``since`` if later than its last message: a RESET's send)."""
         sent = time.monotonic()
         retx = min(0.02, self.ttl_s / 4.0)
         next_tx = sent + retx
@@ -329,7 +338,7 @@ class UdpLink:
         n_parts = None
         while True:
             now = time.monotonic()
-            left = sent + self.ttl_s - now
+            left = max(self._deadline_s, since + self.ttl_s - TTL_MARGIN_S) - now if since else self._deadline_s - now
             if left <= 0:
                 self._go_down(f"no answer to {what} within the TTL")
                 return None
@@ -393,7 +402,7 @@ class UdpLink:
         self.ttl_s = max(self.ttl_s, self.connect_timeout_s)  # the slave builds its station on RESET
         try:
             if self.lockstep:
-                ups = self._await(tp.ACK_RESET, 0, resend, "the RESET")
+                ups = self._await(tp.ACK_RESET, 0, resend, "the RESET", since=time.monotonic())
             else:
                 ups = self._await_first_up(resend)
         finally:
@@ -499,7 +508,7 @@ class UdpLink:
             self.last_rx_s = time.monotonic()
             self.counters["rx_ups"] += 1
             out.extend(ups)
-        if time.monotonic() - self.last_rx_s > self.ttl_s:
+        if time.monotonic() > self._deadline_s:
             self._go_down("no valid UP within the TTL")
             return []
         return out
@@ -544,6 +553,11 @@ class LinkGuard:
         self._off = [-float(a.offset_n) for a in axes] if axes is not None else [0.0] * 6
         self._zero_text = ""
         self.zeroed_at_s = None
+        """When the motors were turned off (monotonic clock) after the link went down."""
+        self.zeroed_after_s = None
+        """How long after the slave's last message that was [s]."""
+        self.force_before_n = None
+        """The largest |applied force| on x/y/z just before [N]."""
 
     def __getattr__(self, name):
         return getattr(self._master, name)
@@ -556,10 +570,10 @@ class LinkGuard:
         if self.zeroed_at_s is None:
             before = self._master.applied()
             self.zeroed_at_s = time.monotonic()
-            after_s = self.zeroed_at_s - link.last_rx_s
-            peak = max(abs(v) for v in before[:3])
-            self._zero_text = (f"; master motors off {after_s * 1e3:.1f} ms after the slave's last message (TTL "
-                               f"{link.ttl_s * 1e3:g} ms), from {peak:.3f} N")
+            self.zeroed_after_s = self.zeroed_at_s - link.last_rx_s
+            self.force_before_n = max(abs(v) for v in before[:3])
+            self._zero_text = (f"; master motors off (0 N) {self.zeroed_after_s * 1e3:.1f} ms after the slave's last "
+                               f"message, from {self.force_before_n:.3f} N")
         dev = getattr(self._master, "device", None)
         if dev is not None:
             dev.estop()  # the next SafeDevice.tick writes zero and latches
