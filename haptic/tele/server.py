@@ -336,7 +336,9 @@ class SlaveServer:
         s = self._s
         if s is None or pkt.session != s.token or addr != s.addr:
             c["foreign"] += 1
-            if pkt.session not in self._ended:
+            # the live session's own address with a wrong token is a forgery (the master knows its token):
+            # dropped silently, or a spoofed datagram would have the slave end its master's session
+            if pkt.session not in self._ended and (s is None or addr != s.addr):
                 self._refuse(addr, tp.RefuseCode.NO_SESSION, "no session with this token: send HELLO", pkt.seq)
             return
         if isinstance(pkt, tp.Control):
