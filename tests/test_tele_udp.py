@@ -587,3 +587,18 @@ def test_a_silent_master_makes_the_real_time_slave_hold_then_rest():
         assert n > 500
     finally:
         srv.stop()
+
+
+def test_slave_help_documents_every_option_with_its_default(capsys):
+    from haptic.cli import build_parser
+
+    assert main(["slave", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "``" not in text and "docs/slave-protocol.md" in text
+    for action in build_parser().subcommands["slave"]._actions:
+        if action.option_strings and action.dest != "help":
+            assert action.help, action.option_strings
+            if action.default not in (None, False):
+                opt = action.option_strings[0]
+                m = re.search(rf"\n  {re.escape(opt)}\b.*?(?=\n  -|\Z)", text, re.S)
+                assert m and "default" in m.group(0), f"slave {opt}: default not shown"

@@ -175,7 +175,7 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
         backend.wait_for_new = True
     loop = None
     try:
-        loop = device_loop(dev, params, slave_url=slave_url)
+        loop = device_loop(dev, params) if slave_url is None else device_loop(dev, params, slave_url=slave_url)
         n = max(int(round(duration_s / loop.dt_s)), 1)
         rec = loop.run(n, on_progress=None if on_progress is None else (lambda k: on_progress(k, n)),
                        catch_interrupt=catch_interrupt)

@@ -24,7 +24,8 @@ TTL (the master's, from HELLO): a master silent beyond it makes the servo hold i
 (UP status HOLD); beyond twice the TTL the servo goes back to rest (its reference to home, through
 its rate limiter; status REST) and the epoch is over (its DOWNs are dropped until a RESET); beyond
 the session timeout (4 TTL, at least 1 s) the session ends and any master may say HELLO. In
-lockstep nothing moves while the master is silent; an expired session leaves the station at rest.
+lockstep nothing moves while the master is silent (its session timeout is 4 TTL, at least 5 s); an
+expired session leaves the station at rest.
 
 It binds 127.0.0.1 unless ``--host`` says otherwise; beyond loopback it needs ``--key-file`` (every
 datagram then carries an HMAC-SHA256) and refuses to start without one.
@@ -154,7 +155,7 @@ class SlaveServer:
         key: shared key (>= 16 bytes): HMAC on every datagram; required beyond loopback.
         delay_ms, loss, jitter_ms, duplicate, seed: fault injection, ``haptic.tele.channel.round_trip``.
         dt_s: control period [s].
-        session_timeout_s: silence after which the session ends (default: 4 TTL, at least 1 s).
+        session_timeout_s: silence after which the session ends (default: 4 TTL, at least 1 s; lockstep 5 s).
         refusals_per_s: most REFUSEs per second in all (one address: 2 per second).
     """
 
@@ -349,7 +350,9 @@ class SlaveServer:
     def _session_timeout(self, s: _Session) -> float:
         if self.session_timeout_s is not None:
             return self.session_timeout_s
-        return max(1.0, 4.0 * s.ttl_s)
+        # lockstep: nothing moves while the master is silent, so its session is kept longer (a master
+        # that builds its scene between two RESETs on a loaded machine must not lose it)
+        return max(5.0 if self.lockstep else 1.0, 4.0 * s.ttl_s)
 
     def _expired(self, s: _Session, now: float) -> bool:
         return now - s.rx_s > self._session_timeout(s)
@@ -384,8 +387,13 @@ class SlaveServer:
             position=AxisScaling(translation=LinearScale(gain=h.alpha_p), rotation=LinearScale(gain=h.alpha_p_rot)),
             force=AxisScaling(translation=LinearScale(gain=h.alpha_f), rotation=LinearScale(gain=h.alpha_f_rot)))
         params = self._base_params.replace(scaling=scaling)
-        station = SlaveStation(params, h.architecture, self.dt_s, environment=environment_for(h.environment),
-                               arch_params=tp.parse_arch_params(h.arch_params))
+        try:
+            station = SlaveStation(params, h.architecture, self.dt_s, environment=environment_for(h.environment),
+                                   arch_params=tp.parse_arch_params(h.arch_params))
+        except Exception as exc:  # noqa: BLE001 -- whatever the configuration broke is the master's to hear
+            c["bad_configs"] += 1
+            self._refuse(addr, tp.RefuseCode.BAD_CONFIG, f"the slave could not build its station: {exc}")
+            return
         down, up = self.channel_params
         token = secrets.randbits(32) or 1
         self._s = _Session(token, addr, h, station, (Channel(down, self.dt_s), Channel(up, self.dt_s)))

@@ -155,8 +155,11 @@ class UdpLink:
         self.architecture = architecture
         self.environment = environment
         self.arch_params = dict(arch_params or {})
-        self._arch_json = json.dumps(self.arch_params, sort_keys=True, allow_nan=False)
-        tp.parse_arch_params(self._arch_json)  # the bounds the slave applies, checked here first
+        try:
+            self._arch_json = json.dumps(self.arch_params, sort_keys=True, allow_nan=False)
+            tp.parse_arch_params(self._arch_json)  # the bounds the slave applies, checked here first
+        except (TypeError, ValueError) as exc:
+            raise SlaveLinkError(f"arch_params {self.arch_params!r} cannot go in the handshake: {exc}") from None
         if len(self._arch_json.encode()) > tp.ARCH_PARAMS_MAX:
             raise SlaveLinkError(f"arch_params is {len(self._arch_json)} bytes of JSON; at most {tp.ARCH_PARAMS_MAX}")
         pg, fg = scaling.position.gains_at_zero, scaling.force.gains_at_zero
