@@ -53,9 +53,30 @@ def _stop(p) -> None:
         p.communicate()
 
 
+def _capture_links() -> list:
+    """Keep the ``UdpLink`` of every ``udp_slave`` call (for its statistics after the run)."""
+    from haptic.tele import udp
+
+    links: list = []
+    if getattr(udp.udp_slave, "_captures", None) is not None:
+        return udp.udp_slave._captures
+    orig = udp.udp_slave
+
+    def wrapped(*a, **kw):
+        tele, guard = orig(*a, **kw)
+        links.append(tele.link)
+        return tele, guard
+
+    wrapped._captures = links
+    udp.udp_slave = wrapped
+    return links
+
+
 def _compare(args) -> int:
     from haptic.experiments.contact import run_contact
     from haptic.tele.channel import round_trip
+
+    links = _capture_links()
 
     worst = 0.0
     mode_words = "its own 2.5 kHz clock" if args.realtime else "lockstep"
@@ -85,7 +106,9 @@ def _compare(args) -> int:
             if key in args.judge:
                 worst = max(worst, rel)
             print(f"{d:5g} ms {label:<17} {sa:>14} {sb:>14} {sr:>10}")
-        print(f"{'':8}(UDP run: {wall:.1f} s wall)")
+        st = links[-1].stats() if links else {}
+        print(f"{'':8}(UDP run: {wall:.1f} s wall for {20001 * 4e-4:.1f} s; master ticks late by more than a period: "
+              f"{st.get('late_ticks', 0)} (resyncs {st.get('resyncs', 0)}), DOWN retransmits {st.get('retransmits', 0)}, UP datagrams {st.get('rx_ups', 0)})")
     ok = worst <= args.tolerance
     print(f"largest relative difference of {', '.join(args.judge)}: {100 * worst:.3f} % "
           f"({'within' if ok else 'BEYOND'} {100 * args.tolerance:g} %)")

@@ -163,7 +163,7 @@ class SlaveServer:
                  key: bytes | None = None, delay_ms: float = 0.0, loss: float = 0.0, jitter_ms: float = 0.0,
                  duplicate: float = 0.0, seed: int = 0, dt_s: float | None = None,
                  session_timeout_s: float | None = None, refusals_per_s: float = 20.0,
-                 spin_s: float = 1.0e-3) -> None:
+                 spin_s: float = 2.0e-4) -> None:
         from haptic.params import CONTROL_PERIOD_S
         from haptic.tele.channel import round_trip
 

@@ -52,6 +52,10 @@ DEFAULT_TTL_MS: float = 250.0
 """Default TTL of the link [ms]: generous for a shared machine; a rig on a quiet network can use 10-50."""
 URL_OPTIONS = ("key_file", "ttl_ms", "connect_timeout_ms")
 WINDOW = 64
+RESYNC_S: float = 2.0e-3
+"""A real-time master more than this behind its schedule [s] restarts the schedule from now."""
+SPIN_S: float = 2.0e-4
+"""A real-time master sleeps each wait but its last ``SPIN_S`` [s], which it spins (sleep overshoots ~60 us)."""
 TTL_MARGIN_S: float = 1.0e-3
 """The link goes down this long before one TTL of silence: the tick that turns the motors off then
 still ends within the TTL (its compute is ~0.1 ms)."""
@@ -187,7 +191,7 @@ class UdpLink:
         self._epoch_s = 0.0
         self.counters = {"tx_downs": 0, "rx_ups": 0, "retransmits": 0, "corrupt": 0, "foreign": 0, "stale": 0,
                          "duplicated": 0, "out_of_order": 0, "seq_jumps": 0, "bad_values": 0, "refusals": 0,
-                         "late_ticks": 0, "resets": 0}
+                         "late_ticks": 0, "resyncs": 0, "resets": 0}
 
     # ----------------------------------------------------------------------------- session
     @property
@@ -476,12 +480,17 @@ class UdpLink:
         target = self._t0 + (k + 1) * self.dt_s
         wait = target - time.monotonic()
         if wait > 0.0:
-            if wait > 1e-3:
-                time.sleep(wait - 5e-4)
+            if wait > SPIN_S:
+                time.sleep(wait - SPIN_S)  # a shared machine: sleep most of the wait, spin only its end
             while time.monotonic() < target:
                 pass
         elif wait < -self.dt_s:
             self.counters["late_ticks"] += 1
+            if wait < -RESYNC_S:
+                # fallen behind (the host did not run us): start the schedule again from now instead of
+                # running ticks back to back, which would add the lag to the link's delay for ever
+                self._t0 -= wait
+                self.counters["resyncs"] += 1
 
     def receive(self, k: int) -> list:
         if self.down or self._sock is None:
