@@ -322,37 +322,45 @@ def test_a_lockstep_slave_in_another_process_gives_the_in_process_channel_figure
     assert udp["limit_cycle_free"]
 
 
-def test_a_keyed_lockstep_session_gives_the_same_ticks():
-    """HMAC on every datagram changes nothing in what the ticks compute (a short run of the link)."""
+@pytest.mark.parametrize("keyed, delay_ms, loss, jitter_ms, duplicate", [
+    (True, 2.0, 0.2, 0.0, 0.0),  # HMAC on every datagram, a lossy channel
+    (False, 4.0, 0.05, 8.0, 0.3),  # jitter of 20 periods and duplicates: several up messages due at once
+])
+def test_a_lockstep_link_delivers_what_the_in_process_channel_delivers(keyed, delay_ms, loss, jitter_ms, duplicate,
+                                                                         tmp_path):
+    """Tick by tick, the up messages the master receives across UDP are those of ``InProcessLink`` with
+    the same channel parameters (answers of several parts included)."""
     from haptic.bilateral import BilateralParams
     from haptic.tele.channel import round_trip
     from haptic.tele.link import InProcessLink, SlaveStation
+    from haptic.tele.server import environment_for
 
-    kf = ROOT / "tests" / ".tele_key_for_test"
+    kf = tmp_path / "key"
     kf.write_bytes(KEY)
-    try:
-        with SlaveServer(port=0, lockstep=True, key=KEY, delay_ms=2.0, loss=0.2, seed=3) as srv:
-            link = _link(srv.port, url=f"udp://127.0.0.1:{srv.port}?ttl_ms=2000&key_file={kf}")
-            params = BilateralParams().replace(scaling=_scaling())
-            from haptic.tele.server import environment_for
-
-            ref = InProcessLink(SlaveStation(params, "position-force", DT, environment=environment_for(1)),
-                                *round_trip(2.0, 0.2, seed=3))
-            link.reset()
-            got_a, got_b = [], []
-            for k in range(300):
-                got_a += [u.tolist() for u in link.receive(k)]
-                got_b += [u.tolist() for u in ref.receive(k)]
-                d = new_down(k)
-                d[4] = 1e-4 * k  # the master moves along x
-                link.send(k, d)
-                ref.send(k, d)
-                link.step(k)
-                ref.step(k)
-            link.close()
-        assert got_a == got_b and len(got_a) > 100
-    finally:
-        kf.unlink()
+    fi = dict(delay_ms=delay_ms, loss=loss, jitter_ms=jitter_ms, duplicate=duplicate, seed=3)
+    with SlaveServer(port=0, lockstep=True, key=KEY if keyed else None, **fi) as srv:
+        url = f"udp://127.0.0.1:{srv.port}?ttl_ms=2000" + (f"&key_file={kf}" if keyed else "")
+        link = _link(srv.port, url=url)
+        params = BilateralParams().replace(scaling=_scaling())
+        ref = InProcessLink(SlaveStation(params, "position-force", DT, environment=environment_for(1)),
+                            *round_trip(delay_ms, loss, jitter_ms=jitter_ms, duplicate=duplicate, seed=3))
+        link.reset()
+        got_a, got_b, most = [], [], 0
+        for k in range(600):
+            a, b = link.receive(k), ref.receive(k)
+            most = max(most, len(a))
+            got_a.append([u.tolist() for u in a])
+            got_b.append([u.tolist() for u in b])
+            d = new_down(k)
+            d[4] = 1e-4 * k  # the master moves along x
+            link.send(k, d)
+            ref.send(k, d)
+            link.step(k)
+            ref.step(k)
+        link.close()
+    assert got_a == got_b and sum(map(len, got_a)) > 300
+    if jitter_ms:
+        assert most > tp.UP_PER_DATAGRAM  # some answers took more than one datagram
 
 
 # ------------------------------------------------------------------------------------------ must-show (b)
@@ -609,3 +617,29 @@ def test_slave_help_documents_every_option_with_its_default(capsys):
                 opt = action.option_strings[0]
                 m = re.search(rf"\n  {re.escape(opt)}\b.*?(?=\n  -|\Z)", text, re.S)
                 assert m and "default" in m.group(0), f"slave {opt}: default not shown"
+
+
+def test_ctrl_c_mid_run_says_bye_and_leaves_the_outputs_as_they_were(tmp_path, monkeypatch, capsys):
+    """Ctrl-C in ``haptic contact --slave``: exit 130, the slave told (BYE: it goes to rest at once, not
+    after a TTL), and an existing --json file untouched."""
+    events = []
+    with SlaveServer(port=0, lockstep=True) as srv:
+        srv.on_event = events.append
+        orig = UdpLink.step
+
+        def step(self, k):
+            if k == 300:
+                raise KeyboardInterrupt
+            return orig(self, k)
+
+        monkeypatch.setattr(UdpLink, "step", step)
+        out = tmp_path / "c.json"
+        out.write_text("an earlier record\n")
+        rc = main(["contact", "--env", "wall", "--mode", "pd", "--quiet", "--json", str(out),
+                   "--slave", f"udp://127.0.0.1:{srv.port}"])
+        deadline = time.monotonic() + 5
+        while srv.session is not None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert rc == 130 and srv.session is None
+    assert any("ended by the master (BYE)" in e for e in events), events
+    assert out.read_text() == "an earlier record\n"
