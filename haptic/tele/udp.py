@@ -337,7 +337,8 @@ class UdpLink:
 
     def _await(self, ack: int, max_tick: float, resend, what: str, since: float = 0.0) -> list | None:
         """Lockstep: every part of the answer ``ack``; resend every ``retx`` s; None once the slave was
-        silent for the TTL (counted from ``since`` if later than its last message: a RESET's send)."""
+        silent for the TTL, counted from its last message or from ``since`` (this request's send),
+        whichever is later: a master that stalled before sending is not a silent slave."""
         sent = time.monotonic()
         retx = min(0.02, self.ttl_s / 4.0)
         next_tx = sent + retx
@@ -473,7 +474,8 @@ class UdpLink:
                 except OSError:
                     pass
 
-            ups = self._await(k, k + 1, resend, f"DOWN {k}")
+            # the DOWN's own send time counts too: a master that stalled before sending is not a silent slave
+            ups = self._await(k, k + 1, resend, f"DOWN {k}", since=time.monotonic())
             self._ups = ups if ups is not None else []
             return
         # real time: the master's clock
