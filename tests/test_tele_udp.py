@@ -643,3 +643,12 @@ def test_ctrl_c_mid_run_says_bye_and_leaves_the_outputs_as_they_were(tmp_path, m
         assert rc == 130 and srv.session is None
     assert any("ended by the master (BYE)" in e for e in events), events
     assert out.read_text() == "an earlier record\n"
+
+
+def test_message_values_beyond_1e9_are_refused_by_the_parser():
+    d = new_down(4)
+    d[4] = 2e9
+    assert tp.decode(tp.encode_down(4, 0, epoch=1, values=d, session=1)) == (None, "range")
+    u = new_up(4)
+    u[10] = -3e9
+    assert tp.decode(tp.encode_up(4, 0, epoch=1, ack=3, slave_tick=4, ups=[u], session=1)) == (None, "range")

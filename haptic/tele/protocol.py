@@ -22,8 +22,8 @@ The payload of DOWN and UP is the architecture's message (``controllers.teleop``
 vectors of ``DOWN_LEN`` / ``UP_LEN``), so a lockstep run across UDP is bit for bit the in-process one.
 
 ``decode`` never raises: anything too short or long, of another magic, version or type, with
-reserved bits or pad bytes set, a bad CRC / MAC, a missing MAC where a key is configured, or a
-non-finite number is ``(None, reason)``.
+reserved bits or pad bytes set, a bad CRC / MAC, a missing MAC where a key is configured, a
+non-finite number, or a message value beyond +-``MAX_ABS`` (1e9) is ``(None, reason)``.
 """
 
 from __future__ import annotations
@@ -314,6 +314,17 @@ def _finite(vals) -> bool:
     return True
 
 
+MAX_ABS: float = 1.0e9
+"""Largest magnitude of any value of a down or up message: anything beyond is a broken or hostile peer."""
+
+
+def _bounded(vals) -> bool:
+    for v in vals:
+        if not -MAX_ABS <= v <= MAX_ABS:  # NaN fails too
+            return False
+    return True
+
+
 def _nul_padded(raw: bytes) -> str | None:
     """The text before the first NUL, or None when anything but NULs follows it / it is not UTF-8."""
     head, _, tail = raw.partition(b"\0")
@@ -370,6 +381,8 @@ def decode(data: bytes, key: bytes | None = None):
             vals = _DOWN_VALUES.unpack_from(data, off + _DOWN_HEAD.size)
             if not _finite(vals):
                 return None, "nan"
+            if not _bounded(vals):
+                return None, "range"
             has = bool(fl & DOWN_HAS_MSG)
             if has and vals[0] != seq:
                 return None, "seq_mismatch"  # the message's own tick is the datagram's seq
@@ -386,6 +399,8 @@ def decode(data: bytes, key: bytes | None = None):
             for u in ups:
                 if not _finite(u):
                     return None, "nan"
+                if not _bounded(u):
+                    return None, "range"
             return Up(seq, t_send, epoch, ack, tick, part, parts, status, ups, session), ""
         if kind is MsgType.HELLO:
             f = _HELLO.unpack_from(data, off)

@@ -140,6 +140,7 @@ class _Session:
         self.seen: collections.deque = collections.deque(maxlen=WINDOW)
         self.last_down_s = self.rx_s
         self.cache: list[bytes] = []
+        self.reset_cache: list[bytes] = []
         self.tick = 0
         self.hold = False
         self.rest = False
@@ -432,17 +433,18 @@ class SlaveServer:
                 c["replayed_controls"] += 1
             return
         # RESET
-        if pkt.epoch == s.epoch and pkt.nonce == s.reset_nonce and s.cache and not s.dead:
+        if pkt.epoch == s.epoch and pkt.nonce == s.reset_nonce and s.reset_cache and not s.dead:
             s.rx_s = time.monotonic()
             c["retransmits_answered"] += 1
-            for d in s.cache:  # the answer was lost: the same answer again
+            for d in s.reset_cache:  # the answer was lost: the same answer again
                 self._send(d, s.addr)
             return
         if pkt.epoch != s.epoch + 1 or pkt.nonce == 0 or pkt.nonce in s.nonces:
             c["replayed_controls"] += 1
             return
         now = time.monotonic()
-        s.nonces.add(pkt.nonce)
+        if len(s.nonces) < 65536:
+            s.nonces.add(pkt.nonce)
         s.reset_nonce = pkt.nonce
         s.epoch = pkt.epoch
         s.dead = s.hold = s.rest = False
@@ -457,7 +459,7 @@ class SlaveServer:
         # exactly InProcessLink.reset: the first up message enters the channel at tick 0
         s.up_ch.send(0, st.sense(0))
         c["resets"] += 1
-        s.cache = self._send_ups(s, tp.ACK_RESET, s.up_ch.receive(0))
+        s.cache = s.reset_cache = self._send_ups(s, tp.ACK_RESET, s.up_ch.receive(0))
 
     def _on_down(self, s: _Session, d: tp.Down) -> None:
         c = self.counters
