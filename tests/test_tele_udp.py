@@ -652,3 +652,20 @@ def test_message_values_beyond_1e9_are_refused_by_the_parser():
     u = new_up(4)
     u[10] = -3e9
     assert tp.decode(tp.encode_up(4, 0, epoch=1, ack=3, slave_tick=4, ups=[u], session=1)) == (None, "range")
+
+
+def test_arch_params_designed_for_the_slaves_declared_channel():
+    """``arch_params=f(round_trip_s)``: the link asks the slave what it injects (a probe, no session)
+    and sends ``f`` of its round trip; the slave's port is built with exactly those parameters."""
+    seen = []
+
+    def design(rt_s):
+        seen.append(rt_s)
+        return {}
+
+    with SlaveServer(port=0, lockstep=True, delay_ms=14.0) as srv:
+        link = _link(srv.port, arch_params=design)
+        link.connect()
+        assert seen == [pytest.approx(0.014)] and srv.counters["probes"] == 1 and srv.counters["sessions"] == 1
+        link.reset()
+        link.close()

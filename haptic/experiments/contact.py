@@ -117,7 +117,11 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
 
         if channel is not None:
             raise ValueError("a slave across UDP brings its own channel (haptic slave --delay-ms ...): pass no channel")
-        tele, sim = udp_slave(slave_url, params, architecture or "position-force", env, CONTROL_PERIOD_S)
+        import controllers.teleop as teleop
+
+        # the architecture a tele run gets by default (position-force until the architectures land)
+        arch = architecture or getattr(teleop, "DEFAULT_ARCHITECTURE", "position-force")
+        tele, sim = udp_slave(slave_url, params, arch, env, CONTROL_PERIOD_S)
     elif architecture is not None or channel is not None:
         from haptic.tele.link import InProcessLink, SlaveStation, TeleSlave
 

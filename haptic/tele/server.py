@@ -210,7 +210,7 @@ class SlaveServer:
             "steps": 0, "rx_downs": 0, "tx_ups": 0, "duplicated": 0, "out_of_order": 0, "seq_jumps": 0,
             "stale_epoch": 0, "corrupt": 0, "foreign": 0, "auth_failed": 0, "version_refused": 0,
             "replayed_controls": 0, "holds": 0, "rests": 0, "refusals_sent": 0, "refusals_suppressed": 0,
-            "retransmits_answered": 0,
+            "retransmits_answered": 0, "probes": 0,
         }
 
     # ----------------------------------------------------------------------------- setup
@@ -362,6 +362,16 @@ class SlaveServer:
         c = self.counters
         s = self._s
         now = time.monotonic()
+        if h.architecture == "":
+            # a probe: what this slave is and injects (so the master can design its architecture for the
+            # channel it will see); it opens no session and touches none
+            c["probes"] += 1
+            f = self.faults
+            self._send(tp.encode_info(0, _now_us(), hello_nonce=h.nonce, lockstep=self.lockstep, rate_hz=self.rate_hz,
+                                      ttl_us=0, session_timeout_us=0, delay_ms=f["delay_ms"], loss=f["loss"],
+                                      jitter_ms=f["jitter_ms"], seed=f["seed"], name="haptic-slave", session=0,
+                                      key=self.key), addr)
+            return
         if s is not None and addr == s.addr and h.nonce == s.nonce:
             s.rx_s = now
             self._send_info(s)  # a repeated HELLO: the same session

@@ -123,7 +123,9 @@ class UdpLink:
         environment: ``haptic.tele.protocol.ENVIRONMENTS`` name.
         scaling: the run's ``haptic.scaling.BilateralScaling`` (linear: its gains are sent).
         dt_s: control period [s].
-        arch_params: the ports' keyword arguments (JSON-able).
+        arch_params: the ports' keyword arguments (JSON-able), or ``f(round_trip_s) -> dict``: then the
+            link first asks the slave for its declared channel (a probe HELLO, no session) and sends
+            ``f`` of its round-trip delay (an architecture designed for the delay it will see).
         force_limits: ``haptic.scaling.SafetyLimits`` of the scaled force: an up message beyond them is
             dropped (None: no bound beyond finiteness).
         key: shared key (overrides ``key_file=``).
@@ -158,14 +160,8 @@ class UdpLink:
                                  "not linear")
         self.architecture = architecture
         self.environment = environment
-        self.arch_params = dict(arch_params or {})
-        try:
-            self._arch_json = json.dumps(self.arch_params, sort_keys=True, allow_nan=False)
-            tp.parse_arch_params(self._arch_json)  # the bounds the slave applies, checked here first
-        except (TypeError, ValueError) as exc:
-            raise SlaveLinkError(f"arch_params {self.arch_params!r} cannot go in the handshake: {exc}") from None
-        if len(self._arch_json.encode()) > tp.ARCH_PARAMS_MAX:
-            raise SlaveLinkError(f"arch_params is {len(self._arch_json)} bytes of JSON; at most {tp.ARCH_PARAMS_MAX}")
+        self._arch_fn = arch_params if callable(arch_params) else None
+        self._set_arch_params({} if self._arch_fn is not None else arch_params)
         pg, fg = scaling.position.gains_at_zero, scaling.force.gains_at_zero
         self._alphas = (float(pg[0]), float(pg[3]), float(fg[0]), float(fg[3]))
         self.dt_s = float(dt_s)
@@ -193,6 +189,16 @@ class UdpLink:
                          "duplicated": 0, "out_of_order": 0, "seq_jumps": 0, "bad_values": 0, "refusals": 0,
                          "late_ticks": 0, "resyncs": 0, "resets": 0}
 
+    def _set_arch_params(self, arch_params) -> None:
+        self.arch_params = dict(arch_params or {})
+        try:
+            self._arch_json = json.dumps(self.arch_params, sort_keys=True, allow_nan=False)
+            tp.parse_arch_params(self._arch_json)  # the bounds the slave applies, checked here first
+        except (TypeError, ValueError) as exc:
+            raise SlaveLinkError(f"arch_params {self.arch_params!r} cannot go in the handshake: {exc}") from None
+        if len(self._arch_json.encode()) > tp.ARCH_PARAMS_MAX:
+            raise SlaveLinkError(f"arch_params is {len(self._arch_json)} bytes of JSON; at most {tp.ARCH_PARAMS_MAX}")
+
     # ----------------------------------------------------------------------------- session
     @property
     def lockstep(self) -> bool:
@@ -218,43 +224,47 @@ class UdpLink:
         sock.setblocking(False)
         sock.connect(addr)  # only the slave's datagrams reach this socket
         self._sock = sock
-        nonce = secrets.randbits(32) or 1
-        a = self._alphas
-        hello = tp.encode_hello(0, _now_us(), nonce=nonce, environment=tp.ENVIRONMENTS.index(self.environment),
-                                ttl_us=int(round(self.ttl_s * 1e6)), dt_s=self.dt_s, alpha_p=a[0], alpha_p_rot=a[1],
-                                alpha_f=a[2], alpha_f_rot=a[3], architecture=self.architecture,
-                                arch_params=self._arch_json, key=self.key)
-        end = time.monotonic() + self.connect_timeout_s
-        next_hello = 0.0
-        refused: tp.Refuse | None = None
-        while time.monotonic() < end:
-            now = time.monotonic()
-            if now >= next_hello:
-                try:
-                    sock.send(hello)
-                except OSError:
-                    pass
-                next_hello = now + 0.1
-            for pkt in self._read(0.02, raw=True):
-                if isinstance(pkt, tp.Info) and pkt.hello_nonce == nonce and pkt.session:
-                    self.info, self.session = pkt, pkt.session
-                elif isinstance(pkt, tp.Refuse):
-                    refused = pkt
-            if self.info is not None:
-                break
-            if refused is not None:
-                self._close_socket()
-                raise SlaveLinkError(f"slave link {self.name} refused the session ({refused.code.name}): {refused.text}")
-        if self.info is None:
-            self._close_socket()
-            raise SlaveLinkError(f"slave link {self.name}: no INFO answer within {self.connect_timeout_s:g} s (is "
-                                 f"`haptic slave --port {self.port}` running"
-                                 + (", with the same --key-file" if self.key else "") + "?)")
+        if self._arch_fn is not None:
+            # arch_params designed for the slave's declared channel: ask it first (a probe opens no session)
+            probe = self._handshake("", "{}", probe=True)
+            self._set_arch_params(self._arch_fn(probe.delay_ms * 1e-3))
+        self.info = self._handshake(self.architecture, self._arch_json)
+        self.session = self.info.session
         if abs(self.info.rate_hz * self.dt_s - 1.0) > 1e-9:
             self._close_socket()
             raise SlaveLinkError(f"slave link {self.name}: the slave runs at {self.info.rate_hz:g} Hz, this master at "
                                  f"{1 / self.dt_s:g} Hz")
         self.last_rx_s = time.monotonic()
+
+    def _handshake(self, architecture: str, arch_json: str, *, probe: bool = False) -> tp.Info:
+        """HELLO (repeated every 0.1 s) until the INFO that answers it; a REFUSE or no answer is a
+        ``SlaveLinkError``. A probe (no architecture) gets an INFO of session 0 and opens nothing."""
+        nonce = secrets.randbits(32) or 1
+        a = self._alphas
+        hello = tp.encode_hello(0, _now_us(), nonce=nonce, environment=tp.ENVIRONMENTS.index(self.environment),
+                                ttl_us=int(round(self.ttl_s * 1e6)), dt_s=self.dt_s, alpha_p=a[0], alpha_p_rot=a[1],
+                                alpha_f=a[2], alpha_f_rot=a[3], architecture=architecture, arch_params=arch_json,
+                                key=self.key)
+        end = time.monotonic() + self.connect_timeout_s
+        next_hello = 0.0
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if now >= next_hello:
+                try:
+                    self._sock.send(hello)
+                except OSError:
+                    pass
+                next_hello = now + 0.1
+            for pkt in self._read(0.02, raw=True):
+                if isinstance(pkt, tp.Info) and pkt.hello_nonce == nonce and (probe or pkt.session):
+                    return pkt
+                if isinstance(pkt, tp.Refuse):
+                    self._close_socket()
+                    raise SlaveLinkError(f"slave link {self.name} refused the session ({pkt.code.name}): {pkt.text}")
+        self._close_socket()
+        raise SlaveLinkError(f"slave link {self.name}: no INFO answer within {self.connect_timeout_s:g} s (is "
+                             f"`haptic slave --port {self.port}` running"
+                             + (", with the same --key-file" if self.key else "") + "?)")
 
     def _close_socket(self) -> None:
         if self._sock is not None:
@@ -610,6 +620,9 @@ class LinkGuard:
 def udp_slave(url: str, params, architecture: str, environment: str, dt_s: float, *, arch_params=None, master=None):
     """``(TeleSlave, LinkGuard)`` for a run whose slave is ``haptic slave`` at ``url``.
 
+    ``arch_params``: a dict, or ``f(round_trip_s) -> dict`` designed for the slave's declared channel
+    (e.g. ``lambda rt: controllers.teleop.design(arch, rt, k)``, as an in-process run designs for its own).
+
     ``master``: the run's master (default a ``MasterSim`` on ``scene_master.xml`` with
     ``params.friction``, what ``BilateralLoop`` builds for a slave of its own).
 
@@ -621,7 +634,8 @@ def udp_slave(url: str, params, architecture: str, environment: str, dt_s: float
     link = UdpLink(url, architecture=architecture, environment=environment, scaling=params.scaling, dt_s=dt_s,
                    arch_params=arch_params, force_limits=params.force_limits)
     try:
-        tele = TeleSlave(architecture, link, dt_s, arch_params=arch_params)
+        link.connect()  # the session (and, for designed arch_params, the slave's declared channel) first
+        tele = TeleSlave(architecture, link, dt_s, arch_params=link.arch_params)
     except LinkDown as exc:
         link.close()
         raise SlaveLinkError(str(exc)) from None
