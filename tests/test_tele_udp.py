@@ -85,30 +85,11 @@ def _link(port: int, **kw) -> UdpLink:
 
 # ------------------------------------------------------------------------------------------ wire format
 def _doc_messages() -> list[tuple[str, bytes]]:
-    """The datagrams of docs/slave-protocol.md's hex dumps (session 0x5EEDC0DE)."""
-    tok = 0x5EEDC0DE
-    down = new_down(41)
-    down[4] = 0.012  # x_m: 12 mm along x
-    up = new_up(42)
-    up[4] = 1.5  # f_rm: 1.5 N along x
-    return [
-        ("HELLO", tp.encode_hello(0, 1_000_000, nonce=0x1A2B3C4D, environment=1, ttl_us=250_000, dt_s=4e-4, alpha_p=1e-4,
-                                  alpha_p_rot=4e-3, alpha_f=1e3, alpha_f_rot=1e3, architecture="position-force",
-                                  arch_params="{}")),
-        ("INFO", tp.encode_info(0, 2_000_000, hello_nonce=0x1A2B3C4D, lockstep=True, rate_hz=2500.0, ttl_us=250_000,
-                                session_timeout_us=1_000_000, delay_ms=10.0, session=tok)),
-        ("CONTROL RESET", tp.encode_control(1, 3_000_000, tp.ControlOp.RESET, nonce=0x0BADF00D, epoch=1, session=tok)),
-        ("DOWN", tp.encode_down(41, 4_000_000, epoch=1, values=down, session=tok)),
-        ("UP", tp.encode_up(42, 4_000_100, epoch=1, ack=41, slave_tick=42, ups=[up], session=tok)),
-        ("UP, no message due", tp.encode_up(43, 4_000_500, epoch=1, ack=42, slave_tick=43, ups=[], session=tok)),
-        ("REFUSE", tp.encode_refuse(0, 5_000_000, tp.RefuseCode.BAD_CONFIG, "alpha_f 1e+09 outside (0, 1e+07]")),
-        ("DOWN authenticated with key b'0123456789abcdef'",
-         tp.encode_down(41, 4_000_000, epoch=1, values=down, session=tok, key=KEY)),
-    ]
+    return tp.doc_messages(KEY)
 
 
 def _hexdump(data: bytes) -> str:
-    return "\n".join(f"{i:04x}  " + " ".join(f"{b:02x}" for b in data[i:i + 16]) for i in range(0, len(data), 16))
+    return tp.hexdump(data)
 
 
 def test_the_doc_hex_dumps_are_the_bytes_on_the_wire_and_decode():
@@ -118,7 +99,9 @@ def test_the_doc_hex_dumps_are_the_bytes_on_the_wire_and_decode():
         assert m, f"docs/slave-protocol.md has no hex dump titled {title!r}"
         assert int(m.group(1)) == len(data), title
         got = bytes.fromhex(" ".join(line[6:] for line in m.group(2).splitlines()))
-        assert got == data, f"{title}: the doc's dump is not what encode_* puts on the wire:\n{_hexdump(data)}"
+        assert got == data, (f"{title}: the doc's dump is not what encode_* puts on the wire (the message layout "
+                             "of controllers.teleop changed?): paste `python -m haptic.tele.protocol` under "
+                             f"'## Hex dumps' and update the byte tables:\n{_hexdump(data)}")
         pkt, why = tp.decode(got, KEY if "authenticated" in title else None)
         assert pkt is not None, (title, why)
     pkt, _ = tp.decode(_doc_messages()[3][1])
@@ -130,8 +113,14 @@ def test_every_message_round_trips_and_sizes_match_the_tables():
         key = KEY if data[6] & 1 else None
         pkt, why = tp.decode(data, key)
         assert why == "" and pkt is not None
-    assert tp.packet_size(tp.MsgType.HELLO) == 568 and tp.packet_size(tp.MsgType.INFO) == 112
-    assert tp.packet_size(tp.MsgType.DOWN) == 308 and tp.packet_size(tp.MsgType.UP, count=3) == 44 + 3 * 368
+    doc = (ROOT / "docs" / "slave-protocol.md").read_text()
+    for t in (tp.MsgType.HELLO, tp.MsgType.INFO, tp.MsgType.DOWN, tp.MsgType.CONTROL, tp.MsgType.REFUSE):
+        n, a = tp.packet_size(t), tp.packet_size(t, auth=True)
+        row = f"| {t.name} | " + ("master -> slave" if t in (tp.MsgType.HELLO, tp.MsgType.DOWN, tp.MsgType.CONTROL)
+                                  else "slave -> master") + f" | {n - 28} | {n} | {a} |"
+        assert row in doc, f"docs/slave-protocol.md's size table lacks {row!r} (controllers.teleop's layout changed?)"
+    one = 8 * UP_LEN
+    assert f"| UP | slave -> master | 16 + {one} x count (count 0..3) | 44 / {44 + one} / {44 + 2 * one} / {44 + 3 * one} |" in doc
     assert tp.packet_size(tp.MsgType.UP, count=3, auth=True) <= 1472  # one Ethernet MTU, no fragments
 
 

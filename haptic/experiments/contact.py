@@ -223,8 +223,8 @@ def _slave_kw(args) -> dict:
     """``--slave URL``: the slave in another process across UDP (``haptic slave``; its options inject the channel)."""
     if getattr(args, "slave", None) is None:
         return {}
-    for opt in ("delay_ms", "loss", "jitter_ms"):
-        if getattr(args, opt, None):
+    for opt in ("delay_ms", "loss", "jitter_ms", "delay_variation_ms", "duplicate", "channel_seed"):
+        if getattr(args, opt, None) not in (None, False):  # the in-process channel's options, when contact has them
             raise ValueError(f"--{opt.replace('_', '-')} is the in-process channel; with --slave the slave injects it "
                              f"(haptic slave --{opt.replace('_', '-')} ...)")
     return {"slave_url": args.slave}

@@ -498,3 +498,43 @@ def parse_arch_params(text: str) -> dict:
 def up_array(values) -> np.ndarray:
     """An up message as a float64 array."""
     return np.asarray(values, dtype=np.float64)
+
+
+# ------------------------------------------------------------------------------------------ docs
+def doc_messages(key: bytes = b"0123456789abcdef") -> list[tuple[str, bytes]]:
+    """The datagrams of docs/slave-protocol.md's hex dumps (session 0x5EEDC0DE), as the encoders make them."""
+    from controllers.teleop import new_down, new_up
+
+    tok = 0x5EEDC0DE
+    down = new_down(41)
+    down[4] = 0.012  # x_m: 12 mm along x
+    up = new_up(42)
+    up[4] = 1.5  # f_rm: 1.5 N along x
+    return [
+        ("HELLO", encode_hello(0, 1_000_000, nonce=0x1A2B3C4D, environment=1, ttl_us=250_000, dt_s=4e-4, alpha_p=1e-4,
+                               alpha_p_rot=4e-3, alpha_f=1e3, alpha_f_rot=1e3, architecture="position-force",
+                               arch_params="{}")),
+        ("INFO", encode_info(0, 2_000_000, hello_nonce=0x1A2B3C4D, lockstep=True, rate_hz=2500.0, ttl_us=250_000,
+                             session_timeout_us=1_000_000, delay_ms=10.0, session=tok)),
+        ("CONTROL RESET", encode_control(1, 3_000_000, ControlOp.RESET, nonce=0x0BADF00D, epoch=1, session=tok)),
+        ("DOWN", encode_down(41, 4_000_000, epoch=1, values=down, session=tok)),
+        ("UP", encode_up(42, 4_000_100, epoch=1, ack=41, slave_tick=42, ups=[up], session=tok)),
+        ("UP, no message due", encode_up(43, 4_000_500, epoch=1, ack=42, slave_tick=43, ups=[], session=tok)),
+        ("REFUSE", encode_refuse(0, 5_000_000, RefuseCode.BAD_CONFIG, "alpha_f 1e+09 outside (0, 1e+07]")),
+        (f"DOWN authenticated with key {key!r}", encode_down(41, 4_000_000, epoch=1, values=down, session=tok, key=key)),
+    ]
+
+
+def hexdump(data: bytes) -> str:
+    """``0000  53 4c ...``: 16 bytes a line, offsets in hex (the docs' format)."""
+    return "\n".join(f"{i:04x}  " + " ".join(f"{b:02x}" for b in data[i:i + 16]) for i in range(0, len(data), 16))
+
+
+def doc_dumps() -> str:
+    """The hex-dump section of docs/slave-protocol.md (``python -m haptic.tele.protocol`` prints it)."""
+    return "\n".join(f"**{t} ({len(d)} bytes)**:\n```\n{hexdump(d)}\n```" for t, d in doc_messages())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print(doc_dumps())
+
