@@ -658,3 +658,13 @@ def test_arch_params_designed_for_the_slaves_declared_channel():
         assert seen == [pytest.approx(0.014)] and srv.counters["probes"] == 1 and srv.counters["sessions"] == 1
         link.reset()
         link.close()
+
+
+def test_a_refused_handshake_exits_2_in_one_line_naming_the_reason(capsys):
+    """``haptic contact --slave`` to a keyed slave without the key: REFUSE AUTH, said in one line, exit 2."""
+    with SlaveServer(port=0, lockstep=True, key=KEY) as srv:
+        rc = main(["contact", "--env", "wall", "--mode", "pd", "--quiet", "--slave", f"udp://127.0.0.1:{srv.port}"])
+    err = capsys.readouterr().err
+    lines = [x for x in err.splitlines() if x.strip() and not x.startswith("haptic contact: runs")]
+    assert rc == 2 and len(lines) == 1, err
+    assert f"slave link udp://127.0.0.1:{srv.port} refused the session (AUTH)" in lines[0] and "Traceback" not in err
