@@ -367,8 +367,11 @@ def test_killing_the_slave_mid_contact_zeroes_the_force_within_one_ttl(mode, mon
     guards = []
     orig_guard = LinkGuard.__init__
 
+    killed = []
+
     def step(self, k):
         if k == kill_tick and p.poll() is None:
+            killed.append(time.monotonic())
             p.kill()
             p.wait()
         return orig(self, k)
@@ -395,13 +398,15 @@ def test_killing_the_slave_mid_contact_zeroes_the_force_within_one_ttl(mode, mon
     else:
         assert log.n_ticks > kill_tick  # real time: the ticks of one TTL on held data, then zero
     assert np.all(f[-1] == 0.0), f[-1]
-    assert np.abs(f[kill_tick - 100: kill_tick, 0]).max() > 1.0  # it was pushing into the wall
-    assert log.slave_force[kill_tick - 1, 0] != 0.0  # in contact
+    assert log.slave_force[kill_tick - 1, 0] != 0.0  # in contact with the wall
+    assert abs(log.operator_force[kill_tick - 1, 0]) > 1.0  # the hand pushing into it
     g = guards[-1]
-    # the link goes down 1 ms before one TTL of silence and the next actuation is ~0.2 ms later, so
-    # this is <= TTL (python -m haptic.tele.compare --kill-at-tick prints it); the 50 ms of slack are
-    # for a shared machine that may not run this process for a while (no code can bound that)
+    # the link goes down 1 ms before one TTL after the slave's last message and the next actuation is
+    # ~0.2 ms later, so both are <= TTL (python -m haptic.tele.compare --kill-at-tick prints them); the
+    # 50 ms of slack are for a shared machine that may not run this process for a while (no code can
+    # bound that)
     assert g.zeroed_after_s is not None and g.zeroed_after_s <= ttl_ms * 1e-3 + 0.05, g.zeroed_after_s
+    assert g.zeroed_at_s - killed[0] <= ttl_ms * 1e-3 + 0.05
 
 
 def test_killing_the_slave_process_during_haptic_contact_exits_1_naming_the_link():

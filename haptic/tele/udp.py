@@ -347,8 +347,7 @@ class UdpLink:
 
     def _await(self, ack: int, max_tick: float, resend, what: str, since: float = 0.0) -> list | None:
         """Lockstep: every part of the answer ``ack``; resend every ``retx`` s; None once the slave was
-        silent for the TTL, counted from its last message or from ``since`` (this request's send),
-        whichever is later: a master that stalled before sending is not a silent slave."""
+        silent for the TTL since its last message (or since ``since``, a RESET's send, if later)."""
         sent = time.monotonic()
         retx = min(0.02, self.ttl_s / 4.0)
         next_tx = sent + retx
@@ -484,8 +483,9 @@ class UdpLink:
                 except OSError:
                     pass
 
-            # the DOWN's own send time counts too: a master that stalled before sending is not a silent slave
-            ups = self._await(k, k + 1, resend, f"DOWN {k}", since=time.monotonic())
+            # silence counts from the slave's last message, the master's own time included: a master
+            # that stalled for a TTL has no business pushing on a hand with what it last heard
+            ups = self._await(k, k + 1, resend, f"DOWN {k}")
             self._ups = ups if ups is not None else []
             return
         # real time: the master's clock
