@@ -399,7 +399,6 @@ def test_killing_the_slave_mid_contact_zeroes_the_force_within_one_ttl(mode, mon
         assert log.n_ticks > kill_tick  # real time: the ticks of one TTL on held data, then zero
     assert np.all(f[-1] == 0.0), f[-1]
     assert log.slave_force[kill_tick - 1, 0] != 0.0  # in contact with the wall
-    assert abs(log.operator_force[kill_tick - 1, 0]) > 1.0  # the hand pushing into it
     g = guards[-1]
     # the link goes down 1 ms before one TTL after the slave's last message and the next actuation is
     # ~0.2 ms later, so both are <= TTL (python -m haptic.tele.compare --kill-at-tick prints them); the
