@@ -56,9 +56,10 @@ RESYNC_S: float = 2.0e-3
 """A real-time master more than this behind its schedule [s] restarts the schedule from now."""
 SPIN_S: float = 2.0e-4
 """A real-time master sleeps each wait but its last ``SPIN_S`` [s], which it spins (sleep overshoots ~60 us)."""
-TTL_MARGIN_S: float = 1.0e-3
-"""The link goes down this long before one TTL of silence: the tick that turns the motors off then
-still ends within the TTL (its compute is ~0.1 ms)."""
+TTL_MARGIN_S: float = 2.0e-3
+"""The link goes down this long (or 2 % of the TTL, if more) before one TTL of silence: the tick that
+turns the motors off (~0.2 ms) and a late wake-up of this process (a select() on a loaded machine
+returned 2.6 ms late at load 6) then still end within the TTL."""
 
 
 class SlaveLinkError(ValueError):
@@ -282,7 +283,11 @@ class UdpLink:
     def _deadline_s(self) -> float:
         """When the slave's silence makes the link down: ``TTL_MARGIN_S`` before one TTL after its last
         message, so the motors are off (on the next tick's actuation) within one TTL of it."""
-        return self.last_rx_s + self.ttl_s - TTL_MARGIN_S
+        return self.last_rx_s + self.ttl_s - self._margin_s
+
+    @property
+    def _margin_s(self) -> float:
+        return max(TTL_MARGIN_S, 0.02 * self.ttl_s)
 
     # ----------------------------------------------------------------------------- receive
     def _read(self, timeout_s: float, *, raw: bool = False) -> list:
@@ -355,7 +360,7 @@ class UdpLink:
         n_parts = None
         while True:
             now = time.monotonic()
-            left = max(self._deadline_s, since + self.ttl_s - TTL_MARGIN_S) - now if since else self._deadline_s - now
+            left = max(self._deadline_s, since + self.ttl_s - self._margin_s) - now if since else self._deadline_s - now
             if left <= 0:
                 self._go_down(f"no answer to {what} within the TTL")
                 return None
