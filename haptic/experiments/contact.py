@@ -81,7 +81,7 @@ def _scaling(alpha_f: float) -> BilateralScaling:
 
 def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_log=None, rig=None,
                 design_rig=None, architecture: str | None = None, channel=None,
-                arch_params: dict | None = None) -> dict:
+                arch_params: dict | None = None, slave_url: str | None = None) -> dict:
     """One configuration against one environment; return the metrics (module docstring).
 
     ``params`` (a ``BilateralParams``, default ``default_params(mode)``) gives the gains; the
@@ -93,7 +93,12 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
     both None: the slave inside the master's scene, as the paper's loop. ``channel`` alone gets
     ``controllers.teleop.DEFAULT_ARCHITECTURE``; ``arch_params`` (default: the architecture's
     ``design`` for the channel's round trip and the environment's ``alpha_f alpha_p k_env``) go to
-    both ports. A tele run adds the ``tele`` entry to the metrics (``_tele_metrics``).
+    both ports. A tele run adds the ``tele`` entry to the metrics (``_tele_metrics``). ``slave_url``
+    (``udp://HOST:PORT``, ``haptic slave``) puts the slave in another process across UDP instead
+    (its fault options are the channel, and the design is made for the round trip it declares;
+    ``haptic.tele.udp``); a slave link that goes down ends the run at zero force with
+    ``haptic.tele.link.LinkDown``. A UDP run has no in-process station to trace, so it has no
+    ``tele`` entry.
     """
     if env not in ENVIRONMENTS:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENVIRONMENTS)}")
@@ -116,9 +121,20 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
     k_env = e.wall_stiffness_n_per_m if env == "wall" else e.sample_stiffness_n_per_m
     contact_m = contact_slave / ALPHA_P
     traj, ph = contact_trajectory(axis, contact_m, depth_m)
-    tele = None
+    tele = sim = link = trace = None
+    arch = ap = None
     k_ideal = alpha_f * ALPHA_P * k_env
-    if architecture is not None or channel is not None:
+    if slave_url is not None:
+        from controllers.teleop import DEFAULT_ARCHITECTURE
+        from controllers.teleop import design as arch_design
+        from haptic.tele.udp import udp_slave
+
+        if channel is not None:
+            raise ValueError("a slave across UDP brings its own channel (haptic slave --delay-ms ...): pass no channel")
+        arch = architecture or DEFAULT_ARCHITECTURE
+        ap = (lambda rt: arch_design(arch, rt, k_ideal)) if arch_params is None else dict(arch_params)
+        tele, sim = udp_slave(slave_url, params, arch, env, CONTROL_PERIOD_S, arch_params=ap)
+    elif architecture is not None or channel is not None:
         from controllers.teleop import DEFAULT_ARCHITECTURE
         from controllers.teleop import design as arch_design
         from haptic.tele.link import InProcessLink, SlaveStation, TeleSlave
@@ -132,15 +148,23 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
         tele = TeleSlave(arch, link, CONTROL_PERIOD_S, arch_params=ap)
         trace = _TeleTrace(traj.n_steps, station, tele)
         tele.on_advance = trace.sample
-    loop = BilateralLoop(params, traj, environment=e, slave=tele)
     try:
-        log = loop.run()
-    except FloatingPointError:
-        if tele is None:
-            raise
-        return _diverged(mode, env, k_env, alpha_f, k_ideal, arch, ap, link, trace)
+        loop = BilateralLoop(params, traj, environment=e, slave=tele, sim=sim)
+        try:
+            log = loop.run()
+        except FloatingPointError:
+            if trace is None:
+                raise
+            return _diverged(mode, env, k_env, alpha_f, k_ideal, arch, ap, link, trace)
+    finally:
+        if tele is not None:
+            tele.close()
     if on_log is not None:
         on_log(log)
+    if log.fault:
+        from haptic.tele.link import LinkDown
+
+        raise LinkDown(log.fault)
     xm = log.master_pos[:, axis]
     fo = log.operator_force[:, axis]
     fr_scaled = alpha_f * log.slave_force[:, axis]
@@ -185,7 +209,7 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
         "chatter_felt_rms_n": _hf_rms(log.operator_force, log.dt_s).tolist(),
         "chatter_motor_rms_n": _hf_rms(log.motor_force, log.dt_s).tolist(),
     }
-    if tele is not None:
+    if trace is not None:
         out["tele"] = _tele_metrics(arch, ap, link, trace, log, axis, sign, alpha_f, contact_slave, ph)
     return out
 
@@ -303,9 +327,29 @@ def _check_args(args):
             raise ValueError(f"--depth-mm {args.depth_mm:g}: {exc}") from None
     check_output_file("--json", args.json)
     check_output_dir("--export", args.export)
+    if getattr(args, "slave", None) is not None:
+        from haptic.tele.udp import parse_slave_url
+
+        parse_slave_url(args.slave)
+        _slave_kw(args)
+        from controllers.teleop import DEFAULT_ARCHITECTURE
+
+        # across UDP the slave injects the channel; the architecture is still the master's choice
+        return args.architecture or DEFAULT_ARCHITECTURE, None, 0.0
     from haptic.experiments.tele import channel_from_args
 
     return channel_from_args(args)
+
+
+def _slave_kw(args) -> dict:
+    """``--slave URL``: the slave in another process across UDP (``haptic slave``; its options inject the channel)."""
+    if getattr(args, "slave", None) is None:
+        return {}
+    for opt in ("delay_ms", "loss", "jitter_ms", "delay_variation_ms", "duplicate", "channel_seed"):
+        if getattr(args, opt, None) not in (None, False):  # the in-process channel's options, when contact has them
+            raise ValueError(f"--{opt.replace('_', '-')} is the in-process channel; with --slave the slave injects it "
+                             f"(haptic slave --{opt.replace('_', '-')} ...)")
+    return {"slave_url": args.slave}
 
 
 def _envs(args) -> tuple[str, ...]:
@@ -342,6 +386,8 @@ def _cmd(args: argparse.Namespace) -> int:
     from haptic.cliutil import Progress, record_params, run_config_record, write_json
 
     arch, channel, delay_ms = _check_args(args)
+    from haptic.tele.link import LinkDown
+
     rows = []
     from haptic.rig import rig_from_args
 
@@ -356,8 +402,13 @@ def _cmd(args: argparse.Namespace) -> int:
     for env in envs:
         for mode in modes:
             logs = []
-            r = run_contact(mode, env, depth_m=args.depth_mm * 1e-3, on_log=logs.append if args.export else None,
-                            rig=rig, design_rig=rig, architecture=arch, channel=channel)
+            try:
+                r = run_contact(mode, env, depth_m=args.depth_mm * 1e-3, on_log=logs.append if args.export else None,
+                                rig=rig, design_rig=rig, architecture=arch, channel=channel, **_slave_kw(args))
+            except LinkDown as exc:  # the slave's process died or its link failed: zero force, exit 1
+                progress.close()
+                print(f"haptic contact: {env} {mode}: the run ended on a slave link fault: {exc}", file=sys.stderr)
+                return 1
             if args.export:
                 written += _export(Path(args.export), env, mode, logs[0])
             rows.append(r)
@@ -373,7 +424,9 @@ def _cmd(args: argparse.Namespace) -> int:
         print(f"{rig.describe()}; the design made for it (haptic.design.design_for_rig)")
     print("\n".join([hdr] + lines))
     print(_LEGEND)
-    if arch is not None:
+    if arch is not None and getattr(args, "slave", None) is not None:
+        print(f"tele link: {arch} across UDP to {args.slave} (the slave's own options inject the channel)")
+    elif arch is not None:
         d, u = channel
         print(f"tele link: {arch} {rows[0]['tele']['arch_params']}, round trip {delay_ms:g} ms (one way "
               f"{d.delay_s * 1e3:g} ms each), loss {d.loss:g}, jitter {2e3 * d.jitter_s:g} ms, delay variation "
@@ -437,6 +490,9 @@ def register(subparsers) -> None:
     from haptic.experiments.tele import add_channel_arguments
 
     add_channel_arguments(p)
+    p.add_argument("--slave", default=None, metavar="udp://HOST:PORT",
+                   help="the slave in another process across UDP (haptic slave; options ?key_file=PATH&ttl_ms=N); "
+                        "default: in process")
     add_json_option(p, "the rows (one per environment and configuration)")
     p.add_argument("--export", default=None, metavar="DIR",
                    help="write every run's time series into DIR as .npz (all axes) and .csv (the contact axis)")
