@@ -20,10 +20,12 @@ COMMAND_MODULES: tuple[str, ...] = (
     "haptic.experiments.table1",  # haptic table1
     "haptic.experiments.calibrate",  # haptic calibrate
     "haptic.experiments.contact",  # haptic contact
+    "haptic.experiments.tele",  # haptic tele-study
     "haptic.experiments.bilateral_device",  # haptic bilateral --device URL
     "haptic.sweep",  # haptic sweep
     "haptic.drivers.cli",  # haptic device-emulator, haptic run
     "haptic.drivers.flood",  # haptic flood-check
+    "haptic.tele.server",  # haptic slave
     "viewer.cli",  # haptic serve
 )
 
