@@ -25,7 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "haptic.sweep",  # haptic sweep
     "haptic.drivers.cli",  # haptic device-emulator, haptic run
     "haptic.drivers.flood",  # haptic flood-check
-    "haptic.tele.server",  # haptic slave
+    "haptic.tele.slave_cli",  # haptic slave
     "viewer.cli",  # haptic serve
 )
 

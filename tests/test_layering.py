@@ -22,7 +22,7 @@ PACKAGES = ("controllers", "haptic", "viewer")
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("controllers", ("controllers",)),
     ("haptic core", ("haptic",)),
-    ("drivers", ("haptic.drivers",)),
+    ("drivers", ("haptic.drivers", "haptic.tele")),  # haptic.tele: the slave's link, a driver of its own
     ("experiments", ("haptic.experiments", "haptic.sweep", "haptic.bench", "haptic.analysis")),
     ("viewer", ("viewer",)),
     ("command line", ("haptic.cli", "haptic.__main__")),

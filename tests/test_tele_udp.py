@@ -404,7 +404,7 @@ def test_killing_the_slave_mid_contact_zeroes_the_force_within_one_ttl(mode, mon
     g = guards[-1]
     # the link goes down 5 ms (TTL_MARGIN_S at 400 ms: 8 ms) before one TTL after the slave's last
     # message and the next actuation is ~0.2 ms later, so both are <= TTL (python -m
-    # haptic.tele.compare --kill-at-tick prints them); the 50 ms of slack are for a shared machine
+    # haptic.experiments.tele_compare --kill-at-tick prints them); the 50 ms of slack are for a shared machine
     # that may not run this process for a while (no code can bound that)
     assert g.zeroed_after_s is not None and g.zeroed_after_s <= ttl_ms * 1e-3 + 0.05, g.zeroed_after_s
     assert g.zeroed_at_s - killed[0] <= ttl_ms * 1e-3 + 0.05

@@ -336,7 +336,7 @@ def _check_args(args):
 
         # across UDP the slave injects the channel; the architecture is still the master's choice
         return args.architecture or DEFAULT_ARCHITECTURE, None, 0.0
-    from haptic.experiments.tele import channel_from_args
+    from haptic.tele.options import channel_from_args
 
     return channel_from_args(args)
 
@@ -487,7 +487,7 @@ def register(subparsers) -> None:
     from haptic.rig import add_rig_arguments
 
     add_rig_arguments(p)
-    from haptic.experiments.tele import add_channel_arguments
+    from haptic.tele.options import add_channel_arguments
 
     add_channel_arguments(p)
     p.add_argument("--slave", default=None, metavar="udp://HOST:PORT",

@@ -1,11 +1,11 @@
-"""``python -m haptic.tele.compare``: issue 20's two UDP must-shows, each printed by one command.
+"""``python -m haptic.experiments.tele_compare``: issue 20's two UDP must-shows, each printed by one command.
 
-* (a) ``python -m haptic.tele.compare --delay-ms 0 10``: for each round-trip delay, the contact run
+* (a) ``python -m haptic.experiments.tele_compare --delay-ms 0 10``: for each round-trip delay, the contact run
   (``haptic contact``'s ``run_contact``) with ``haptic slave --delay-ms D`` in another process
   (lockstep by default, ``--realtime`` for the slave's own clock) against the in-process channel
   model with the same parameters (``round_trip(D)``), every figure side by side with its relative
   difference. Exits 1 when a figure differs by more than ``--tolerance`` (default 10 %).
-* (b) ``python -m haptic.tele.compare --kill-at-tick 9000``: the same run with the slave process
+* (b) ``python -m haptic.experiments.tele_compare --kill-at-tick 9000``: the same run with the slave process
   killed (SIGKILL) at that master tick; prints when and how the master's applied motor force went
   to zero and the fault that ended the run. Exits 1 (the run ended on a slave link fault) when the
   force was zero within one TTL of the slave's last message, 3 when it was not.
@@ -168,7 +168,7 @@ def _kill(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m haptic.tele.compare", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m haptic.experiments.tele_compare", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--delay-ms", type=float, nargs="+", default=[0.0, 10.0], help="round-trip delays [ms]")
     ap.add_argument("--loss", type=float, default=0.0, help="loss per message and direction, 0 to 1")
