@@ -33,9 +33,11 @@ __all__ = [
     "CHATTER_CUTOFF_HZ",
     "LIMIT_CYCLE_AMPLITUDE_N",
     "METRIC_NAMES",
+    "TELE_METRIC_NAMES",
     "high_frequency_rms",
     "limit_cycle_metrics",
     "point_metrics",
+    "tele_point_metrics",
     "run_metrics",
 ]
 
@@ -91,6 +93,11 @@ LIMIT_CYCLE_AMPLITUDE_N: float = 0.1
 CHATTER_CUTOFF_HZ: float = 50.0
 
 _AX = ("x", "y", "z")
+#: The metrics of a ``tele-contact`` point (below ``METRIC_NAMES``).
+TELE_METRIC_NAMES: tuple[str, ...] = (
+    "k_felt_n_per_m", "k_ratio", "stable", "passive", "energy_generated_max_j", "drift_hold_end_m",
+    "drift_end_m", "net_level_max", "max_operator_force_n", "lost_down", "lost_up",
+)
 METRIC_NAMES: tuple[str, ...] = (
     *(f"felt_max_{a}_n" for a in _AX), "felt_max_n", "felt_torque_max_n_m",
     *(f"felt_p99_{a}_n" for a in _AX), *(f"felt_rms_{a}_n" for a in _AX),
@@ -98,8 +105,12 @@ METRIC_NAMES: tuple[str, ...] = (
     *(f"motor_peak_{a}_n" for a in _AX), "motor_saturated", "saturation_fraction",
     "limit_cycle", "limit_cycle_freq_hz", "limit_cycle_amp_n", "tracking_error_max_m",
     *(f"pd_felt_max_{a}_n" for a in _AX), "pd_felt_max_n", *(f"ratio_{a}" for a in _AX), "ratio_max",
-    "sim_wall_s",
+    "sim_wall_s", *TELE_METRIC_NAMES,
 )
+"""``TELE_METRIC_NAMES`` (the last eleven) are those of a ``tele-contact`` point (``haptic tele-study``'s
+row: felt stiffness and its ratio to alpha_f alpha_p k_env, stable, channel passive, the most
+energy the channel generated, slave drift, the net's highest level); a spiral point has None there,
+and a tele-contact point None in the spiral's names."""
 
 
 def _band_peak(seg: np.ndarray, dt_s: float, f_lo_hz: float) -> tuple[float, float] | None:
@@ -155,7 +166,7 @@ def point_metrics(point: dict, log, motor_limit: np.ndarray, log_pd=None) -> dic
     fo = log.operator_force
     motor = np.abs(log.motor_force)
     sat = motor[:, :3] >= motor_limit[:3] * (1.0 - 1e-9)
-    m: dict[str, Any] = {}
+    m: dict[str, Any] = dict.fromkeys(TELE_METRIC_NAMES)
     for i, a in enumerate(_AX):
         m[f"felt_max_{a}_n"] = float(f[:, i].max())
     m["felt_max_n"] = float(f[:, :3].max())
@@ -213,3 +224,15 @@ def run_metrics(log, motor_limit: np.ndarray, lc_point: dict | None = None) -> d
     if lc_point is not None:
         out.update(limit_cycle_metrics(log.operator_force, log.dt_s, lc_point))
     return out
+
+
+def tele_point_metrics(row: dict) -> dict[str, Any]:
+    """The metrics of ``METRIC_NAMES`` (but ``sim_wall_s``) of a ``tele-contact`` point from its
+    ``haptic.experiments.tele.tele_run`` row (the spiral's names None)."""
+    m: dict[str, Any] = dict.fromkeys(METRIC_NAMES)
+    m.pop("sim_wall_s")
+    for k in TELE_METRIC_NAMES:
+        v = row[k]
+        m[k] = bool(v) if isinstance(v, (bool, np.bool_)) else (None if isinstance(v, float) and not math.isfinite(v)
+                                                               else v)
+    return m

@@ -135,6 +135,14 @@ MAP_LABELS: dict[str, str] = {
     "pd_felt_max_n": "PD felt force, max of X/Y/Z [N]",
     "ratio_max": "felt force PD + SM / PD",
     "failure_rate": "share of runs failing",
+    "round_trip_ms": "round-trip delay [ms]",
+    "loss": "message loss (each direction)",
+    "architecture": "architecture",
+    "k_ratio": "felt stiffness / alpha_f alpha_p k_env",
+    "k_felt_n_per_m": "felt stiffness [N/m]",
+    "drift_end_m": "slave drift after the retract [m]",
+    "drift_hold_end_m": "slave drift at the end of the hold [m]",
+    "energy_generated_max_j": "energy the channel generated, max [J]",
     "design": "design",
 }
 

@@ -51,6 +51,8 @@ def run_point(point: dict) -> dict:
     t0 = time.perf_counter()
     c0 = time.process_time()
     rec = _new_record(point)
+    if point.get("experiment", "spiral") == "tele-contact":
+        return _close_record(_run_tele(point, rec, t0), t0, c0)
     try:
         loop = _build_loop(point, "pd_sm")
         log = loop.run()
@@ -61,6 +63,22 @@ def run_point(point: dict) -> dict:
     except _RUN_ERRORS as exc:
         rec["error"] = f"{type(exc).__name__}: {exc}"
     return _close_record(rec, t0, c0)
+
+
+def _run_tele(point: dict, rec: dict, t0: float) -> dict:
+    """A ``tele-contact`` point: ``haptic tele-study``'s run (pd_sm, the slave across the channel)."""
+    from haptic.experiments.tele import tele_run
+    from haptic.metrics import tele_point_metrics
+
+    try:
+        row = tele_run(point["architecture"], point["round_trip_ms"], point["loss"], point["environment"],
+                       point["channel_seed"])
+        m = tele_point_metrics(row)
+        m["sim_wall_s"] = time.perf_counter() - t0
+        rec["metrics"] = m
+    except _RUN_ERRORS as exc:
+        rec["error"] = f"{type(exc).__name__}: {exc}"
+    return rec
 
 
 #: The signals a sweep's metrics read (``point_metrics``): what a batched run records.
@@ -102,6 +120,13 @@ def run_batch(points: list[dict], *, batched: bool | None = None) -> list[dict]:
     bit, at about two thirds of a single loop's cost per run (``haptic bench --batch``).
     ``wall_s``/``cpu_s``/``sim_wall_s`` of a batched record are the batch's divided by its runs.
     """
+    if any(p.get("experiment", "spiral") != "spiral" for p in points):
+        # tele-contact points run one by one (their slave is on its own scene behind a channel,
+        # which the batch does not model); the spiral points of the same batch still go together
+        tele = {i for i, p in enumerate(points) if p.get("experiment", "spiral") != "spiral"}
+        rest = [p for i, p in enumerate(points) if i not in tele]
+        done = iter(run_batch(rest, batched=batched) if rest else [])
+        return [run_point(p) if i in tele else next(done) for i, p in enumerate(points)]
     if batched is None:
         batched = len(points) > 1
     if not batched:

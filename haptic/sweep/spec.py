@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from controllers.sliding_mode import COMPENSATOR_VARIANTS
+from controllers.teleop import ARCHITECTURES, DEFAULT_ARCHITECTURE
 from haptic.metrics import LIMIT_CYCLE_AMPLITUDE_N, METRIC_NAMES
 
 
@@ -91,7 +92,23 @@ PARAMETERS: dict[str, _Param] = {
     "kd_scale": _Param(1.0, "nonneg", "PD derivative gain x the grip-mode rule for this K_p"),
     # what to run
     "compare_pd": _Param(True, "bool", "also run PD alone on the same plant and path (ratio_*)"),
+    "experiment": _Param("spiral", "choice", "spiral: Table 1's free-space spiral (the parameters above); "
+                         "tele-contact: haptic contact's pd_sm push with the slave across a channel "
+                         "(haptic tele-study's run; the parameters below)", ("spiral", "tele-contact")),
+    # tele-contact (haptic.experiments.tele.tele_run; docs/teleoperation.md)
+    "architecture": _Param(DEFAULT_ARCHITECTURE, "choice", "bilateral architecture across the channel",
+                           tuple(ARCHITECTURES)),
+    "round_trip_ms": _Param(0.0, "nonneg", "round-trip delay [ms], split evenly between the two directions"),
+    "loss": _Param(0.0, "nonneg", "probability that a message is lost, 0 to 1 (each direction)"),
+    "environment": _Param("wall", "choice", "contact environment: the stiff wall (x) or the soft sample (z)",
+                          ("wall", "sample")),
+    "channel_seed": _Param(0, "int", "seed of the channel's random draws"),
 }
+
+#: Parameters added with the tele-contact experiment: left out of a point's id while they hold their
+#: default, so the ids (and journals) of spiral studies made before them stay what they were.
+_ID_OPTIONAL: tuple[str, ...] = ("experiment", "architecture", "round_trip_ms", "loss", "environment",
+                                 "channel_seed")
 
 
 def _check_value(name: str, value: Any, where: str) -> Any:
@@ -132,7 +149,9 @@ def _resolve(values: dict[str, Any]) -> dict[str, Any]:
 
 
 def point_id(point: dict[str, Any]) -> str:
-    """Stable id of a point: SHA-256 of its canonical JSON, first 16 hex digits."""
+    """Stable id of a point: SHA-256 of its canonical JSON, first 16 hex digits (``_ID_OPTIONAL``
+    parameters at their default left out)."""
+    point = {k: v for k, v in point.items() if k not in _ID_OPTIONAL or v != PARAMETERS[k].default}
     text = json.dumps(point, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -153,6 +172,11 @@ class Criterion:
     """A translational motor reached its limit."""
     limit_cycle: bool = True
     """The limit-cycle flag is set (module docstring)."""
+    stable: bool = False
+    """A tele-contact run is not stable (a limit cycle in the hold, the master's safety net left the
+    compensator, or it diverged: ``haptic tele-study``'s "stable")."""
+    passive: bool = False
+    """A tele-contact run's channel generated energy beyond its architecture's declared storage."""
 
     def describe(self) -> str:
         parts = [f"PD+SM felt max > {self.felt_max_n:g} N on X, Y or Z"]
@@ -160,18 +184,26 @@ class Criterion:
             parts.append("a translational motor saturated")
         if self.limit_cycle:
             parts.append(f"limit cycle (spectral peak >= {LIMIT_CYCLE_AMPLITUDE_N:g} N in [max(2.5 f_path, 2 Hz), 50 Hz])")
+        if self.stable:
+            parts.append("a tele-contact run not stable (hold limit cycle, net fell back, diverged)")
+        if self.passive:
+            parts.append("its channel generated energy")
         parts.append("or the run raised")
         return ", or ".join(parts[:-1]) + ", " + parts[-1]
 
     def failed(self, record: dict) -> bool:
-        """Whether ``record`` (a journal record) fails this criterion."""
+        """Whether ``record`` (a journal record) fails this criterion (a metric a point's experiment
+        does not have, None, fails nothing)."""
         if record.get("error"):
             return True
         m = record["metrics"]
+        felt = m.get("felt_max_n")
         return bool(
-            m["felt_max_n"] > self.felt_max_n
-            or (self.saturation and m["motor_saturated"])
-            or (self.limit_cycle and m["limit_cycle"])
+            (felt is not None and felt > self.felt_max_n)
+            or (self.saturation and m.get("motor_saturated"))
+            or (self.limit_cycle and m.get("limit_cycle"))
+            or (self.stable and m.get("stable") is False)
+            or (self.passive and m.get("passive") is False)
         )
 
 
@@ -325,10 +357,11 @@ def parse_spec(data: dict, source: str = "spec") -> StudySpec:
     fm = crit_in.get("felt_max_n", 0.2)
     if isinstance(fm, bool) or not isinstance(fm, (int, float)) or not fm > 0:
         raise ValueError(f"{source} [criterion]: felt_max_n must be a number > 0, got {fm!r}")
-    for k in ("saturation", "limit_cycle"):
+    for k in ("saturation", "limit_cycle", "stable", "passive"):
         if not isinstance(crit_in.get(k, True), bool):
             raise ValueError(f"{source} [criterion]: {k} must be true or false, got {crit_in[k]!r}")
-    criterion = Criterion(float(fm), crit_in.get("saturation", True), crit_in.get("limit_cycle", True))
+    criterion = Criterion(float(fm), crit_in.get("saturation", True), crit_in.get("limit_cycle", True),
+                          crit_in.get("stable", False), crit_in.get("passive", False))
     maps = []
     raw_maps = data.get("maps", [])
     if not isinstance(raw_maps, list):
@@ -455,7 +488,9 @@ def _spiral(point: dict):
 
 
 def _check_point(point: dict, source: str) -> None:
-    """Cheap checks of a combination (path duration vs ramp) before any worker starts."""
+    """Cheap checks of a combination (path duration vs ramp, a loss beyond 1) before any worker starts."""
+    if point.get("loss", 0.0) > 1.0:
+        raise ValueError(f"{source}: parameter 'loss' = {point['loss']!r} must be a probability from 0 to 1")
     try:
         _spiral(point).duration_s
     except ValueError as exc:
