@@ -407,8 +407,7 @@ class Session(_LoopThread):
         self.pulses = SquareWave(self.config.pulse_amplitude_n, self.config.pulse_period_s, self.dt_s, axis=0)
         self.pulses.active = False
         if backend == "bilateral":
-            env = SlaveEnvironment.from_model(self.sim.model, enabled=self.config.wall_enabled)
-            self.loop: ControlLoop = BilateralLoop(params, sim=self.sim, environment=env, hand=self.hand)
+            self.loop: ControlLoop = self._bilateral_loop(params)
             self.loop.input_force = self.pulses
         else:
             self.sim.set_mass_offsets(params.axis_mass_offsets_kg)
@@ -434,6 +433,17 @@ class Session(_LoopThread):
         self._pacer = RealtimeLoop(self._tick, 1.0 / self.dt_s, batch_ticks=batch, spin_s=0.0,
                                    deadline_s=deadline_s, max_lag_s=max_lag_s, on_batch=self._batch_hook,
                                    pause_gc=False)
+
+    def _bilateral_loop(self, params: BilateralParams) -> ControlLoop:
+        """The backend ``bilateral``'s loop: the slave in the master's scene (a remote slave's
+        session, ``viewer.remote_slave``, puts its link here instead)."""
+        env = SlaveEnvironment.from_model(self.sim.model, enabled=self.config.wall_enabled)
+        return BilateralLoop(params, sim=self.sim, environment=env, hand=self.hand)
+
+    def _new_slave(self, params: BilateralParams, config: SessionConfig) -> None:
+        """A new config's slave (its scaling and environment): rebuilt in the scene."""
+        env = SlaveEnvironment.from_model(self.sim.model, enabled=config.wall_enabled)
+        self.loop.slave = Slave(params, self.sim.model, self.sim.data, self.dt_s, environment=env)
 
     # ------------------------------------------------------------------ inputs
     @property
@@ -486,8 +496,7 @@ class Session(_LoopThread):
             loop.law = force_law(params, self.dt_s, none_output=[-a.offset_n for a in self.sim.axes],
                                  motor_limit=self.sim.motor_limit)  # the safety net stays on
             if loop.slave is not None:
-                env = SlaveEnvironment.from_model(self.sim.model, enabled=pc.wall_enabled)
-                loop.slave = Slave(params, self.sim.model, self.sim.data, self.dt_s, environment=env)
+                self._new_slave(params, pc)
             self.pulses.amplitude_n = pc.pulse_amplitude_n
             self.pulses.period_s = pc.pulse_period_s
         ps = self._pending_script
