@@ -8,6 +8,7 @@ Examples::
     haptic serve --bench-s 20 --bench-browser   # spiral + headless client, print RTF / misses
     haptic serve --host 0.0.0.0           # expose on the network (explicit opt-in)
     haptic serve --device udp://127.0.0.1:7700   # show and drive a device (sim://, udp://, replay://)
+    haptic serve --slave udp://127.0.0.1:7710    # the slave in another process (haptic slave --port 7710)
 """
 
 from __future__ import annotations
@@ -58,6 +59,15 @@ def register(subparsers) -> None:
     p.add_argument("--device", default=None, metavar="URL",
                    help="show a device instead of the simulation: sim://, udp://host:port or replay://FILE.npz; "
                         "the control loop runs on it with the default design (--mode none, pd or pd_sm)")
+    from controllers.teleop import ARCHITECTURES, DEFAULT_ARCHITECTURE
+
+    p.add_argument("--slave", default=None, metavar="udp://HOST:PORT",
+                   help="the slave micromanipulator in another process (haptic slave) across UDP instead of in "
+                        "the page's scene; options ?key_file=PATH (required beyond loopback), ttl_ms, "
+                        "connect_timeout_ms (docs/slave-protocol.md)")
+    p.add_argument("--architecture", choices=tuple(ARCHITECTURES), default=None,
+                   help=f"with --slave: the bilateral architecture across the link (default {DEFAULT_ARCHITECTURE}), "
+                        "designed for the round trip the slave declares")
     p.add_argument("--in-process", action="store_true",
                    help="run the physics as a thread of this process (default: its own process)")
     from haptic.rig import add_rig_arguments
@@ -101,14 +111,25 @@ BROWSER_ARGS = [
 def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0, mode: str = "pd_sm",
                 friction: str = "stiction", backend: str = "bilateral", save: str | None = None,
                 in_process: bool = False, deadline_ms: float = 2.0, device: str | None = None,
-                rig=None, design_rig: str | None = None):
+                rig=None, design_rig: str | None = None, slave: str | None = None,
+                architecture: str | None = None):
     """Build (not start) the session and the viser server exactly as ``haptic serve`` does.
 
     ``host=None`` binds 127.0.0.1; an explicit host is the user's opt-in to bind it (the
     ``--host`` rule), anything else refuses non-loopback addresses. With ``device`` (a URL) the
     session is the device loop (``viewer.device_session``), already running: the device is opened
-    here, so an absent device raises ``DeviceConnectionError`` before any port is bound.
+    here, so an absent device raises ``DeviceConnectionError`` before any port is bound. With
+    ``slave`` (``udp://HOST:PORT``) the bilateral session's slave is ``haptic slave`` across UDP
+    (``viewer.remote_slave``), reached here (``SlaveLinkError`` before any port is bound).
     """
+    if slave is not None:
+        if device is not None:
+            raise ValueError("--slave with --device: the device page runs its compensated loop without a slave; "
+                             "use haptic bilateral --device URL --slave URL for a device with a remote slave")
+        if backend != "bilateral":
+            raise ValueError(f"--slave with --backend {backend}: only the bilateral backend has a slave")
+    elif architecture is not None:
+        raise ValueError("--architecture applies to a slave across a link: give --slave udp://HOST:PORT")
     if device is not None:
         return _make_device_server(device, host=host, port=port, fps=fps, mode=mode, save=save,
                                    in_process=in_process, deadline_ms=deadline_ms)
@@ -121,15 +142,30 @@ def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0,
 
     # the default design (or the one for ``design_rig``), free space (the environment is a checkbox)
     cfg = SessionConfig(mode=mode, rig=RIG_PRESETS["ideal"] if rig is None else rig, design_rig=design_rig)
+    server_cls = ViewerServer
     if in_process:
         # Finer GIL hand-over: the physics thread wakes every ~1 ms and must not wait 5 ms (the
         # default switch interval) for the render or websocket threads to yield.
         sys.setswitchinterval(5e-4)
+    if slave is not None:
+        from viewer.remote_server import RemoteViewerServer
+        from viewer.remote_slave import RemoteSlaveSession, RemoteSlaveSessionProcess
+
+        server_cls = RemoteViewerServer
+        kw = dict(architecture=architecture, friction=friction, deadline_s=deadline_ms * 1e-3)
+        session = RemoteSlaveSession(slave, cfg, **kw) if in_process else RemoteSlaveSessionProcess(slave, cfg, **kw)
+        if not in_process:
+            try:
+                session.start()  # the worker reaches the slave: a link error before any port is bound
+            except BaseException:
+                session.stop()
+                raise
+    elif in_process:
         session = Session(cfg, friction=friction, backend=backend, deadline_s=deadline_ms * 1e-3)
     else:
         session = SessionProcess(cfg, friction=friction, backend=backend, deadline_s=deadline_ms * 1e-3)
     try:
-        srv = ViewerServer(session, host=host or "127.0.0.1", port=port, fps=min(60.0, max(1.0, fps)),
+        srv = server_cls(session, host=host or "127.0.0.1", port=port, fps=min(60.0, max(1.0, fps)),
                            save_path=save, record_now=bool(save), allow_remote=host is not None)
     except BaseException:
         session.stop()
@@ -201,6 +237,17 @@ def _check_args(args) -> None:
     if args.bench_browser and args.bench_s is None:
         raise ValueError("--bench-browser needs --bench-s SECONDS")
     check_output_file("--save", args.save)
+    if getattr(args, "slave", None) is not None:
+        from viewer.remote_slave import check_slave_url
+
+        if args.device is not None:
+            raise ValueError("--slave with --device: the device page runs its compensated loop without a slave; "
+                             "use haptic bilateral --device URL --slave URL for a device with a remote slave")
+        if args.backend != "bilateral":
+            raise ValueError(f"--slave with --backend {args.backend}: only the bilateral backend has a slave")
+        check_slave_url(args.slave)  # the URL, its key file, no unkeyed link beyond loopback: nothing sent yet
+    elif getattr(args, "architecture", None) is not None:
+        raise ValueError("--architecture applies to a slave across a link: give --slave udp://HOST:PORT")
     _check_host(args.host or "127.0.0.1")
     _check_port_free(args.host or "127.0.0.1", args.port)
 
@@ -228,13 +275,15 @@ def serve(args) -> int:
     _check_args(args)
 
     device = getattr(args, "device", None)
+    slave = getattr(args, "slave", None)
     try:
         session, srv = make_server(host=args.host, port=args.port, fps=args.fps, mode=args.mode,
                                    friction=args.friction, backend=args.backend, save=args.save,
                                    in_process=args.in_process,
-                                   deadline_ms=args.deadline_ms, device=device, **_rig_options(args, device))
+                                   deadline_ms=args.deadline_ms, device=device, **_rig_options(args, device),
+                                   slave=slave, architecture=getattr(args, "architecture", None))
     except (DeviceError, ValueError) as exc:
-        if device is None:  # the simulated session's errors stay as they were
+        if device is None and slave is None:  # the simulated session's errors stay as they were
             raise
         print(f"haptic serve: error: {exc}", file=sys.stderr)
         return 2
@@ -308,6 +357,8 @@ def serve(args) -> int:
             info = session.status()
             report["device"] = {k: info.get(k) for k in ("url", "pacing", "state", "cause", "link", "rtt_ms")}
             report["device"]["counters"] = info.get("counters", {})
+        if slave is not None:
+            report["slave_link"] = session.link_status()
         print(json.dumps(report, indent=2), flush=True)
         return 0
     except KeyboardInterrupt:
