@@ -201,6 +201,13 @@ class RemoteSlaveSession(Session):
         if self._connecting is not None:
             return
         config = self._pending_config or self.config
+        link = self.link
+        if not link.down:
+            # the slave serves one session at a time: end this one first (BYE), and mark it down so
+            # that the guard keeps the motors off (0 N) until the new session is in
+            link.close()
+            link._go_down("closed by the page for a reconnect")
+            self._was_down = True  # not a fault: not counted in link_downs
 
         def run() -> None:
             try:
