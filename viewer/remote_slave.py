@@ -119,6 +119,7 @@ class RemoteSlaveSession(Session):
         self._swap = None
         self._link_key = None
         self._resumed = False
+        self._paused_at = 0.0
         super().__init__(config, friction=friction, backend="bilateral", ring=ring, ring_capacity=ring_capacity,
                          batch_s=batch_s, deadline_s=deadline_s, max_lag_s=max_lag_s)
         if not self.link.lockstep:
@@ -288,7 +289,10 @@ class RemoteSlaveSession(Session):
             self.last_down_reason = link.down_reason
         if self._resumed:
             self._resumed = False
-            if link.down:
+            # a pause the slave cannot tell from a dead master (real time: beyond half the TTL; lockstep:
+            # near its 5 s session timeout) has ended or is about to end the link: a new session
+            paused_s = time.monotonic() - self._paused_at
+            if link.down or paused_s > (4.0 if link.lockstep else 0.5 * link.ttl_s):
                 self._pending_reconnect = True
         if self._pending_reconnect:
             self._start_reconnect()
@@ -303,6 +307,8 @@ class RemoteSlaveSession(Session):
     def paused(self, value: bool) -> None:
         was = self._pacer.paused
         self._pacer.paused = bool(value)
+        if value and not was:
+            self._paused_at = time.monotonic()
         if was and not value:
             self._resumed = True  # a pause longer than the TTL ends the link: resume reconnects
 
