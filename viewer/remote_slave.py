@@ -321,6 +321,16 @@ class RemoteSlaveSession(Session):
             q[self._slave_qadr[i]] = xs[i]
             v[self._slave_dadr[i]] = 0.0
 
+    def _run(self) -> None:
+        link = self.link
+        if not link.lockstep and not link.down and time.monotonic() - link.last_rx_s > 0.5 * link.ttl_s:
+            # built long before it started (the page is built in between): a real-time slave heard no
+            # DOWN for a TTL and holds or has ended the session; start on a new one
+            self._start_reconnect()
+            self._connecting.join()
+            self._finish_reconnect()
+        super()._run()
+
     def close_link(self) -> None:
         """BYE to the slave and close the socket."""
         try:
