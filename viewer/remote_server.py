@@ -10,6 +10,7 @@ from __future__ import annotations
 import viser
 
 from viewer.server import ViewerServer, _ClientUi
+from viewer.session import SIGNALS_RING
 
 __all__ = ["RemoteViewerServer", "link_lines"]
 
@@ -62,6 +63,12 @@ class RemoteViewerServer(ViewerServer):
     def render_once(self) -> None:
         super().render_once()
         self.slave_label.text = "slave (remote, as it reports): " + self.slave_label.text
+
+    def toggle_recording(self) -> None:
+        """The simulated page's recording, its parameters naming the slave's URL and architecture."""
+        s = self.session
+        self._toggle_recorder("serve", SIGNALS_RING, lambda: {**s.config.summary(), "slave": s.slave_url,
+                                                              "architecture": s.link_status().get("architecture")})
 
     def _readout(self, rows, n_plot: int) -> str:
         return link_lines(self.session.link_status()) + super()._readout(rows, n_plot)
