@@ -146,6 +146,27 @@ def test_serve_worker_process_reports_the_link_and_a_dead_slave_at_zero_force():
         _stop(p)
 
 
+def test_resume_after_a_pause_longer_than_the_link_allows_opens_a_new_session():
+    p, port = _slave_proc()  # real time: silence beyond its TTL ends the link
+    s = None
+    try:
+        s = RemoteSlaveSession(f"udp://127.0.0.1:{port}", SessionConfig(mode="pd_sm"))
+        for _ in range(50):
+            s.step()
+        s.paused = True
+        time.sleep(0.4)  # > half the 250 ms TTL
+        s.paused = False
+        s.step()
+        assert s.wait_reconnect(30.0)
+        s.step()
+        st = s.link_status()
+        assert st["connections"] == 2 and not st["down"] and st["link_downs"] == 0, st
+    finally:
+        if s is not None:
+            s.stop()
+        _stop(p)
+
+
 # ----------------------------------------------------------------------------------- CLI
 @pytest.mark.parametrize("url, words", [
     ("http://127.0.0.1:7710", "not a udp://HOST:PORT URL"),
