@@ -241,7 +241,7 @@ def test_browser_page_says_remote_then_slave_link_down():
             p.wait(timeout=10)
             page.get_by_text("slave link down").first.wait_for(timeout=30_000)
             assert session.link_status()["motor_applied_max_n"] == 0.0
-            page.get_by_role("button", name="Reconnect slave").first.wait_for(timeout=5_000)
+            page.get_by_role("button", name="Reconnect slave").first.wait_for(timeout=30_000)  # the page under load: as the waits above
             browser.close()
     finally:
         if srv is not None:
