@@ -79,6 +79,25 @@ def _raise_priority() -> float:
         return 0.0
 
 
+def apply_command(session, cmd: str, arg) -> bool:
+    """One command from the page's process to the session in the worker; False: not a session command."""
+    if cmd == "hand":
+        session.hand_target_m = arg
+    elif cmd == "script":
+        session.run_script(arg)
+    elif cmd == "config":
+        session.set_config(arg)
+    elif cmd == "pause":
+        session.paused = bool(arg)
+    elif cmd == "reset":
+        session.reset()
+    elif cmd == "stop":
+        session.request_stop()
+    else:
+        return False
+    return True
+
+
 def _export_stats(stats: np.ndarray, session) -> None:
     """Worker side, once per batch: the loop statistics and the session time into the shared block."""
     st = session.stats
@@ -144,19 +163,7 @@ def _worker(ring_name: str, state_name: str, capacity: int, conn, nq: int, confi
 
         def on_batch() -> None:
             while conn.poll():
-                cmd, arg = conn.recv()
-                if cmd == "hand":
-                    session.hand_target_m = arg
-                elif cmd == "script":
-                    session.run_script(arg)
-                elif cmd == "config":
-                    session.set_config(arg)
-                elif cmd == "pause":
-                    session.paused = bool(arg)
-                elif cmd == "reset":
-                    session.reset()
-                elif cmd == "stop":
-                    session.request_stop()
+                apply_command(session, *conn.recv())
             _export_stats(stats, session)
             qpos_out[:] = qpos
             watch.check(session)

@@ -376,7 +376,8 @@ class RemoteSlaveSession(Session):
 def _remote_worker(ring_path: str, state_path: str, capacity: int, conn, nq: int, url: str, config: SessionConfig,
                    architecture: str | None, friction: str, deadline_s: float, realtime: bool) -> None:
     from viewer.device_session import _STATUS_BYTES, _write_status
-    from viewer.process import _N_STATS, _S_PRIO, _S_READY, _arm, _export_stats, _ParentWatch, _raise_priority, _SharedBlock
+    from viewer.process import (_N_STATS, _S_PRIO, _S_READY, _arm, _export_stats, _ParentWatch, _raise_priority,
+                                 _SharedBlock, apply_command)
     from viewer.ring import SignalRing
     from viewer.session import ROW_WIDTH
 
@@ -404,20 +405,10 @@ def _remote_worker(ring_path: str, state_path: str, capacity: int, conn, nq: int
         def on_batch() -> None:
             while conn.poll():
                 cmd, arg = conn.recv()
-                if cmd == "hand":
-                    session.hand_target_m = arg
-                elif cmd == "script":
-                    session.run_script(arg)
-                elif cmd == "config":
-                    session.set_config(arg)
-                elif cmd == "pause":
-                    session.paused = bool(arg)
-                elif cmd == "reset":
-                    session.reset()
-                elif cmd == "reconnect":
+                if cmd == "reconnect":
                     session.reconnect()
-                elif cmd == "stop":
-                    session.request_stop()
+                else:
+                    apply_command(session, cmd, arg)
             _export_stats(stats, session)
             qpos_out[:] = qpos
             now = time.monotonic()
