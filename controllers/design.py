@@ -295,6 +295,7 @@ def compensator_for_axis(
     extra_delay_s: float = 0.0,
     max_velocity_gain_n_s_per_m: float = math.inf,
     velocity_observer_ratio: float = 0.0,
+    min_velocity_gain_n_s_per_m: float = 0.0,
 ) -> CompensatorParams:
     """Sliding-mode compensator of one axis from its plant and the envelope (the default design).
 
@@ -368,6 +369,9 @@ def compensator_for_axis(
     if not max_velocity_gain_n_s_per_m > 0:
         raise ValueError(f"max_velocity_gain_n_s_per_m must be > 0, got {max_velocity_gain_n_s_per_m!r}")
     kv = mass_kg * wc
+    if kv < min_velocity_gain_n_s_per_m:  # a floor the caller checked on the linearised loop
+        kv = min_velocity_gain_n_s_per_m
+        wc = kv / mass_kg
     if kv > max_velocity_gain_n_s_per_m:  # the sensing noise budget, not the delay, sets the bandwidth
         kv = max_velocity_gain_n_s_per_m
         wc = kv / mass_kg

@@ -313,6 +313,20 @@ RIG_PROPORTIONAL_FILTER_SCALE: float = 2.0
 #: the linearised loop (``haptic analyze --design``) is unstable for a firm grip (x3: 30 N s/m) with the
 #: paper's 0.05 kg on the lab-ethercat rig (w_c 468 rad/s) and stable from ~1.6 x 30 / 468 kg; 2 keeps a margin.
 GRIP_MASS_RATIO: float = 2.0
+#: Where the 60 deg rule (on the filtered difference's delay plus the rig's) leaves an axis' velocity
+#: gain at or below its Stribeck slope and the rig's velocity comes from the observer, the gain is
+#: raised to this factor on the slope (``compensator_for_axis``'s ``min_velocity_gain_n_s_per_m``) and
+#: kept only if the axis' linearised loop with the observer (``controllers.design.
+#: linearised_loop_spectral_radius``) is stable with ``RIG_DELAY_MARGIN_SAMPLES`` of latency beyond the
+#: rig's over the declared grip range; otherwise the rig is refused as before. The 60 deg rule assumes
+#: the filter's lag; the observer predicts the motion the motors cause over the dead time, so the loop
+#: keeps more margin than the rule credits (the lab design ran on a 2-period rig with 2.3 periods of
+#: margin, ``docs/realism.md`` section 2).
+RIG_STRIBECK_GAIN_RATIO: float = 1.25
+#: Delay margin [control periods, beyond the rig's declared latency] an observer design whose gain the
+#: Stribeck floor set must keep on the linearised loop (the realism issue: the printed margin agrees
+#: with the simulated onset within one period, so one period is what the check can promise).
+RIG_DELAY_MARGIN_SAMPLES: float = 1.0
 
 
 def rig_delay_s(rig, dt_s: float = CONTROL_PERIOD_S) -> float:
@@ -352,15 +366,19 @@ def design_for_rig(rig, *, switching_scale: float = 1.0, hand: HandParams | None
     tau_v = RIG_VELOCITY_FILTER_TAU_S if counts else 1.0e-4
     observer = RIG_OBSERVER_RATIO if counts else 0.0
     comp, refs = [], []
+    floored: dict[int, str] = {}  # axes whose gain the Stribeck floor set -> the 60 deg rule's refusal
     for i, p in enumerate(MASTER_AXES):
         ref = REFERENCE_AXES[i]
         for _ in range(2):  # the bandwidth depends on the plant only; a heavier reference changes Gamma
             try:
-                c = _rig_compensator(i, p, ref, offs, envelope, variant, tau_v, extra, observer)
+                c = _rig_compensator(i, p, ref, offs, envelope, variant, tau_v, extra, observer,
+                                     kv_min=_stribeck_floor(p) if i in floored else 0.0)
             except ValueError as exc:
-                raise ValueError(f"rig {rig.name!r} ({extra * 1e3:.2f} ms of dead time beyond the ZOH) is too slow "
-                                 f"for the compensator on {AXIS_NAMES[i]}: {exc}; run PD there (--mode pd / table1's "
-                                 f"PD row) or a faster rig (--rig lab-ethercat)") from None
+                if observer <= 0.0 or i in floored:
+                    raise _too_slow(rig, extra, i, str(exc)) from None
+                floored[i] = str(exc)
+                c = _rig_compensator(i, p, ref, offs, envelope, variant, tau_v, extra, observer,
+                                     kv_min=_stribeck_floor(p))
             wc = c.switching_gain_n / c.boundary_layer_m_per_s / (p.mass_kg + offs[i])
             m_min = GRIP_MASS_RATIO * _grip_damping(hand, i) * grip_scale_max / wc
             if ref.mass_kg >= m_min * (1 - 1e-12):
@@ -379,8 +397,51 @@ def design_for_rig(rig, *, switching_scale: float = 1.0, hand: HandParams | None
         pd.append(b.__class__(kp=b.kp, kd_s=b.kd_s, derivative_tau_s=b.derivative_tau_s,
                               proportional_filter_tau_s=b.proportional_filter_tau_s * scale))
     name = f"rig {rig.name}" + (f", grip to x{grip_scale_max:g}" if grip_scale_max != 1.0 else "")
-    return Design(pd=tuple(pd), compensator=tuple(comp), reference=tuple(refs), hand=hand, mass_offsets_kg=offs,
-                  name=name)
+    design = Design(pd=tuple(pd), compensator=tuple(comp), reference=tuple(refs), hand=hand, mass_offsets_kg=offs,
+                    name=name)
+    for i, why in floored.items():
+        rho = _floor_check(design, i, rig, grip_scale_max)
+        if rho >= 1.0:
+            raise _too_slow(rig, extra, i, f"{why}; at {RIG_STRIBECK_GAIN_RATIO:g}x the slope the observer's "
+                            f"linearised loop is unstable with {RIG_DELAY_MARGIN_SAMPLES:g} period of margin "
+                            f"(rho {rho:.3f})")
+    return design
+
+
+def _stribeck_floor(p) -> float:
+    """The velocity gain an observer design may take where the 60 deg rule gives less: ``RIG_STRIBECK_GAIN_RATIO``
+    x the Stribeck curve's negative slope ``0.65 F_S / v_s`` (the loop must out-damp it at breakaway)."""
+    return RIG_STRIBECK_GAIN_RATIO * 0.65 * p.stribeck_n / p.stribeck_velocity_m_per_s
+
+
+def _floor_check(design: Design, i: int, rig, grip_scale_max: float) -> float:
+    """Largest spectral radius of axis ``i``'s linearised loop (sliding, with the observer) at the rig's latency
+    plus ``RIG_DELAY_MARGIN_SAMPLES`` over the grips x0.5, x1 and ``grip_scale_max``; rotations use the hand's
+    rotational grip and the same muscle (the loop's structure is the same, scaled)."""
+    p = MASTER_AXES[i]
+    h = design.hand
+    amp = 0.0 if math.isinf(rig.motor_bandwidth_hz) else math.exp(-2 * math.pi * rig.motor_bandwidth_hz * CONTROL_PERIOD_S)
+    sen = 0.0 if math.isinf(rig.ft_bandwidth_hz) else math.exp(-2 * math.pi * rig.ft_bandwidth_hz * CONTROL_PERIOD_S)
+    kg, bg = ((h.grip_stiffness_n_per_m, h.grip_damping_n_s_per_m) if i < 3 else
+              (h.grip_stiffness_n_m_per_rad, h.grip_damping_n_m_s_per_rad))
+    worst = 0.0
+    for g in sorted({0.5, 1.0, float(grip_scale_max)}):
+        rho, _ = rules.linearised_loop_spectral_radius(
+            mass_kg=p.mass_kg + design.mass_offsets_kg[i], damping_n_s_per_m=p.damping_n_s_per_m, pd=design.pd[i],
+            compensator=design.compensator[i], reference_mass_kg=design.reference[i].mass_kg,
+            reference_damping_n_s_per_m=design.reference[i].damping_n_s_per_m, dt_s=CONTROL_PERIOD_S,
+            hand_mass_kg=h.mass_kg, muscle_stiffness_n_per_m=h.muscle_stiffness_n_per_m,
+            muscle_damping_n_s_per_m=h.muscle_damping_n_s_per_m, grip_stiffness_n_per_m=kg * g,
+            grip_damping_n_s_per_m=bg * g, delay_samples=rig.delay_samples() + RIG_DELAY_MARGIN_SAMPLES,
+            amplifier_pole=amp, sensor_pole=sen)
+        worst = max(worst, rho)
+    return worst
+
+
+def _too_slow(rig, extra: float, i: int, why: str) -> ValueError:
+    return ValueError(f"rig {rig.name!r} ({extra * 1e3:.2f} ms of dead time beyond the ZOH) is too slow "
+                      f"for the compensator on {AXIS_NAMES[i]}: {why}; run PD there (--mode pd / table1's "
+                      f"PD row) or a faster rig (--rig lab-ethercat)")
 
 
 def _scaled_hand(hand: HandParams, k: float) -> HandParams:
@@ -393,11 +454,12 @@ def _scaled_hand(hand: HandParams, k: float) -> HandParams:
                                grip_stiffness_n_m_per_rad=hand.grip_stiffness_n_m_per_rad * k)
 
 
-def _rig_compensator(i, p, ref, offs, envelope, variant, tau_v, extra, observer=0.0) -> CompensatorParams:
+def _rig_compensator(i, p, ref, offs, envelope, variant, tau_v, extra, observer=0.0, kv_min=0.0) -> CompensatorParams:
     return rules.compensator_for_axis(
         mass_kg=p.mass_kg + offs[i], damping_n_s_per_m=p.damping_n_s_per_m, coulomb_n=p.coulomb_n,
         stribeck_n=p.stribeck_n, stribeck_velocity_m_per_s=p.stribeck_velocity_m_per_s, offset_n=p.offset_n,
         reference_mass_kg=ref.mass_kg, reference_damping_n_s_per_m=ref.damping_n_s_per_m,
         dt_s=CONTROL_PERIOD_S, envelope=envelope.translation if i < 3 else envelope.rotation,
-        variant=variant, velocity_filter_tau_s=tau_v, extra_delay_s=extra, velocity_observer_ratio=observer)
+        variant=variant, velocity_filter_tau_s=tau_v, extra_delay_s=extra, velocity_observer_ratio=observer,
+        min_velocity_gain_n_s_per_m=kv_min)
 

@@ -269,6 +269,35 @@ def test_design_for_the_ideal_rig_is_the_default_design_and_a_slow_rig_is_refuse
         design_for_rig(RIG_PRESETS["usb-1khz"])
 
 
+def test_an_observer_design_keeps_its_compensator_where_the_linearised_loop_holds_the_stribeck_floor():
+    """The 60 deg rule refuses a 2-period rig (X: K_v 304 < slope 329); with the observer the gain is raised
+    to RIG_STRIBECK_GAIN_RATIO x the slope and kept because the linearised loop (the observer in it) holds
+    RIG_DELAY_MARGIN_SAMPLES beyond the rig's latency; a 4-period rig fails that check and is refused."""
+    from haptic.design import RIG_DELAY_MARGIN_SAMPLES, RIG_STRIBECK_GAIN_RATIO
+    from haptic.experiments.stress import cell_rig
+    from haptic.margins import axis_rho
+    from haptic.params import MASTER_AXES
+
+    two = cell_rig({"latency_samples": 2.0, "encoder_um": 3.0, "ft_noise_mn": 10.0})
+    d = design_for_rig(two, grip_scale_max=3.0)
+    for i in range(3):
+        p = MASTER_AXES[i]
+        kv = d.compensator[i].switching_gain_n / d.compensator[i].boundary_layer_m_per_s
+        assert kv == pytest.approx(RIG_STRIBECK_GAIN_RATIO * 0.65 * p.stribeck_n / p.stribeck_velocity_m_per_s)
+        for g in (0.5, 1.0, 3.0):  # what the rule checked, through the margins command's own function
+            assert axis_rho(d, i, two, extra_samples=RIG_DELAY_MARGIN_SAMPLES, grip_scale=g)[0] < 1.0
+    # the lab rig's gains come from the 60 deg rule as before (above the slope: the floor does not act;
+    # Y's 1238 is 1.25 x its slope 992 only by coincidence of the rule)
+    lab = design_for_rig(RIG_PRESETS["lab-ethercat"])
+    for c, p in zip(lab.compensator[:3], MASTER_AXES[:3]):
+        slope = 0.65 * p.stribeck_n / p.stribeck_velocity_m_per_s
+        kv = c.switching_gain_n / c.boundary_layer_m_per_s
+        assert kv > slope and kv != pytest.approx(RIG_STRIBECK_GAIN_RATIO * slope, rel=1e-9)
+    four = cell_rig({"latency_samples": 4.0, "encoder_um": 10.0, "ft_noise_mn": 20.0})
+    with pytest.raises(ValueError, match=r"too slow for the compensator on x.*linearised loop is unstable"):
+        design_for_rig(four, grip_scale_max=3.0)
+
+
 def test_a_felt_limit_cycle_trips_and_a_step_does_not():
     net = _net()
     for k in range(200):  # a 0.1 N step into the port (a contact): one swing, no alternation

@@ -10,7 +10,8 @@ x0.5) to firm (x3), spirals at 0.6, 1.2, 2.4 and 3 Hz. The safety net is on in e
 * default, *a design per declared rig*: each cell runs the design a user who declares the cell's rig
   runs, ``design_for_rig(cell rig, grips to x3)`` (the project's principle: design from the declared
   envelope). Where ``design_for_rig`` refuses a compensator for the rig (its velocity gain cannot
-  out-damp a Stribeck slope at the rig's dead time: the 2- and 4-period rows), there is no PD + SM
+  out-damp a Stribeck slope at the rig's dead time, and the observer's Stribeck floor fails the
+  linearised check: the 4-period row), there is no PD + SM
   for that rig: the cell runs PD (the gains of the ``FALLBACK_DESIGN_RIG`` design) in the PD + SM
   column and says so and why. A design on a rig 4x later than it was made for, under a firm grip,
   diverges in ~40 ms at 80 Hz, faster than the net can catch without tripping on 20 mN of F/T
