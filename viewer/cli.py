@@ -58,7 +58,9 @@ def register(subparsers) -> None:
                    help="a step is a missed deadline when it finishes this late [ms] (default 2 = one batch)")
     p.add_argument("--device", default=None, metavar="URL",
                    help="show a device instead of the simulation: sim://, udp://host:port or replay://FILE.npz; "
-                        "the control loop runs on it with the default design (--mode none, pd or pd_sm)")
+                        "the control loop runs on it as haptic bilateral --device runs it (--mode none, pd or "
+                        "pd_sm; the design for --design-rig NAME, by default lab-ethercat's on a free-running "
+                        "device, whose commands act 1-4+ periods late, and the default design on a lockstep one)")
     from controllers.teleop import ARCHITECTURES, DEFAULT_ARCHITECTURE
 
     p.add_argument("--slave", default=None, metavar="udp://HOST:PORT",
@@ -72,7 +74,8 @@ def register(subparsers) -> None:
                    help="run the physics as a thread of this process (default: its own process)")
     from haptic.rig import add_rig_arguments
 
-    add_rig_arguments(p, design_rig="--rig's preset")
+    add_rig_arguments(p, design_rig="--rig's preset; with --device: lab-ethercat on a free-running device, "
+                                    "the default design on a lockstep one")
     p.set_defaults(func=_cmd)
 
 
@@ -131,8 +134,10 @@ def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0,
     elif architecture is not None:
         raise ValueError("--architecture applies to a slave across a link: give --slave udp://HOST:PORT")
     if device is not None:
+        if rig is not None and not rig.ideal:
+            raise ValueError("--rig with --device: a device is its own rig (--design-rig NAME runs the design for one)")
         return _make_device_server(device, host=host, port=port, fps=fps, mode=mode, save=save,
-                                   in_process=in_process, deadline_ms=deadline_ms)
+                                   in_process=in_process, deadline_ms=deadline_ms, design_rig=design_rig)
     from viewer.process import SessionProcess
     from viewer.server import ViewerServer
     from viewer.session import Session, SessionConfig
@@ -173,11 +178,11 @@ def make_server(*, host: str | None = None, port: int = 8080, fps: float = 30.0,
     return session, srv
 
 
-def _make_device_server(url: str, *, host, port, fps, mode, save, in_process, deadline_ms):
+def _make_device_server(url: str, *, host, port, fps, mode, save, in_process, deadline_ms, design_rig=None):
     from viewer.device_server import DeviceViewerServer
     from viewer.device_session import DeviceConfig, DeviceSession, DeviceSessionProcess
 
-    cfg = DeviceConfig(mode=mode)
+    cfg = DeviceConfig(mode=mode, design_rig=design_rig or "auto")
     if in_process:
         sys.setswitchinterval(5e-4)
         session = DeviceSession(url, cfg, deadline_s=deadline_ms * 1e-3)
@@ -258,10 +263,10 @@ def _rig_options(args, device) -> dict:
 
     rig = rig_from_args(args)
     if device is not None:
-        if not rig.ideal or args.design_rig is not None:
-            raise ValueError("--rig and --design-rig apply to the simulated session; a --device is its own rig "
-                             "(haptic bilateral --device --design-rig runs a design for one)")
-        return {}
+        if not rig.ideal:
+            raise ValueError("--rig applies to the simulated session; a --device is its own rig "
+                             "(--design-rig NAME runs the design for one)")
+        return {"design_rig": args.design_rig}
     design_rig = args.design_rig
     if design_rig is None and not rig.ideal:
         design_rig = args.rig
@@ -295,6 +300,13 @@ def serve(args) -> int:
               "which carries the access token, gets the page's controls; keep it secret", file=sys.stderr)
     url = getattr(srv, "url", None) or f"http://{host}:{srv.port}/"  # the real address (token included)
     print(f"haptic serve: {url}  (Ctrl-C to stop)", flush=True)
+    if device is not None:
+        from haptic.experiments.bilateral_device import device_summary_line
+
+        info = _wait_status(session, "design_rig")
+        if info.get("design_rig"):
+            print(f"haptic serve: {device}: " + device_summary_line(info["design_rig"], info.get("design_why", ""),
+                                                                     None, {}), flush=True)
     # SIGTERM closes the recording like Ctrl-C does (a SignalInterrupt: see its docstring for why not
     # KeyboardInterrupt itself).
     from haptic.interrupts import SignalInterrupt
@@ -354,9 +366,18 @@ def serve(args) -> int:
             report["felt_max_n"] = [round(float(v), 4) for v in np.abs(felt_cols[ok]).max(axis=0)] if ok.any() else None
             report["mode"] = session.config.mode
         if device is not None:
-            info = session.status()
+            session.request_stats()  # the command age's percentiles: computed once, after the window
+            info = _wait_status(session, "device_stats")
             report["device"] = {k: info.get(k) for k in ("url", "pacing", "state", "cause", "link", "rtt_ms")}
             report["device"]["counters"] = info.get("counters", {})
+            report["design_rig"] = info.get("design_rig")
+            report["net"] = info.get("net")
+            ds = info.get("device_stats") or {}
+            report["command_age_periods"] = ({k: ds[f"cmd_age_{k}_periods"] for k in ("p50", "p99", "max")}
+                                             if "cmd_age_p50_periods" in ds else None)
+            report["sample_gaps"] = info.get("sample_gaps")
+            print("haptic serve: " + device_summary_line(info.get("design_rig", "?"), info.get("design_why", ""),
+                                                         info.get("net"), ds), file=sys.stderr, flush=True)
         if slave is not None:
             report["slave_link"] = session.link_status()
         print(json.dumps(report, indent=2), flush=True)
@@ -371,6 +392,16 @@ def serve(args) -> int:
         srv.close()
         if srv.save_path is not None:
             print(f"haptic serve: recording closed: {srv.save_path}", file=sys.stderr)
+
+
+def _wait_status(session, key: str, timeout_s: float = 2.0) -> dict:
+    """The device session's status once it holds ``key`` (the worker refreshes it ~10x a second)."""
+    t_end = time.monotonic() + timeout_s
+    info = session.status()
+    while key not in info and time.monotonic() < t_end:
+        time.sleep(0.02)
+        info = session.status()
+    return info
 
 
 def _felt_slice(device) -> slice:

@@ -222,7 +222,11 @@ class DeviceViewerServer(ViewerServer):
             sensor = "F/T sensor: declared, but no finite reading yet (NaN; plotted as 0)"
         else:
             sensor = "**no F/T sensor** on this device: measured force is NaN (plotted as 0); F_in = buttons only"
-        lines.append(sensor)
+        lines.append(sensor + "  ")
+        if info.get("design_rig"):
+            from haptic.experiments.bilateral_device import device_summary_line
+
+            lines.append(device_summary_line(info["design_rig"], info.get("design_why", ""), info.get("net"), {}))
         return "\n".join(lines)
 
     def _readout(self, rows: np.ndarray, n_plot: int) -> str:

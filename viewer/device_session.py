@@ -111,6 +111,11 @@ class DeviceConfig:
     """Square-pulse period [s] (``haptic run`` / ``haptic pulses`` default)."""
     use_sensor: bool = True
     """F_o from the device's F/T sensor (off, or without a sensor: F_o = 0)."""
+    design_rig: str = "auto"
+    """The rig preset the ``default`` design is made for (``haptic.design.design_for_rig``; ``ideal``:
+    the default design); ``auto``: ``haptic.experiments.bilateral_device.device_design_rig``'s
+    choice once the device is open (the lab rig's design on a free-running device, as ``haptic
+    bilateral --device`` does), resolved by the session."""
 
     def __post_init__(self) -> None:
         if self.mode not in DEVICE_MODES:
@@ -123,17 +128,30 @@ class DeviceConfig:
             raise ValueError(f"unknown design {self.design!r}; choose one of {', '.join(DEVICE_DESIGNS)}")
         if not (math.isfinite(self.pulse_period_s) and self.pulse_period_s > 0):
             raise ValueError(f"pulse_period_s must be positive, got {self.pulse_period_s!r}")
+        from haptic.rig import RIG_PRESETS
 
-    def law(self, dt_s: float):
-        """The loop's ``haptic.loop.ForceLaw`` for these settings."""
+        if self.design_rig != "auto" and self.design_rig not in RIG_PRESETS:
+            raise ValueError(f"unknown design rig {self.design_rig!r}; choose auto or one of {', '.join(RIG_PRESETS)}")
+
+    def params(self):
+        """``haptic.bilateral.BilateralParams`` of these settings (``auto``: the default design)."""
         from controllers import PDParams
-        from haptic.bilateral import default_params, force_law
         from haptic.design import pulse_compensator
+        from haptic.experiments.bilateral_device import device_params
 
-        p = default_params(self.mode)
+        p = device_params(self.mode, None if self.design_rig == "auto" else self.design_rig)
         if self.design == "pulses":
             p = p.replace(pd=(PDParams(kp=0.0),) * 6, compensator=(pulse_compensator("device"),) * 6)
-        return force_law(p, dt_s)
+        return p
+
+    def law(self, dt_s: float, device=None):
+        """The loop's ``haptic.loop.ForceLaw`` for these settings; on ``device`` (an open
+        ``SafeDevice``) with the safety net against its effort limits, as ``haptic bilateral --device``
+        runs it (``haptic.experiments.bilateral_device.device_law``)."""
+        from haptic.bilateral import force_law
+        from haptic.experiments.bilateral_device import device_law
+
+        return force_law(self.params(), dt_s) if device is None else device_law(device, self.params(), dt_s)
 
     def summary(self) -> dict[str, object]:
         """Flat dict for the recording's parameter panel."""
@@ -141,7 +159,7 @@ class DeviceConfig:
         cs = law.compensator
         return {
             "mode": self.mode,
-            "design": f"{self.design}: K_p {tuple(round(p.kp, 3) for p in law.pd[:3])}, {cs[0].variant}, Gamma "
+            "design": f"{self.design} (rig {self.design_rig}): K_p {tuple(round(p.kp, 3) for p in law.pd[:3])}, {cs[0].variant}, Gamma "
                       f"{tuple(round(c.switching_gain_n, 3) for c in cs[:3])} N, T_f "
                       f"{tuple(c.relay_filter_tau_s for c in cs[:3])} s",
             "pulse axis": "xyz"[self.pulse_axis],
@@ -222,9 +240,12 @@ class DeviceSession(_DisplayMixin, _LoopThread):
     def __init__(self, url: str = "sim://", config: DeviceConfig | None = None, *, device=None,
                  ring: SignalRing | None = None, ring_capacity: int = 20_000, deadline_s: float = 2.0e-3,
                  batch_s: float = 1.0e-3, max_lag_s: float = 0.1, display: bool = True) -> None:
+        from dataclasses import replace
+
         from haptic.drivers import open_device
+        from haptic.experiments.bilateral_device import SampleTimedMaster, device_design_rig, free_running
         from haptic.inputs import SquareWave
-        from haptic.loop import ControlLoop, DeviceMaster
+        from haptic.loop import ControlLoop
         from haptic.pacing import RealtimeLoop
 
         self.url = url
@@ -232,7 +253,15 @@ class DeviceSession(_DisplayMixin, _LoopThread):
         self.device = device if device is not None else open_device(url)
         dev = self.device
         be = dev.backend
-        self.device_paced = hasattr(be, "wait_for_new") and not getattr(be, "lockstep", False)
+        self.device_paced = free_running(be)
+        # The design, as haptic bilateral --device chooses it: the one named, else the lab rig's on a
+        # free-running device and the default design on a lockstep one.
+        self.auto_design_rig, auto_why = device_design_rig(be, None)
+        if self.config.design_rig == "auto":
+            self.config = replace(self.config, design_rig=self.auto_design_rig)
+            self.design_why = auto_why
+        else:
+            self.design_why = "--design-rig"
         if self.device_paced:
             # A free-running network device paces the loop: each tick takes its next STATE in order.
             be.wait_for_new = True
@@ -247,10 +276,16 @@ class DeviceSession(_DisplayMixin, _LoopThread):
         self._pending_script: tuple | None = None
         self._thread: threading.Thread | None = None
         c = self.config
-        self.master = DeviceMaster(dev, use_sensor=c.use_sensor, name=url)
+        # haptic bilateral --device's master: bursts read in order, the law's velocity estimate on the
+        # device's sample times; the enable ramp runs before the law's first tick (not on a replay: it
+        # plays its samples whatever is commanded, and the ramp would skip the recording's first 0.5 s).
+        self.master = SampleTimedMaster(dev, use_sensor=c.use_sensor, name=url,
+                                        ramp_in_on_reset=dev.spec.driver != "replay")
         self.pulses = SquareWave(c.pulse_amplitude_n, c.pulse_period_s, self.dt_s, axis=c.pulse_axis)
         self.pulses.active = False
-        self.loop = ControlLoop(self.master, c.law(self.dt_s), input_force=self.pulses)
+        self.loop = ControlLoop(self.master, c.law(self.dt_s, dev), input_force=self.pulses)
+        self.master.law = self.loop.law
+        self._stats_requested = False
         self._signals = self.loop.signals
         self._row = np.zeros(DEVICE_ROW_WIDTH)
         self.has_sensor = bool(dev.spec.has_force_sensor)
@@ -320,8 +355,15 @@ class DeviceSession(_DisplayMixin, _LoopThread):
         pc = self._pending_config
         if pc is not None:
             self._pending_config = None
-            if (pc.mode, pc.design) != (self.config.mode, self.config.design):
-                self.loop.law = pc.law(self.dt_s)
+            if pc.design_rig == "auto":
+                from dataclasses import replace
+
+                pc = replace(pc, design_rig=self.auto_design_rig)
+            if (pc.mode, pc.design, pc.design_rig) != (self.config.mode, self.config.design, self.config.design_rig):
+                self.loop.law = pc.law(self.dt_s, self.device)
+                self.master.law = self.loop.law
+                if pc.design_rig != self.config.design_rig:
+                    self.design_why = "set on the page"
             self.master.use_sensor = pc.use_sensor
             self.pulses.amplitude_n = pc.pulse_amplitude_n
             self.pulses.period_s = pc.pulse_period_s
@@ -335,11 +377,16 @@ class DeviceSession(_DisplayMixin, _LoopThread):
                 self.pulses.restart(self.loop.k)
                 self.loop.law.reset()  # a run starts from rest, like haptic run / haptic pulses
 
+    def request_stats(self) -> None:
+        """Put the device's full statistics (``SafeDevice.stats()``: the command age's percentiles
+        among them, too slow for every status refresh) in the next status (``device_stats``)."""
+        self._stats_requested = True
+
     def _batch_hook(self) -> None:
         if self._pending_reenable or self._pending_config is not None or self._pending_script is not None:
             self._apply_pending()
         now = time.monotonic()
-        if now - self._status_t >= 0.1:
+        if now - self._status_t >= 0.1 or self._stats_requested:
             self._status_t = now
             self.publish_status()
         hook = self.on_batch
@@ -402,7 +449,16 @@ class DeviceSession(_DisplayMixin, _LoopThread):
             "counters": counters,
             "script": self.script,
             "time_s": self.session_time_s,
+            "design_rig": self.config.design_rig,
+            "design_why": self.design_why,
+            "net": self.loop.law.net_summary(),
+            "sample_gaps": self.master.gaps,
         }
+        if self._stats_requested:
+            self._stats_requested = False
+            st = dev.stats()
+            info["device_stats"] = {k: v for k, v in st.items()
+                                    if k.startswith(("cmd_age", "backlog", "rtt_p")) or k in ("superseded", "late")}
         self.status_info = _nan_safe_json(info)
         return self.status_info
 
@@ -477,6 +533,8 @@ def _device_worker(ring_path: str, state_path: str, capacity: int, conn, url: st
                     session.reenable()
                 elif cmd == "stop":
                     session.request_stop()
+                elif cmd == "stats":
+                    session.request_stats()
             _export_stats(stats, session)
             if session.status_info.get("time_s") != last_status[0]:
                 last_status[0] = session.status_info.get("time_s")
@@ -544,6 +602,10 @@ class DeviceSessionProcess(_DisplayMixin, _WorkerProcess):
 
     def reenable(self) -> None:
         self._send("reenable", None)
+
+    def request_stats(self) -> None:
+        """As :meth:`DeviceSession.request_stats` (the worker computes them)."""
+        self._send("stats", None)
 
     def reset(self) -> None:
         self._script = None

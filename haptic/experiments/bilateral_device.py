@@ -37,16 +37,72 @@ from haptic.bilateral import MODES, BilateralParams, Slave, default_params, forc
 from haptic.loop import ControlLoop, DeviceMaster, RunRecord
 from haptic.params import AXIS_NAMES
 
-__all__ = ["device_params", "device_loop", "SampleTimedMaster", "run_bilateral_device", "device_metrics", "register"]
+__all__ = ["device_params", "device_loop", "SampleTimedMaster", "run_bilateral_device", "device_metrics", "register",
+           "FREE_RUNNING_DESIGN_RIG", "free_running", "device_law", "device_design_rig", "device_summary_line"]
 
 #: Longest ``haptic bilateral --duration-s`` [s]: the record keeps every tick (measured 912 B a tick
 #: at 2.5 kHz, 2.3 MB/s: 1.4 GB at this bound), so a longer run would end in a MemoryError.
 MAX_DURATION_S: float = 600.0
 
 
-def device_params(mode: str) -> BilateralParams:
-    """The default design in ``mode`` (``haptic.bilateral.default_params``)."""
+#: The rig preset a *free-running* device's design is made for when none is named (``--design-rig``
+#: left out): a device that streams STATEs at its own rate across a link (``udp://`` without
+#: ``--lockstep``) acts on a command 1-4 periods after its sample (the emulator's batches of 4) and
+#: more when the host is late; the default design, made for the ideal loop (one period), falls back
+#: on every such device here (``haptic bilateral`` against a free-running emulator: 3.3 / 11.4 / 2.9 N,
+#: the net falling back; ``haptic serve --device``: 25-65 N and a VELOCITY fault without the net),
+#: while the design for ``lab-ethercat`` (one extra period, 1 um, 5 mN) holds there (0.056 / 0.053 /
+#: 0.064 N, net never tripped). A lockstep device (``sim://``, ``device-emulator --lockstep``,
+#: ``replay://``) answers each command in the next period, as the in-process loop does, and keeps the
+#: default design. ``--design-rig ideal`` asks for the default design on any device.
+FREE_RUNNING_DESIGN_RIG: str = "lab-ethercat"
+
+
+def free_running(backend) -> bool:
+    """Whether ``backend`` streams samples at its own rate (a network device not in lockstep)."""
+    return hasattr(backend, "wait_for_new") and not getattr(backend, "lockstep", False)
+
+
+def device_design_rig(backend, design_rig: str | None) -> tuple[str, str]:
+    """The rig preset the design on ``backend`` is made for, and why in words.
+
+    ``design_rig`` is the user's ``--design-rig`` (None: not given): a named preset is kept; without
+    one a free-running device gets :data:`FREE_RUNNING_DESIGN_RIG` and any other the default design
+    (``"ideal"``)."""
+    if design_rig is not None:
+        return design_rig, "--design-rig"
+    if free_running(backend):
+        return FREE_RUNNING_DESIGN_RIG, "the default on a free-running device"
+    return "ideal", "the default on a lockstep device"
+
+
+def device_params(mode: str, design_rig=None) -> BilateralParams:
+    """The design in ``mode`` for ``design_rig`` (a ``RigParams`` or a preset name;
+    ``haptic.design.design_for_rig``); None or an ideal rig: the default design
+    (``haptic.bilateral.default_params``)."""
+    if isinstance(design_rig, str):
+        from haptic.rig import rig_from_options
+
+        design_rig = rig_from_options(design_rig)
+    if design_rig is not None and not design_rig.ideal:
+        from haptic.design import design_for_rig
+
+        return BilateralParams.from_design(mode, design_for_rig(design_rig))
     return default_params(mode)
+
+
+def device_summary_line(design_rig: str, why: str, net: dict | None, stats: dict) -> str:
+    """One line: the design that ran, the safety net's trips and the command age at the device."""
+    design = "the default design (ideal loop)" if design_rig == "ideal" else f"the design for rig {design_rig}"
+    out = f"design: {design} ({why})"
+    if net is not None:
+        out += "; safety net: " + ("FELL BACK on " + ", ".join(
+            f"{AXIS_NAMES[i]} {net['trips'][i]}x ({net['last_cause'][i]}, now {net['level'][i]})"
+            for i in range(6) if net["trips"][i]) if net["fell_back"] else "never tripped")
+    if "cmd_age_p50_periods" in stats:
+        out += (f"; command age at the device p50 {stats['cmd_age_p50_periods']:.2f} / p99 "
+                f"{stats['cmd_age_p99_periods']:.2f} / max {stats['cmd_age_max_periods']:.2f} periods")
+    return out
 
 
 class SampleTimedMaster(DeviceMaster):
@@ -86,6 +142,12 @@ class SampleTimedMaster(DeviceMaster):
         return ok
 
 
+def device_law(device, params: BilateralParams, dt_s: float):
+    """The force law of ``params`` on ``device`` (an open ``SafeDevice``), with the safety net
+    (``params.net``) watching it against the host's effort limits."""
+    return force_law(params, dt_s, motor_limit=[float(v) for v in device.limits.host_effort_limit])
+
+
 def device_loop(device, params: BilateralParams, *, ttl_s: float | None = None, environment=None,
                 slave_url: str | None = None) -> ControlLoop:
     """The spine with ``device`` (an open ``SafeDevice``) as master and a local slave.
@@ -107,7 +169,7 @@ def device_loop(device, params: BilateralParams, *, ttl_s: float | None = None, 
         slave = Slave.local(params, master.dt_s, environment=environment)
     limit = [float(v) for v in device.limits.host_effort_limit]
     rig = None if params.rig.ideal else RigStage(params.rig, master.dt_s, limit)
-    law = force_law(params, master.dt_s, motor_limit=limit)
+    law = device_law(device, params, master.dt_s)
     timed.law = law  # the law's velocity estimate on the device's sample times (SampleTimedMaster)
     return ControlLoop(master, law, slave=slave, rig=rig)
 
@@ -171,8 +233,9 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
         max_force_rate_n_per_s: override of the safety layer's force-rate limit [N/s]; None: keep
             the limits' value.
         rig: a realism model put between the device and the law (``haptic.rig``; None: none).
-        design_rig: the rig the design is made for (``haptic.design.design_for_rig``; None: the
-            default design).
+        design_rig: the rig the design is made for (``haptic.design.design_for_rig``; a ``RigParams``
+            or a preset name; None: :func:`device_design_rig`'s default, the design for
+            :data:`FREE_RUNNING_DESIGN_RIG` on a free-running device, else the default design).
         catch_interrupt: Ctrl-C ends the run and returns the ticks that ran (``interrupted``)
             instead of raising (the device is disabled and closed either way).
         slave_url: ``udp://HOST:PORT`` of ``haptic slave`` (None: the slave in process); a slave
@@ -192,14 +255,6 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
         raise ValueError(f"duration_s must be finite and > 0, got {duration_s!r}")
     from haptic.drivers.safety import SafeDevice, SafetyLimits
 
-    if design_rig is not None and not design_rig.ideal:
-        from haptic.design import design_for_rig
-
-        params = BilateralParams.from_design(mode, design_for_rig(design_rig))
-    else:
-        params = device_params(mode)
-    if rig is not None:
-        params = params.replace(rig=rig)
     backend = _backend(url, operator, spiral_freq_hz, start_delay_s, seed)
     if limits is None:
         ttl = getattr(backend, "ttl_s", None)
@@ -208,12 +263,21 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
         limits = limits.replace(max_force_rate_n_per_s=max_force_rate_n_per_s)  # validated there
     dev = SafeDevice(backend, limits)
     dev.open()
-    if hasattr(backend, "wait_for_new") and not getattr(backend, "lockstep", False):
+    if free_running(backend):
         # A free-running network device paces the loop (as in ``haptic run``): each tick consumes
         # the next STATE in order, so one tick is one device period, never a reused stale sample.
         backend.wait_for_new = True
     loop = None
     try:
+        # the design: the one named, else the default for this device (known once it is open: lockstep or not)
+        if design_rig is None:
+            name, why = device_design_rig(backend, None)
+            design_rig = name
+        else:
+            name, why = (design_rig if isinstance(design_rig, str) else design_rig.name), "--design-rig"
+        params = device_params(mode, design_rig)
+        if rig is not None:
+            params = params.replace(rig=rig)
         loop = device_loop(dev, params) if slave_url is None else device_loop(dev, params, slave_url=slave_url)
         n = max(int(round(duration_s / loop.dt_s)), 1)
         rec = loop.run(n, on_progress=None if on_progress is None else (lambda k: on_progress(k, n)),
@@ -222,7 +286,7 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
         rec.info["sample_gaps"] = loop.master.gaps
         rec.info.update(mode=mode, url=url, device_state=st.state.value,
                         final_written=dev.last_written.tolist(), net=loop.law.net_summary(),
-                        rig=params.rig.summary())
+                        rig=params.rig.summary(), design_rig=name, design_why=why)
         if not rec.fault and st.cause:
             rec.fault = loop.master.fault_text()
         try:
@@ -270,6 +334,8 @@ def _print(rec: RunRecord, met: dict) -> None:
                 for i in range(6) if net["trips"][i]))
         else:
             print("safety net: never tripped")
+    if "design_rig" in rec.info:
+        print(device_summary_line(rec.info["design_rig"], rec.info["design_why"], None, {}))
     print("link/device stats():", json.dumps(stats, default=float))
     if "slave_link" in rec.info:
         print("slave link stats():", json.dumps(rec.info["slave_link"], default=float))
@@ -319,7 +385,8 @@ def _cmd(args: argparse.Namespace) -> int:
     if args.json:
         cfg = run_config_record("bilateral", record_params(args))
         write_json(args.json, {"config": cfg, "metrics": met, "device": rec.info.get("device_stats", {}),
-                               "net": rec.info.get("net"), "rig": rec.info.get("rig"), "interrupted": rec.interrupted})
+                               "net": rec.info.get("net"), "rig": rec.info.get("rig"), "design_rig": rec.info.get("design_rig"),
+                               "interrupted": rec.interrupted})
     if args.save:
         from haptic.recording import save_run
 
@@ -371,6 +438,8 @@ def register(subparsers) -> None:
     p.add_argument("--save", default=None, metavar="FILE.rrd", help="record the run to a rerun file")
     from haptic.rig import add_rig_arguments
 
-    add_rig_arguments(p, design_rig="the default design, made for the ideal loop")
+    add_rig_arguments(p, design_rig=f"{FREE_RUNNING_DESIGN_RIG}'s on a free-running device (udp:// without "
+                                    "--lockstep: its commands act 1-4+ periods late, where the ideal loop's design "
+                                    "falls back), the default design (ideal loop) on a lockstep one")
     p.add_argument("--quiet", action="store_true", help="no progress line on standard error")
     p.set_defaults(func=_cmd)
