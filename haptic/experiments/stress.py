@@ -36,7 +36,7 @@ import time
 from haptic.rig import RigParams
 
 __all__ = ["STRESS_CONDITIONS", "STRESS_GRIPS", "STRESS_SPIRALS_HZ", "FALLBACK_DESIGN_RIG", "stress_cells", "cell_rig",
-           "table1_runner", "run_stress", "cell_verdict", "ideal_controller", "print_stress"]
+           "table1_runner", "run_stress", "PD_GAIN_SCALES", "cell_verdict", "ideal_controller", "print_stress"]
 
 #: (extra latency [periods], encoder [um], F/T noise [mN]) rising together, near-ideal to poor.
 STRESS_CONDITIONS: tuple[tuple[float, float, float], ...] = ((0.0, 0.1, 0.0), (1.0, 1.0, 5.0), (2.0, 3.0, 10.0),
@@ -51,6 +51,11 @@ STRESS_SPIRALS_HZ: tuple[float, ...] = (0.6, 1.2, 2.4, 3.0)
 FALLBACK_DESIGN_RIG: str = "lab-ethercat"
 
 _AXES6 = ("X", "Y", "Z", "roll", "pitch", "yaw")
+
+#: The factors on the cell's own K_p that a failing cell's evidence runs PD at (1: the grid's PD):
+#: where even a 40x lighter force feedback feels more than the motors-off mechanism, no gain of
+#: force feedback meets the bound there.
+PD_GAIN_SCALES: tuple[float, ...] = (0.025, 0.1, 0.4, 1.0)
 
 
 def stress_cells(conditions=STRESS_CONDITIONS, grips=STRESS_GRIPS, spirals=STRESS_SPIRALS_HZ) -> list[dict]:
@@ -72,13 +77,17 @@ def cell_rig(cell: dict, seed: int = 0) -> RigParams:
                      motor_bandwidth_hz=base.motor_bandwidth_hz, seed=seed)
 
 
-def table1_runner(design_rig: RigParams | None, design_grip_max: float, configs: tuple[str, ...] | None = None):
+def table1_runner(design_rig: RigParams | None, design_grip_max: float, configs: tuple[str, ...] | None = None,
+                  pd_scale: float = 1.0):
     """``run_cell(cell, rig)`` on Table 1's runs: the cell's spiral and hand, ``design_rig``'s design
-    (None: the design for the cell's rig), ``configs`` (default all three)."""
+    (None: the design for the cell's rig), ``configs`` (default all three), the design's K_p times
+    ``pd_scale`` (``run_table1``'s)."""
     def run_cell(cell: dict, rig: RigParams) -> dict:
         from haptic.experiments.table1 import HandPathSpec, run_table1
 
         kw = {} if configs is None else {"configs": configs}
+        if pd_scale != 1.0:
+            kw["pd_scale"] = pd_scale
         return run_table1(path=HandPathSpec(frequency_hz=cell["spiral_freq_hz"]), rig=rig, design_rig=design_rig,
                           grip_damping_scale=cell["grip_damping_scale"],
                           grip_stiffness_scale=cell["grip_stiffness_scale"], design_grip_max=design_grip_max,
@@ -185,7 +194,8 @@ def ideal_controller(cell: dict, axis: int, *, reference_mass_kg: float, motor_l
 
 
 def run_stress(run_cell=None, *, design_rig: RigParams | None = None, cells: list[dict] | None = None, seed: int = 0,
-               on_progress=None, design_grip_max: float = 3.0, ideal: bool = True, runner=table1_runner) -> dict:
+               on_progress=None, design_grip_max: float = 3.0, ideal: bool = True, runner=table1_runner,
+               pd_gains: bool = True) -> dict:
     """Run every cell (``stress_cells()`` by default); return the JSON-ready result.
 
     ``run_cell(cell, rig)`` runs the three configurations of one cell with ``rig`` and returns
@@ -195,7 +205,9 @@ def run_stress(run_cell=None, *, design_rig: RigParams | None = None, cells: lis
     cell run PD with the ``FALLBACK_DESIGN_RIG`` design (``runner(that rig, design_grip_max,
     ("none", "pd"))``, default :func:`table1_runner`) in the PD + SM column. ``ideal``: add
     :func:`ideal_controller` on each axis whose motors reached their limit in the PD + SM run or where
-    PD + SM felt more than the motors-off mechanism.
+    PD + SM felt more than the motors-off mechanism. ``pd_gains``: in each failing cell where PD + SM
+    felt more than the motors-off mechanism, run the cell's own PD at K_p times ``PD_GAIN_SCALES``
+    (``runner(design, grip, ("pd",), pd_scale=g)``; ``pd_gains`` in the cell).
     """
     from haptic.design import design_for_rig
     from haptic.rig import RIG_PRESETS
@@ -220,6 +232,16 @@ def run_stress(run_cell=None, *, design_rig: RigParams | None = None, cells: lis
             cfg["pd_sm"] = cfg["pd"]  # no compensator for this rig: what runs is PD
             design = design_for_rig(fallback, grip_scale_max=design_grip_max)
         ok, why = cell_verdict(cfg)
+        gains = {}
+        above = [i for i in range(3) if math.isfinite(cfg["pd_sm"]["max"][i])
+                 and cfg["pd_sm"]["max"][i] > cfg["none"]["max"][i]]
+        if not ok and above and pd_gains:
+            # the evidence: the cell's own PD at lighter gains (all three axes run; the failing ones printed)
+            own = fallback if no_design else (None if per_rig else design_rig)
+            for g in PD_GAIN_SCALES:
+                felt = (cfg["pd"]["max"] if g == 1.0 else
+                        runner(own, design_grip_max, ("pd",), pd_scale=g)(cell, rig)["pd"]["max"])
+                gains[g] = [float(v) for v in felt[:3]]
         net = cfg["pd_sm"].get("net") or {}
         fell = [_fell_back(net, i, floor="pd" if no_design else "pd_sm")
                 for i in range(6) if net.get("trips") and net["trips"][i]]
@@ -239,7 +261,8 @@ def run_stress(run_cell=None, *, design_rig: RigParams | None = None, cells: lis
                     "chatter_motor_rms_n": {m: cfg[m]["chatter_motor_rms_n"][:3] for m in cfg},
                     "design": (f"{FALLBACK_DESIGN_RIG}'s PD (no compensator for this rig)" if no_design else
                                "this rig's" if per_rig else design_rig.name),
-                    "no_compensator": no_design, "pass": ok, "why": why, "net_fell_back": fell, "ideal": ideal_rows})
+                    "no_compensator": no_design, "pass": ok, "why": why, "net_fell_back": fell, "ideal": ideal_rows,
+                    "pd_gains": {"scales": list(gains), "max": list(gains.values()), "axes": above} if gains else {}})
         if on_progress is not None:
             on_progress(cell)
     return {"design_rig": "per rig" if per_rig else design_rig.name, "design_grip_max": design_grip_max,
@@ -280,6 +303,14 @@ def print_stress(res: dict, out) -> None:
             say(f"{'':28s}ideal controller on {ax} (one mass, this hand, no delay): motors off {r['off']:.3f}, "
                 f"m_hat {r['reference_mass_kg']:.3f} kg clipped at {r['motor_limit_n']:g} N {r['clip']:.3f}, "
                 f"motors off from the first tick at the limit {r['switch']:.3f} ({sw})")
+        pg = c.get("pd_gains") or {}
+        for i in pg.get("axes", ()):
+            felt = [m[i] for m in pg["max"]]
+            off = c["max"]["none"][i]
+            verdict = ("no gain of force feedback meets the bound" if min(felt) > off else
+                       f"K_p x {pg['scales'][felt.index(min(felt))]:g} meets it")
+            say(f"{'':28s}PD at K_p x {{{', '.join(f'{g:g}' for g in pg['scales'])}}}: {'XYZ'[i]} "
+                + " / ".join(f"{v:.1f}" for v in felt) + f" N, motors off {off:.1f} N: {verdict}")
     say(f"stress verdict: {res['passed']}/{res['n']} PASS; the net fell back in {res['fell_back']} cell(s); "
         f"{res.get('no_compensator', 0)} cell(s) without a compensator design for their rig; "
         f"wall time {res['wall_s']:.1f} s")

@@ -159,6 +159,7 @@ def run_table1(
     grip_damping_scale: float = 1.0,
     grip_stiffness_scale: float = 1.0,
     design_grip_max: float = 1.0,
+    pd_scale: float = 1.0,
 ) -> dict:
     """Run the three configurations on the hand's path; return the JSON-ready result.
 
@@ -183,6 +184,9 @@ def run_table1(
             stiffness (a firmer or a looser grasp than the design assumes).
         design_grip_max: the firmest grip the design must hold (``design_for_rig``'s
             ``grip_scale_max``; 1: the design hand).
+        pd_scale: factor on the design's K_p on every axis, K_d following its grip-mode rule
+            (``K_d ~ sqrt(1 + K_p)``), filters kept: the stress grid's evidence of what any gain of
+            force feedback feels (``haptic.experiments.stress.pd_gain_evidence``), not a tuning knob.
 
     Returns:
         ``{"configs": {mode: {"x" ... "yaw", "max", "p99", "rms", "chatter_felt_rms_n", ...}},
@@ -210,6 +214,12 @@ def run_table1(
                              "and --kp do not combine with it (give --design-rig ideal)")
         design = design_for_rig(design_rig, switching_scale=switching_scale, variant=compensator,
                                 grip_scale_max=design_grip_max)
+    if pd_scale != 1.0:
+        if not (math.isfinite(pd_scale) and pd_scale >= 0):
+            raise ValueError(f"pd_scale must be finite and >= 0, got {pd_scale!r}")
+        design = dataclasses.replace(design, pd=tuple(
+            dataclasses.replace(q, kp=q.kp * pd_scale, kd_s=q.kd_s * math.sqrt((1.0 + q.kp * pd_scale) / (1.0 + q.kp)))
+            for q in design.pd))
     h = design.hand
     hand = dataclasses.replace(
         h, grip_damping_n_s_per_m=h.grip_damping_n_s_per_m * grip_damping_scale,
