@@ -108,3 +108,33 @@ def test_the_ideal_model_is_the_simulated_mechanism(ideal_24):
     assert ideal_24["off"] == pytest.approx(sim[1], rel=0.02)
     x = ideal_controller(_cell(hz=2.4), 0, reference_mass_kg=0.129, motor_limit_n=60.0)["off"]
     assert x == pytest.approx(sim[0], rel=0.02)
+
+
+def test_a_cell_above_the_motors_off_mechanism_prints_its_pd_at_lighter_gains():
+    """Where PD + SM feels more than the motors-off run, the cell runs its own PD at K_p x PD_GAIN_SCALES
+    (all three axes) and prints the failing axes' numbers with the verdict on any gain."""
+    from haptic.experiments.stress import PD_GAIN_SCALES
+
+    calls = []
+
+    def runner(design_rig, grip, configs=None, pd_scale=1.0):
+        def run(cell, rig):
+            calls.append((configs, pd_scale))
+            # Y: motors off 36.7 N; PD rises with the gain from 37.3 N (x0.025) to 44 N (x1); X and Z pass
+            y = 37.3 + 6.7 * pd_scale
+            felt = {"none": [43.0, 36.7, 41.0], "pd": [7.0, y, 13.0], "pd_sm": [7.0, 44.1, 13.0]}
+            return {m: {"max": felt[m] + [0.0] * 3, "chatter_felt_rms_n": [0.0] * 6, "chatter_motor_rms_n": [0.0] * 6,
+                        "motor_limit": [60.0] * 6} for m in (configs or ("none", "pd", "pd_sm"))}
+        return run
+
+    res = run_stress(runner=runner, cells=[_cell(lat=0.0, enc=0.1, ft=0.0, grip=0.5, hz=3.0)], ideal=False)
+    c = res["cells"][0]
+    assert not c["pass"] and c["pd_gains"]["axes"] == [1]
+    assert c["pd_gains"]["scales"] == list(PD_GAIN_SCALES) and PD_GAIN_SCALES[-1] == 1.0
+    # x1 is the grid's own PD column: only the lighter gains run again, PD alone
+    assert calls[1:] == [(("pd",), g) for g in PD_GAIN_SCALES[:-1]]
+    buf = io.StringIO()
+    print_stress(res, buf)
+    line = next(ln for ln in buf.getvalue().splitlines() if "PD at K_p x" in ln)
+    assert "Y 37.5 / 38.0 / 40.0 / 44.0 N, motors off 36.7 N: no gain of force feedback meets the bound" in line
+    assert "X " not in line and "Z " not in line

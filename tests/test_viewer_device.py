@@ -480,3 +480,67 @@ def test_browser_device_page_pulse_button_and_link_down():
         if emu.poll() is None:
             emu.kill()
             emu.wait()
+
+
+# ------------------------------------------------------------------- the design a device runs (issue 17)
+def test_device_session_runs_bilateral_devices_master_and_the_named_rigs_design():
+    """The page's device loop is ``haptic bilateral --device``'s: ``SampleTimedMaster``, the safety net
+    against the device's limits, and the design for ``design_rig`` (a lockstep device without one: the
+    default design; a free-running one: the lab rig's, ``device_design_rig``)."""
+    from types import SimpleNamespace
+
+    from haptic.experiments.bilateral_device import (
+        FREE_RUNNING_DESIGN_RIG,
+        SampleTimedMaster,
+        device_design_rig,
+        device_params,
+    )
+
+    lab = device_params("pd_sm", "lab-ethercat")
+    assert lab.compensator != device_params("pd_sm").compensator
+    for cfg, want in ((DeviceConfig(design_rig="lab-ethercat"), lab), (DeviceConfig(), device_params("pd_sm"))):
+        s = DeviceSession("sim://", cfg, display=False)
+        try:
+            assert isinstance(s.master, SampleTimedMaster) and s.master.law is s.loop.law
+            assert s.loop.law.compensator == want.compensator and s.loop.law.pd == want.pd
+            info = s.publish_status()
+            assert info["design_rig"] == cfg.design_rig.replace("auto", "ideal")
+            assert info["net"]["trips"] == [0] * 6, "the net watches the law"
+            _steps(s, 50)
+            s.update_config(mode="pd")  # a new law: the master differentiates for it
+            _steps(s, 2)
+            assert s.master.law is s.loop.law and s.config.design_rig == info["design_rig"]
+        finally:
+            s.stop()
+    free = SimpleNamespace(wait_for_new=False, lockstep=False)
+    assert device_design_rig(free, None)[0] == FREE_RUNNING_DESIGN_RIG
+    assert device_design_rig(SimpleNamespace(wait_for_new=False, lockstep=True), None)[0] == "ideal"
+    assert device_design_rig(free, "ideal")[0] == "ideal"
+    with pytest.raises(ValueError, match="design rig"):
+        DeviceConfig(design_rig="nope")
+
+
+def test_cli_serve_device_design_rig_runs_that_design_and_rig_is_refused():
+    """``serve --device URL --design-rig NAME`` runs the rig's design on the device (the bench JSON and
+    the start line say so, with the net's trips); ``--rig`` with a device is refused in one line."""
+    import json
+
+    r = subprocess.run([sys.executable, "-m", "haptic", "serve", "--device", "sim://", "--rig", "lab-ethercat",
+                        "--port", "0"], cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and "--rig" in err[0] and "is its own rig" in err[0], r.stderr
+    emu, url = _start_emulator("--lockstep", "--operator", "spiral")
+    try:
+        r = subprocess.run([sys.executable, "-m", "haptic", "serve", "--device", url, "--design-rig", "lab-ethercat",
+                            "--port", "0", "--bench-s", "2", "--bench-script", "none"],
+                           cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=90)
+    finally:
+        emu.kill()
+        emu.wait()
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "design: the design for rig lab-ethercat (--design-rig)" in r.stdout
+    rep, _ = json.JSONDecoder().raw_decode(r.stdout[r.stdout.index("\n{") + 1:])
+    assert rep["design_rig"] == "lab-ethercat" and rep["device"]["state"] == "enabled", rep
+    assert len(rep["net"]["trips"]) == 6 and "sample_gaps" in rep
+    assert rep["steps"] > 0 and max(rep["felt_max_n"]) < 5.0, rep["felt_max_n"]
