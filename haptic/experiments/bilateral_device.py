@@ -73,7 +73,7 @@ def device_design_rig(backend, design_rig: str | None) -> tuple[str, str]:
         return design_rig, "--design-rig"
     if free_running(backend):
         return FREE_RUNNING_DESIGN_RIG, "the default on a free-running device"
-    return "ideal", "the default on a lockstep device"
+    return "ideal", "the default on an in-process or lockstep device"
 
 
 def device_params(mode: str, design_rig=None) -> BilateralParams:
