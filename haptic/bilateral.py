@@ -472,6 +472,13 @@ class BilateralLoop(ControlLoop):
         """Both devices at home, controllers and filters at rest, operator at the path start."""
         super().reset()
 
+    def reconfigure(self, **parts) -> None:
+        """``ControlLoop.reconfigure``; a new ``master`` is also the loop's :attr:`sim` (as at
+        construction: the master is the simulation whose scene the page draws)."""
+        super().reconfigure(**parts)
+        if "master" in parts:
+            self.sim = parts["master"]
+
     def run(self, n_steps: int | None = None, *, record: bool = True) -> RunRecord | None:
         """Reset and run the whole trajectory (or ``n_steps``); return the record (``record``).
 

@@ -321,7 +321,7 @@ class DeviceSession(_DisplayMixin, _LoopThread):
         if pc is not None:
             self._pending_config = None
             if (pc.mode, pc.design) != (self.config.mode, self.config.design):
-                self.loop.law = pc.law(self.dt_s)
+                self.loop.reconfigure(law=pc.law(self.dt_s))
             self.master.use_sensor = pc.use_sensor
             self.pulses.amplitude_n = pc.pulse_amplitude_n
             self.pulses.period_s = pc.pulse_period_s

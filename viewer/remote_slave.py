@@ -232,7 +232,7 @@ class RemoteSlaveSession(Session):
         tele, guard = value
         old = self.loop.slave
         loop = self.loop
-        loop.slave, loop.master, loop.sim = tele, guard, guard
+        loop.reconfigure(slave=tele, master=guard)  # BilateralLoop: its sim follows the master
         self.connections += 1
         self._link_key = self._key(config)
         self._was_down = False

@@ -408,7 +408,7 @@ class Session(_LoopThread):
         self.pulses.active = False
         if backend == "bilateral":
             self.loop: ControlLoop = self._bilateral_loop(params)
-            self.loop.input_force = self.pulses
+            self.loop.reconfigure(input_force=self.pulses)
         else:
             self.sim.set_mass_offsets(params.axis_mass_offsets_kg)
             law = force_law(params, self.dt_s, none_output=[-a.offset_n for a in self.sim.axes],
@@ -443,7 +443,7 @@ class Session(_LoopThread):
     def _new_slave(self, params: BilateralParams, config: SessionConfig) -> None:
         """A new config's slave (its scaling and environment): rebuilt in the scene."""
         env = SlaveEnvironment.from_model(self.sim.model, enabled=config.wall_enabled)
-        self.loop.slave = Slave(params, self.sim.model, self.sim.data, self.dt_s, environment=env)
+        self.loop.reconfigure(slave=Slave(params, self.sim.model, self.sim.data, self.dt_s, environment=env))
 
     # ------------------------------------------------------------------ inputs
     @property
@@ -493,8 +493,8 @@ class Session(_LoopThread):
             self._pending_config = None
             self.config = pc
             params = pc.params(self.friction)
-            loop.law = force_law(params, self.dt_s, none_output=[-a.offset_n for a in self.sim.axes],
-                                 motor_limit=self.sim.motor_limit)  # the safety net stays on
+            loop.reconfigure(law=force_law(params, self.dt_s, none_output=[-a.offset_n for a in self.sim.axes],
+                                           motor_limit=self.sim.motor_limit))  # the safety net stays on
             if loop.slave is not None:
                 self._new_slave(params, pc)
             self.pulses.amplitude_n = pc.pulse_amplitude_n
