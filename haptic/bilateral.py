@@ -489,6 +489,6 @@ class BilateralLoop(ControlLoop):
         rec = super().run(n, record=record)
         if not record:
             return None
-        if not np.isfinite(rec.operator_force).all() or not np.isfinite(rec.master_pos).all():
+        if not np.isfinite(rec.f_o).all() or not np.isfinite(rec.x_m).all():
             raise FloatingPointError("bilateral run produced NaN/inf (unstable configuration)")
         return rec

@@ -104,7 +104,7 @@ from controllers.filters import zoh_first_order  # noqa: E402,F401
 from controllers.passivity import AxisNet, NetParams  # noqa: E402,F401
 from haptic.params import ReferenceModelParams  # noqa: E402,F401
 from haptic.signals import (  # noqa: E402,F401
-    _FCOMP, _FE, _FHAND, _FIN, _FLAGS, _FMOT, _FO, _FR, _FRM, _FSYS, _IDX, _PACK_ROW, _RECORD_ALIASES, _S, _V,
+    _FCOMP, _FE, _FHAND, _FIN, _FLAGS, _FMOT, _FO, _FR, _FRM, _FSYS, _IDX, _PACK_ROW, _S, _V,
     _VHAT, _XD, _XM, _XS, _XSREF,
 )
 

@@ -124,10 +124,10 @@ def _spiral_run(design: Design, rig) -> dict:
     except FloatingPointError:
         return {"max": [math.inf] * 3, "chatter_felt_rms_n": [math.inf] * 3, "chatter_motor_rms_n": [math.inf] * 3,
                 "motor_saturated": True}
-    peak = np.abs(rec.motor_force).max(axis=0)
-    return {"max": np.abs(rec.operator_force[:, :3]).max(axis=0).tolist(),
-            "chatter_felt_rms_n": high_frequency_rms(rec.operator_force, rec.dt_s)[:3].tolist(),
-            "chatter_motor_rms_n": high_frequency_rms(rec.motor_force, rec.dt_s)[:3].tolist(),
+    peak = np.abs(rec.f_act).max(axis=0)
+    return {"max": np.abs(rec.f_o[:, :3]).max(axis=0).tolist(),
+            "chatter_felt_rms_n": high_frequency_rms(rec.f_o, rec.dt_s)[:3].tolist(),
+            "chatter_motor_rms_n": high_frequency_rms(rec.f_act, rec.dt_s)[:3].tolist(),
             "motor_saturated": bool((peak >= loop.sim.motor_limit * (1 - 1e-9)).any())}
 
 

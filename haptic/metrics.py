@@ -156,15 +156,15 @@ def limit_cycle_metrics(force: np.ndarray, dt_s: float, point: dict) -> dict[str
 
 
 def _felt(log) -> np.ndarray:
-    return np.abs(log.operator_force)
+    return np.abs(log.f_o)
 
 
 def point_metrics(point: dict, log, motor_limit: np.ndarray, log_pd=None) -> dict[str, Any]:
     """The metrics of ``METRIC_NAMES`` (but ``sim_wall_s``) from a point's PD + SM record ``log``
     (and its PD record ``log_pd`` when the point compares with PD)."""
     f = _felt(log)
-    fo = log.operator_force
-    motor = np.abs(log.motor_force)
+    fo = log.f_o
+    motor = np.abs(log.f_act)
     sat = motor[:, :3] >= motor_limit[:3] * (1.0 - 1e-9)
     m: dict[str, Any] = dict.fromkeys(TELE_METRIC_NAMES)
     for i, a in enumerate(_AX):
@@ -174,7 +174,7 @@ def point_metrics(point: dict, log, motor_limit: np.ndarray, log_pd=None) -> dic
     p99 = np.percentile(f[:, :3], 99, axis=0)
     rms = np.sqrt(np.mean(fo[:, :3] ** 2, axis=0))
     hf = high_frequency_rms(fo[:, :3], log.dt_s)
-    hfm = high_frequency_rms(log.motor_force[:, :3], log.dt_s)
+    hfm = high_frequency_rms(log.f_act[:, :3], log.dt_s)
     for i, a in enumerate(_AX):
         m[f"felt_p99_{a}_n"] = float(p99[i])
         m[f"felt_rms_{a}_n"] = float(rms[i])
@@ -184,7 +184,7 @@ def point_metrics(point: dict, log, motor_limit: np.ndarray, log_pd=None) -> dic
     m["motor_saturated"] = bool(sat.any())
     m["saturation_fraction"] = float(sat.any(axis=1).mean())
     m.update(limit_cycle_metrics(fo, log.dt_s, point))
-    m["tracking_error_max_m"] = float(np.abs(log.master_pos - log.intended_pos)[:, :3].max())
+    m["tracking_error_max_m"] = float(np.abs(log.x_m - log.x_d)[:, :3].max())
     for k in ("pd_felt_max_n", *(f"pd_felt_max_{a}_n" for a in _AX), "ratio_max", *(f"ratio_{a}" for a in _AX)):
         m[k] = None
     if log_pd is not None:
@@ -202,27 +202,27 @@ def run_metrics(log, motor_limit: np.ndarray, lc_point: dict | None = None) -> d
     """``haptic table1``'s metrics of one run's record (a ``haptic.loop.RunRecord``): felt max, p99
     and RMS per axis, chatter of the felt and the motor force, motor peaks against ``motor_limit``,
     tracking errors; ``lc_point`` (``HandPathSpec.limit_cycle_point()``) adds the limit-cycle flag."""
-    f = np.abs(log.operator_force)
-    err = np.abs(log.master_pos - log.intended_pos)
-    motor_peak = np.abs(log.motor_force).max(axis=0)
+    f = np.abs(log.f_o)
+    err = np.abs(log.x_m - log.x_d)
+    motor_peak = np.abs(log.f_act).max(axis=0)
     within = bool((motor_peak < motor_limit * (1 - 1e-9)).all())
     out = {
         "max": f.max(axis=0).tolist(),
         "p99": np.percentile(f, 99, axis=0).tolist(),
-        "rms": np.sqrt(np.mean(log.operator_force**2, axis=0)).tolist(),
-        "chatter_felt_rms_n": high_frequency_rms(log.operator_force, log.dt_s).tolist(),
-        "chatter_motor_rms_n": high_frequency_rms(log.motor_force, log.dt_s).tolist(),
+        "rms": np.sqrt(np.mean(log.f_o**2, axis=0)).tolist(),
+        "chatter_felt_rms_n": high_frequency_rms(log.f_o, log.dt_s).tolist(),
+        "chatter_motor_rms_n": high_frequency_rms(log.f_act, log.dt_s).tolist(),
         "motor_peak": motor_peak.tolist(),
         "motor_limit": np.asarray(motor_limit, dtype=float).tolist(),
         "motor_within_limits": within,
         "motor_saturated": not within,
         "tracking_error_max_m": err[:, :3].max(axis=0).tolist(),
         "tracking_error_max_rad": err[:, 3:].max(axis=0).tolist(),
-        "slave_tracking_error_max_m": np.abs(log.slave_pos - log.slave_ref)[:, :3].max(axis=0).tolist(),
+        "slave_tracking_error_max_m": np.abs(log.x_s - log.x_s_ref)[:, :3].max(axis=0).tolist(),
         "slave_clamps": log.slave_clamps,
     }
     if lc_point is not None:
-        out.update(limit_cycle_metrics(log.operator_force, log.dt_s, lc_point))
+        out.update(limit_cycle_metrics(log.f_o, log.dt_s, lc_point))
     return out
 
 

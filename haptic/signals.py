@@ -127,19 +127,14 @@ class TickSignals:
         return {n: arr[i].copy() for i, n in enumerate(SIGNALS)}
 
 
-#: Field names of the record type before ``RunRecord`` -> the signal they read, kept for its readers.
-_RECORD_ALIASES = {"operator_force": "f_o", "master_pos": "x_m", "intended_pos": "x_d", "motor_force": "f_act",
-                   "slave_pos": "x_s", "slave_ref": "x_s_ref", "slave_force": "f_r", "scaled_force": "f_rm"}
-
-
 @dataclass
 class RunRecord:
     """Every tick of a run: ``data`` (n, K, len(axes)) with one slice per signal, plus the run's facts.
 
     ``record.f_o`` is an (n, len(axes)) view of signal ``f_o`` for the recorded axes (all six by
-    default; the pulse runs keep only x); the earlier record's names (``operator_force``,
-    ``master_pos``, ``intended_pos``, ``motor_force``, ``slave_pos``, ``slave_ref``,
-    ``slave_force``, ``scaled_force``) read the same views.
+    default; the pulse runs keep only x). Only the ``SIGNALS`` names read signals: the record
+    type's earlier field names (``operator_force``, ``master_pos``, ...) are gone from the code,
+    and an old rerun file's entity names map to signals through ``haptic.recording.LEGACY_NAMES``.
     """
 
     dt_s: float
@@ -176,11 +171,10 @@ class RunRecord:
     def __getattr__(self, name: str) -> np.ndarray:
         if name.startswith("__") or name == "signals":
             raise AttributeError(name)
-        key = _RECORD_ALIASES.get(name, name)
         sig = self.signals
-        i = _IDX.get(key) if sig is SIGNALS else (sig.index(key) if key in sig else None)
+        i = _IDX.get(name) if sig is SIGNALS else (sig.index(name) if name in sig else None)
         if i is None:
-            if key in _IDX:
+            if name in _IDX:
                 raise AttributeError(f"this RunRecord kept only {', '.join(sig)}, not {name!r}")
             raise AttributeError(f"RunRecord has no attribute or signal {name!r}")
         return self.data[: self.n_ticks, i]

@@ -31,19 +31,19 @@ def loop_pd(short_spiral):
 def test_slave_follows_scaled_master(loop_pd):
     log = loop_pd.run()
     assert log.n_steps == loop_pd.trajectory.n_steps
-    ex = log.slave_pos[:, :3] - 1e-4 * log.master_pos[:, :3]
+    ex = log.x_s[:, :3] - 1e-4 * log.x_m[:, :3]
     assert np.abs(ex).max() < 50e-9  # tens of nm on ~10 um of slave motion
-    assert np.abs(log.slave_pos[:, :3]).max() > 5e-6
+    assert np.abs(log.x_s[:, :3]).max() > 5e-6
     assert log.slave_clamps == 0
     # Free space: nothing to feel from the slave.
-    assert np.abs(log.scaled_force).max() == 0.0
+    assert np.abs(log.f_rm).max() == 0.0
 
 
 def test_force_reduction_ordering_on_a_short_spiral(short_spiral):
     peaks = {}
     for mode in ("none", "pd", "pd_sm"):
         log = BilateralLoop(default_params(mode), short_spiral).run()
-        peaks[mode] = np.abs(log.operator_force[:, :3]).max(axis=0)
+        peaks[mode] = np.abs(log.f_o[:, :3]).max(axis=0)
     assert np.all(peaks["none"] > 3.0 * peaks["pd"])
     assert np.all(peaks["pd"] > 3.0 * peaks["pd_sm"])
     assert np.all(peaks["pd_sm"] < 0.2)  # the Table 1 band, on one short turn
@@ -65,11 +65,11 @@ def test_wall_contact_feels_scaled_stiffness():
     pos[:, 0] = x
     loop = BilateralLoop(default_params("pd"), Trajectory.from_positions(pos, DT))
     log = loop.run()
-    fr = log.slave_force[-1, 0]
+    fr = log.f_r[-1, 0]
     assert fr > 1e-3  # the slave pushes the wall with mN
-    assert log.operator_force[-1, 0] == pytest.approx(1e3 * fr, rel=0.05)  # F_o = alpha_f F_r
-    pen_master = log.master_pos[-1, 0] - 0.30
-    assert log.operator_force[-1, 0] / pen_master == pytest.approx(1000.0, rel=0.1)
+    assert log.f_o[-1, 0] == pytest.approx(1e3 * fr, rel=0.05)  # F_o = alpha_f F_r
+    pen_master = log.x_m[-1, 0] - 0.30
+    assert log.f_o[-1, 0] / pen_master == pytest.approx(1000.0, rel=0.1)
 
 
 def test_slave_command_beyond_stroke_is_clamped_and_reported():
@@ -85,8 +85,8 @@ def test_slave_command_beyond_stroke_is_clamped_and_reported():
     loop = BilateralLoop(p, Trajectory.from_positions(pos, DT), environment=SlaveEnvironment(enabled=False))
     log = loop.run()
     assert log.slave_clamps > 0
-    assert np.abs(log.slave_ref[:, 1]).max() <= 5e-5 * (1 + 1e-12)
-    assert np.isfinite(log.slave_pos).all()
+    assert np.abs(log.x_s_ref[:, 1]).max() <= 5e-5 * (1 + 1e-12)
+    assert np.isfinite(log.x_s).all()
 
 
 def test_bad_parameters_are_clear_errors():
@@ -116,8 +116,8 @@ def test_paper_compensator_limit_cycles_without_derivative_action(short_spiral):
     # the safety net off: the pitfall itself (with the net the loop falls back to PD: tests/test_realism.py)
     p = BilateralParams(mode="pd_sm", pd=(PDParams(kp=11.5),) * 6, axis_mass_offsets_kg=default_params("pd").axis_mass_offsets_kg,
                         net=None)
-    f_sm = np.abs(BilateralLoop(p, short_spiral).run().operator_force[:, :3]).max()
-    f_pd = np.abs(BilateralLoop(p.replace(mode="pd"), short_spiral).run().operator_force[:, :3]).max()
+    f_sm = np.abs(BilateralLoop(p, short_spiral).run().f_o[:, :3]).max()
+    f_pd = np.abs(BilateralLoop(p.replace(mode="pd"), short_spiral).run().f_o[:, :3]).max()
     assert f_sm > f_pd
 
 

@@ -78,8 +78,8 @@ def test_contact_json_config_rerun_and_export(tmp_path, capsys):
     assert json.loads(again.read_text())["rows"] == rec["rows"]
     data = np.load(exp / "contact_wall_pd.npz")
     csv = (exp / "contact_wall_pd.csv").read_text().splitlines()
-    assert csv[0].startswith("time_s,master_pos_m,slave_pos_m,operator_force_n")
-    assert len(csv) - 1 == len(data["time_s"]) == data["master_pos"].shape[0] > 1000
+    assert csv[0].startswith("time_s,x_m_m,x_s_m,f_o_n")  # haptic.loop.SIGNALS names, then the unit
+    assert len(csv) - 1 == len(data["time_s"]) == data["x_m"].shape[0] > 1000
 
 
 def test_pulses_export_progress_and_quiet(tmp_path, capsys):

@@ -184,10 +184,10 @@ def test_design_beats_table1_without_chatter_on_the_default_spiral():
     from haptic.metrics import high_frequency_rms
 
     _, log = run_config("pd_sm", spiral_trajectory(), _design_params("pd_sm"))
-    felt = np.abs(log.operator_force[:, :3]).max(axis=0)
+    felt = np.abs(log.f_o[:, :3]).max(axis=0)
     assert (felt <= np.array(PAPER_TABLE1_N["pd_sm"])).all(), felt
-    assert (high_frequency_rms(log.operator_force[:, :3], log.dt_s) <= 0.005).all()
-    assert (high_frequency_rms(log.motor_force[:, :3], log.dt_s) <= 0.5).all()
+    assert (high_frequency_rms(log.f_o[:, :3], log.dt_s) <= 0.005).all()
+    assert (high_frequency_rms(log.f_act[:, :3], log.dt_s) <= 0.5).all()
 
 
 def test_design_preset_tracks_pulses_down_to_one_millinewton():

@@ -214,7 +214,7 @@ def short_spiral():
 def _felt(params, traj) -> tuple[np.ndarray, BilateralLoop]:
     loop = BilateralLoop(params, traj, environment=FREE_SPACE)
     rec = loop.run()
-    return np.abs(rec.operator_force[:, :3]).max(axis=0), loop
+    return np.abs(rec.f_o[:, :3]).max(axis=0), loop
 
 
 def test_the_net_never_changes_an_ideal_run(short_spiral):

@@ -187,11 +187,11 @@ def test_cli_export(tmp_path, capsys):
         z = np.load(out / f"{m}.npz")
         n = z["t_s"].shape[0]
         assert n > 1000
-        for key in ("operator_force", "motor_force", "master_pos", "intended_pos"):
+        for key in ("f_o", "f_act", "x_m", "x_d"):  # the haptic.loop.SIGNALS names
             assert z[key].shape == (n, 6)
         assert list(z["axis_names"]) == list(table1.AXIS_NAMES)
         header = (out / f"{m}.csv").read_text().splitlines()[0].split(",")
-        assert header[0] == "t_s" and "operator_force_x_N" in header and "master_pos_yaw_rad" in header
+        assert header[0] == "t_s" and "f_o_x_N" in header and "x_m_yaw_rad" in header
         assert len(header) == 25
     np.testing.assert_allclose(np.diff(z["t_s"]), 4e-4)
 

@@ -394,13 +394,13 @@ def test_killing_the_slave_mid_contact_zeroes_the_force_within_one_ttl(mode, mon
     msg = str(exc.value)
     assert f"slave link udp://127.0.0.1:{port} down" in msg and "master motors off (0 N)" in msg, msg
     log = logs[0]
-    f = log.motor_force  # what the master's actuators applied
+    f = log.f_act  # what the master's actuators applied
     if mode == "lockstep":
         assert log.n_ticks == kill_tick + 2  # the tick that waited for the dead slave, then the one at zero
     else:
         assert log.n_ticks > kill_tick  # real time: the ticks of one TTL on held data, then zero
     assert np.all(f[-1] == 0.0), f[-1]
-    assert log.slave_force[kill_tick - 1, 0] != 0.0  # in contact with the wall
+    assert log.f_r[kill_tick - 1, 0] != 0.0  # in contact with the wall
     g = guards[-1]
     # the link goes down 5 ms (TTL_MARGIN_S at 400 ms: 8 ms) before one TTL after the slave's last
     # message and the next actuation is ~0.2 ms later, so both are <= TTL (python -m

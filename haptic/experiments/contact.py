@@ -165,10 +165,10 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
         from haptic.tele.link import LinkDown
 
         raise LinkDown(log.fault)
-    xm = log.master_pos[:, axis]
-    fo = log.operator_force[:, axis]
-    fr_scaled = alpha_f * log.slave_force[:, axis]
-    pen = sign * (log.slave_pos[:, axis] - contact_slave)
+    xm = log.x_m[:, axis]
+    fo = log.f_o[:, axis]
+    fr_scaled = alpha_f * log.f_r[:, axis]
+    pen = sign * (log.x_s[:, axis] - contact_slave)
     inside = pen > 1e-9
     if inside.sum() > 10:
         A = np.vstack([xm[inside], np.ones(inside.sum())]).T
@@ -178,7 +178,7 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
         ref_rms = float(np.sqrt(np.mean(fr_scaled[inside] ** 2)))
     else:
         k_felt, ef_rms, ref_rms = 0.0, math.nan, 0.0
-    ex = log.slave_pos[:, :3] - ALPHA_P * log.master_pos[:, :3]
+    ex = log.x_s[:, :3] - ALPHA_P * log.x_m[:, :3]
     he = ph["hold_end"]
     tail = fo[he - int(0.5 / CONTROL_PERIOD_S) : he]
     p2p = float(np.ptp(tail))
@@ -196,7 +196,7 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
         "force_error_rms_n": ef_rms,
         "force_error_rel": ef_rms / ref_rms if ref_rms > 0 else math.nan,
         "max_operator_force_n": float(np.abs(fo).max()),
-        "max_slave_force_n": float(np.abs(log.slave_force[:, axis]).max()),
+        "max_slave_force_n": float(np.abs(log.f_r[:, axis]).max()),
         "hold_force_p2p_n": p2p,
         "limit_cycle_free": bool(p2p < 0.1 + 0.05 * mean_contact),
         "contact_fraction": float(inside.mean()),
@@ -206,8 +206,8 @@ def run_contact(mode: str, env: str, *, depth_m: float = 0.03, params=None, on_l
         "slave_clamps": log.slave_clamps,
         "force_clamps": log.force_clamps,
         # Chatter (haptic.metrics): RMS above 50 Hz per axis (AXIS_NAMES order) of the felt and motor force.
-        "chatter_felt_rms_n": _hf_rms(log.operator_force, log.dt_s).tolist(),
-        "chatter_motor_rms_n": _hf_rms(log.motor_force, log.dt_s).tolist(),
+        "chatter_felt_rms_n": _hf_rms(log.f_o, log.dt_s).tolist(),
+        "chatter_motor_rms_n": _hf_rms(log.f_act, log.dt_s).tolist(),
     }
     if trace is not None:
         out["tele"] = _tele_metrics(arch, ap, link, trace, log, axis, sign, alpha_f, contact_slave, ph)
@@ -220,17 +220,17 @@ class _TeleTrace:
 
     def __init__(self, n: int, station, tele) -> None:
         self.station, self.tele = station, tele
-        self.slave_pos = np.zeros((n + 1, 6))
-        self.slave_force = np.zeros((n + 1, 6))
+        self.x_s = np.zeros((n + 1, 6))
+        self.f_r = np.zeros((n + 1, 6))
         self.channel_energy = np.zeros(n + 1)
         self.n = 0
 
     def sample(self, k: int) -> None:
-        if k + 1 >= len(self.slave_pos):
+        if k + 1 >= len(self.x_s):
             return
         s = self.station.slave
-        self.slave_pos[k + 1] = s.pos_l
-        self.slave_force[k + 1] = s.f_r_l
+        self.x_s[k + 1] = s.pos_l
+        self.f_r[k + 1] = s.f_r_l
         self.channel_energy[k + 1] = _channel_energy(self.tele.port, self.station.port)
         self.n = k + 2
 
@@ -255,11 +255,11 @@ def declared_storage_j(arch_params: dict) -> float:
 def _tele_metrics(arch, ap, link, trace, log, axis, sign, alpha_f, contact_slave, ph) -> dict:
     """The tele run's own figures (docs/teleoperation.md). Slave-side signals are the station's, on
     the slave's time base (the master's record holds the slave as the last up message reported it)."""
-    n = len(log.master_pos)
-    xs = trace.slave_pos[:n, axis]
-    fr = trace.slave_force[:n, axis]
-    xm = log.master_pos[:, axis]
-    fo = log.operator_force[:, axis]
+    n = len(log.x_m)
+    xs = trace.x_s[:n, axis]
+    fr = trace.f_r[:n, axis]
+    xm = log.x_m[:, axis]
+    fo = log.f_o[:, axis]
     e_x = xs - ALPHA_P * xm
     pen = sign * (xs - contact_slave)
     inside = pen > 1e-9
@@ -274,8 +274,8 @@ def _tele_metrics(arch, ap, link, trace, log, axis, sign, alpha_f, contact_slave
         "counters": link.stats(),
         "slave_tracking_rms_m": float(np.sqrt(np.mean(e_x**2))),
         "force_error_rms_n": float(np.sqrt(np.mean(e_f**2))) if len(e_f) else math.nan,
-        "drift_hold_end_m": float(trace.slave_pos[he, axis] - ALPHA_P * log.master_pos[he, axis]),
-        "drift_end_m": float(trace.slave_pos[n - 1, axis] - ALPHA_P * log.master_pos[n - 1, axis]),
+        "drift_hold_end_m": float(trace.x_s[he, axis] - ALPHA_P * log.x_m[he, axis]),
+        "drift_end_m": float(trace.x_s[n - 1, axis] - ALPHA_P * log.x_m[n - 1, axis]),
         "channel_energy_generated_j": float(ce[-1]) if len(ce) else 0.0,
         "channel_energy_generated_max_j": float(ce.max()) if len(ce) else 0.0,
         "channel_energy_in_j": float(mp.e_in.sum() + sp.e_in.sum()),
@@ -360,15 +360,15 @@ def _export(out_dir: Path, env: str, mode: str, log) -> list[Path]:
     """One run's log as ``contact_<env>_<mode>.npz`` (every array) and ``.csv`` (the contact axis)."""
     out_dir.mkdir(exist_ok=True)
     axis = ENVIRONMENTS[env][0]
-    n = len(log.master_pos)
+    n = len(log.x_m)
     cols = {"time_s": np.arange(n) * log.dt_s}
     arrays = {}
-    for name in ("master_pos", "slave_pos", "operator_force", "slave_force", "motor_force"):
+    for name in ("x_m", "x_s", "f_o", "f_r", "f_act"):  # haptic.loop.SIGNALS names
         a = getattr(log, name, None)
         if a is None:
             continue
         arrays[name] = np.asarray(a)
-        unit = "m" if name.endswith("pos") else "n"
+        unit = "m" if name.startswith("x_") else "n"
         cols[f"{name}_{unit}"] = np.asarray(a)[:, axis]
     stem = out_dir / f"contact_{env}_{mode}"
     np.savez_compressed(stem.with_suffix(".npz"), time_s=cols["time_s"], axis=axis, **arrays)

@@ -149,14 +149,14 @@ def _kill(args) -> int:
         UdpLink.step, LinkGuard.__init__ = orig_step, orig_init
         _stop(p)
     log, g = logs[0], guards[-1]
-    f = log.motor_force
+    f = log.f_act
     n = log.n_ticks
     k = args.kill_at_tick
     before = np.abs(f[max(k - 1, 0), :3]).max()
     print(f"contact, {args.env}, {args.mode}: haptic slave ({'real time' if args.realtime else 'lockstep'}) killed "
           f"(SIGKILL) at master tick {k} ({k * log.dt_s:.3f} s), TTL {args.ttl_ms:g} ms")
-    print(f"  slave force at the kill F_r = {log.slave_force[k - 1, 0] * 1e3:.4f} mN (in contact: "
-          f"{'yes' if log.slave_force[k - 1, 0] != 0 else 'no'}); master applied motor force |F| {before:.3f} N")
+    print(f"  slave force at the kill F_r = {log.f_r[k - 1, 0] * 1e3:.4f} mN (in contact: "
+          f"{'yes' if log.f_r[k - 1, 0] != 0 else 'no'}); master applied motor force |F| {before:.3f} N")
     print(f"  ticks recorded {n}: the last (tick {n - 1}) applied {np.abs(f[-1]).max():.3g} N on every axis")
     kill_to_zero = g.zeroed_at_s - killed["t"]
     print(f"  motors off {g.zeroed_after_s * 1e3:.1f} ms after the slave's last message, {kill_to_zero * 1e3:.1f} ms "

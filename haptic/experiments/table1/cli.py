@@ -288,7 +288,7 @@ retuned per path. --compensator picks another variant under the same rules, or l
 
 Outputs: --json PATH ('-' = standard output, the tables then on standard error) with a config
 object (every parameter, versions, git commit; --config FILE reruns it), --export DIR
-(none/pd/pd_sm .npz and .csv: t_s, operator_force, motor_force, master_pos, intended_pos, SI,
+(none/pd/pd_sm .npz and .csv: t_s and the signals f_o, f_act, x_m, x_d of haptic.loop.SIGNALS, SI,
 x y z roll pitch yaw), --plot-dir DIR, --save FILE.rrd.
 """
 

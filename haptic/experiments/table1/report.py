@@ -15,29 +15,28 @@ from haptic.experiments.table1.run import CONFIGS, PAPER_TABLE1_N, SWEEP_GAINS, 
 
 
 # ------------------------------------------------------------------------------ export
-#: What ``--export DIR`` writes per configuration (npz keys; the CSV has one column per axis).
-EXPORT_SIGNALS: tuple[tuple[str, str], ...] = (
-    ("operator_force", "f_o"), ("motor_force", "f_act"), ("master_pos", "x_m"), ("intended_pos", "x_d"))
+#: What ``--export DIR`` writes per configuration: these ``haptic.loop.SIGNALS`` (npz keys and CSV
+#: column stems; the CSV has one column per axis), with their units (translation, rotation).
+EXPORT_SIGNALS: dict[str, tuple[str, str]] = {
+    "f_o": ("N", "N m"), "f_act": ("N", "N m"), "x_m": ("m", "rad"), "x_d": ("m", "rad")}
 
 
 def export_runs(logs: dict[str, RunRecord], out_dir: Path, *, csv: bool = True) -> list[Path]:
-    """Write ``DIR/<config>.npz`` (``t_s`` (n,), ``operator_force`` / ``motor_force`` / ``master_pos`` /
-    ``intended_pos`` (n, 6) in SI units, ``AXIS_NAMES`` order, plus ``axis_names``) and, with ``csv``,
-    ``DIR/<config>.csv`` (one row per 0.4 ms tick, a header naming each column with its unit)."""
+    """Write ``DIR/<config>.npz`` (``t_s`` (n,), ``f_o`` / ``f_act`` / ``x_m`` / ``x_d`` (n, 6) in SI
+    units, ``AXIS_NAMES`` order, plus ``axis_names``) and, with ``csv``, ``DIR/<config>.csv`` (one
+    row per 0.4 ms tick, a header naming each column with its unit: ``f_o_x_N`` ... ``x_d_yaw_rad``)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(exist_ok=True)
     files = []
     for mode, log in logs.items():
-        arrays = {"t_s": log.t_s} | {key: np.ascontiguousarray(getattr(log, attr)) for key, attr in EXPORT_SIGNALS}
+        arrays = {"t_s": log.t_s} | {name: np.ascontiguousarray(log.signal(name)) for name in EXPORT_SIGNALS}
         p = out_dir / f"{mode}.npz"
         np.savez(p, **arrays, axis_names=np.array(AXIS_NAMES))
         files.append(p)
         if csv:
-            units = {"operator_force": ("N", "N m"), "motor_force": ("N", "N m"), "master_pos": ("m", "rad"),
-                     "intended_pos": ("m", "rad")}
-            cols = ["t_s"] + [f"{key}_{ax}_{units[key][0 if i < 3 else 1].replace(' ', '_')}"
-                              for key, _ in EXPORT_SIGNALS for i, ax in enumerate(AXIS_NAMES)]
-            table = np.column_stack([arrays["t_s"]] + [arrays[key] for key, _ in EXPORT_SIGNALS])
+            cols = ["t_s"] + [f"{name}_{ax}_{units[0 if i < 3 else 1].replace(' ', '_')}"
+                              for name, units in EXPORT_SIGNALS.items() for i, ax in enumerate(AXIS_NAMES)]
+            table = np.column_stack([arrays["t_s"]] + [arrays[name] for name in EXPORT_SIGNALS])
             c = out_dir / f"{mode}.csv"
             np.savetxt(c, table, delimiter=",", header=",".join(cols), comments="", fmt="%.9g")
             files.append(c)
@@ -197,13 +196,13 @@ def _plots(res: dict, plot_dir: Path) -> list[Path]:
             fig = plt.figure(figsize=(6.4, 5.4))
             ax = fig.add_subplot(projection="3d")
             if kind == "trajectory":
-                d = log.master_pos[:, :3] * 1e3
+                d = log.x_m[:, :3] * 1e3
                 ax.plot(*d.T, lw=2.2, color="tab:orange", alpha=0.55, label="master", zorder=1)
-                ax.plot(*log.intended_pos[:, :3].T * 1e3, lw=0.9, ls="--", color="k", label="intent", zorder=2)
+                ax.plot(*log.x_d[:, :3].T * 1e3, lw=0.9, ls="--", color="k", label="intent", zorder=2)
                 unit, fig_no, title = "mm", 24, ""
                 ax.legend(loc="upper left")
             else:
-                d = log.operator_force[:, :3]
+                d = log.f_o[:, :3]
                 ax.plot(*d.T, lw=0.35, color="tab:blue", alpha=0.8)
                 lim = float(np.abs(d).max()) * 1.05 or 1e-3
                 for set_lim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
@@ -221,16 +220,16 @@ def _plots(res: dict, plot_dir: Path) -> list[Path]:
             fig.savefig(path, dpi=110)
             plt.close(fig)
             files.append(path)
-    rot = any(np.abs(log.intended_pos[:, 3:]).max() > 0 for log in logs.values())  # the grip turns
+    rot = any(np.abs(log.x_d[:, 3:]).max() > 0 for log in logs.values())  # the grip turns
     for i, axn in enumerate(AXIS_NAMES if rot else AXIS_NAMES[:3]):
         unit, lin = ("N", 1e-2) if i < 3 else ("N m", 1e-4)
         fig, axes = plt.subplots(len(logs), 1, sharex=True, sharey=True, figsize=(8, 1.9 * len(logs) + 0.8),
                                  squeeze=False)
         for a, (mode, log) in zip(axes[:, 0], logs.items()):
-            a.plot(log.t_s, log.operator_force[:, i], lw=0.5)
+            a.plot(log.t_s, log.f_o[:, i], lw=0.5)
             a.set_yscale("symlog", linthresh=lin)
             a.set_ylabel(f"F_o {axn} [{unit}]", fontsize=8)
-            a.set_title(f"{_LABEL.get(mode, mode)}: max |F_o| {np.abs(log.operator_force[:, i]).max():.3g} {unit}",
+            a.set_title(f"{_LABEL.get(mode, mode)}: max |F_o| {np.abs(log.f_o[:, i]).max():.3g} {unit}",
                         fontsize=8)
             a.grid(alpha=0.3)
         axes[-1, 0].set_xlabel("t [s]")
