@@ -276,21 +276,18 @@ def test_table1_sigterm_after_the_first_configuration_keeps_it(tmp_path):
 
 def test_every_recording_names_its_signals_by_the_loops_vocabulary():
     """One vocabulary (``haptic.loop.SIGNALS``) in every recording: the views, table1's and the
-    bilateral run's signals, the pulse runs', and both live pages' (their ring columns renamed by
-    ``recorded_layout``). Before, ``f_mot_n`` was ``f_mot`` in a ``serve`` file and ``f_act`` in a
-    ``table1`` one."""
+    bilateral run's signals, the pulse runs', and both live pages' (their ring columns are named by
+    the signals, the recorder writes them as they are). Before, ``f_mot_n`` was ``f_mot`` in a
+    ``serve`` file and ``f_act`` in a ``table1`` one."""
     from haptic.experiments.pulses import RRD_NAMES
     from haptic.loop import SIGNALS
     from haptic.recording import LEGACY_NAMES, RECORD_SIGNALS, SIGNAL_VIEWS
     from viewer.device_session import DEVICE_SIGNALS
-    from viewer.session import SIGNALS_RING, recorded_layout
+    from viewer.session import RING_EXTRAS, SIGNALS_RING
 
     assert set(SIGNAL_VIEWS) <= set(SIGNALS)
     assert set(RECORD_SIGNALS) <= set(SIGNALS) and "f_act" in RECORD_SIGNALS
     assert set(RRD_NAMES.values()) - {"sliding_flag"} <= set(SIGNALS)  # sliding_flag: flags' bit 1 as 0/1
-    serve = recorded_layout(SIGNALS_RING)
-    assert set(serve) <= set(SIGNALS) and "f_mot" in serve and sum(serve.values()) == sum(SIGNALS_RING.values())
-    device = recorded_layout(DEVICE_SIGNALS)
-    assert set(device) - {"joint_pos", "device_state", "link_state", "fault_cause"} <= set(SIGNALS)
-    assert len(device) == len(DEVICE_SIGNALS)  # no two columns under one name
+    assert set(SIGNALS_RING) <= set(SIGNALS) and "f_mot" in SIGNALS_RING
+    assert set(DEVICE_SIGNALS) - set(RING_EXTRAS) <= set(SIGNALS) and {"f_mot", "f_act"} <= set(DEVICE_SIGNALS)
     assert not set(LEGACY_NAMES) & set(SIGNALS)

@@ -40,3 +40,15 @@ def test_no_code_reads_a_record_by_an_old_name():
                     hits.append(f"{path.relative_to(ROOT)}:{i}: {line.strip()}")
     assert not hits, "old record names read:\n" + "\n".join(hits)
 
+
+def test_every_ring_column_is_a_signal_or_a_documented_extra():
+    """The live pages' rings (what the page plots and a live recording writes) name their columns by
+    ``SIGNALS``; the few that are no tick signal are in ``viewer.session.RING_EXTRAS`` with what
+    they hold and their unit."""
+    from viewer.device_session import DEVICE_SIGNALS
+    from viewer.session import RING_EXTRAS, SIGNALS_RING
+
+    assert not set(RING_EXTRAS) & set(SIGNALS)
+    assert all(doc.endswith("]") for doc in RING_EXTRAS.values())  # each says its unit
+    for ring in (SIGNALS_RING, DEVICE_SIGNALS):
+        assert set(ring) <= set(SIGNALS) | set(RING_EXTRAS), set(ring) - set(SIGNALS) - set(RING_EXTRAS)

@@ -87,7 +87,7 @@ def _x_arrow(page):
     return start, d / np.linalg.norm(d)
 
 
-def _felt_window(session, n: int = 2500, name: str = "f_felt_n") -> np.ndarray:
+def _felt_window(session, n: int = 2500, name: str = "f_o") -> np.ndarray:
     _, rows = session.ring.latest(n)
     return rows[:, col(name)]
 
@@ -126,7 +126,7 @@ def test_scene_renders_and_drag_moves_joystick(served):
 
     before_plot = page.evaluate(_FELT_PLOT_JS)
     assert before_plot
-    x0 = float(session.ring.latest(1)[1][-1, col("pos_m")][0])
+    x0 = float(session.ring.latest(1)[1][-1, col("x_m")][0])
     start, d = _x_arrow(page)
     page.mouse.move(*start)
     page.mouse.down()
@@ -137,7 +137,7 @@ def test_scene_renders_and_drag_moves_joystick(served):
     time.sleep(0.5)
     felt = _felt_window(session)
     page.mouse.up()
-    x1 = float(session.ring.latest(1)[1][-1, col("pos_m")][0])
+    x1 = float(session.ring.latest(1)[1][-1, col("x_m")][0])
     assert abs(x1 - x0) > 0.01, f"joystick did not move: x {x0:.4f} -> {x1:.4f} m"
     assert np.abs(felt[:, 0]).max() > 0.01, "no operator force felt while dragging"
     # The force-felt plot (sent to every client) shows it, and the page redrew it.
@@ -200,7 +200,7 @@ def test_disconnect_mid_drag_leaves_zero_operator_force(served):
     _wait(lambda: len(srv.client_roles()) == 1, what="disconnect seen by the server")
     assert session.hand_target_m is None
     time.sleep(0.1)
-    felt = _felt_window(session, 100, "f_hand_n")  # the hand's wrench on the grip, the last 40 ms
+    felt = _felt_window(session, 100, "f_hand")  # the hand's wrench on the grip, the last 40 ms
     assert np.all(felt == 0.0), f"operator force after disconnect: {np.abs(felt).max()} N"
     # Control passed to the remaining client.
     assert list(srv.client_roles().values()) == ["controller"]

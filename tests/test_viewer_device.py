@@ -44,12 +44,12 @@ def _steps(s: DeviceSession, n: int) -> np.ndarray:
 
 def _pulse_velocity(rows: np.ndarray, axis: int = 0) -> tuple[float, float]:
     """Mean v and v_ref over 0.6-1.0 s of the first (positive) half-pulse in ``rows``."""
-    fb = rows[:, dcol("f_button_n")][:, axis]
+    fb = rows[:, dcol("f_ext")][:, axis]
     assert (fb != 0).any(), "no pulse in the window"
     i0 = int(np.argmax(fb != 0))
     seg = rows[i0 + int(0.6 / DT): i0 + int(1.0 / DT)]
     assert seg.shape[0] > 500, "window too short"
-    return float(seg[:, dcol("v_m_per_s")][:, axis].mean()), float(seg[:, dcol("v_ref_m_per_s")][:, axis].mean())
+    return float(seg[:, dcol("v")][:, axis].mean()), float(seg[:, dcol("v_hat")][:, axis].mean())
 
 
 # ----------------------------------------------------------------------------------- unit (no network)
@@ -64,8 +64,8 @@ def test_sim_device_compensated_pulse_follows_reference_and_none_sticks():
         assert vr == pytest.approx(V_STEADY, rel=0.01)
         assert v == pytest.approx(V_STEADY, rel=0.03)
         # what was commanded is what the safety layer wrote (no clamp, no ramp any more)
-        np.testing.assert_allclose(rows[-100:, dcol("f_written_n")], rows[-100:, dcol("f_cmd_n")], atol=1e-9)
-        assert np.isfinite(rows[:, dcol("f_felt_n")]).all(), "the simulated grip has an F/T sensor"
+        np.testing.assert_allclose(rows[-100:, dcol("f_act")], rows[-100:, dcol("f_mot")], atol=1e-9)
+        assert np.isfinite(rows[:, dcol("f_o")]).all(), "the simulated grip has an F/T sensor"
         assert s.publish_status()["sensor_seen"]
         # no compensation (the pulse design, PD with zero gain): F_sys = F_in = 0.1 N is below the
         # stiction breakaway
@@ -74,8 +74,8 @@ def test_sim_device_compensated_pulse_follows_reference_and_none_sticks():
         rows = _steps(s, int(1.0 / DT))
         v_none, _ = _pulse_velocity(rows)
         assert abs(v_none) < 0.05 * V_STEADY
-        np.testing.assert_allclose(rows[:, dcol("f_sys_n")], rows[:, dcol("f_in_n")])
-        np.testing.assert_array_equal(rows[:, dcol("f_in_n")], rows[:, dcol("f_button_n")])
+        np.testing.assert_allclose(rows[:, dcol("f_sys")], rows[:, dcol("f_in")])
+        np.testing.assert_array_equal(rows[:, dcol("f_in")], rows[:, dcol("f_ext")])
     finally:
         s.stop()
     assert s.status()["state"] == "disconnected"
@@ -95,7 +95,7 @@ def test_hand_on_the_grip_feels_less_with_the_default_design():
             rows = _steps(s, int(4.0 / DT))
         finally:
             s.stop()
-        peak[(mode, design)] = np.abs(rows[int(1.0 / DT):, dcol("f_felt_n")]).max(axis=0)
+        peak[(mode, design)] = np.abs(rows[int(1.0 / DT):, dcol("f_o")]).max(axis=0)
     print({k: np.round(v, 3).tolist() for k, v in peak.items()})
     assert np.all(peak[("none", "default")] > 5.0)
     assert np.all(peak[("pd_sm", "default")] < 0.1 * peak[("none", "default")])
@@ -125,9 +125,9 @@ def test_device_without_sensor_is_nan_safe_and_says_so():
         _steps(s, int(0.6 / DT))
         s.run_script("pulses")
         rows = _steps(s, int(1.0 / DT))
-        assert np.isnan(rows[:, dcol("f_felt_n")]).all()
-        assert np.isfinite(rows[:, dcol("f_in_n")]).all(), "F_in falls back to the buttons alone"
-        np.testing.assert_array_equal(rows[:, dcol("f_in_n")], rows[:, dcol("f_button_n")])
+        assert np.isnan(rows[:, dcol("f_o")]).all()
+        assert np.isfinite(rows[:, dcol("f_in")]).all(), "F_in falls back to the buttons alone"
+        np.testing.assert_array_equal(rows[:, dcol("f_in")], rows[:, dcol("f_ext")])
         v, _ = _pulse_velocity(rows)
         assert v == pytest.approx(V_STEADY, rel=0.03)
         info = s.publish_status()
@@ -148,8 +148,8 @@ def test_fault_latches_zero_force_and_stops_commanding_until_reenabled():
         rows = _steps(s, 200)
         assert s.device.state.value == "fault"
         assert s.commands_sent == sent + 1, "the tick that saw the e-stop was the last command"
-        assert not rows[1:, dcol("f_written_n")].any(), "exactly zero force from the e-stop tick on"
-        assert np.isnan(rows[1:, dcol("f_cmd_n")]).all(), "nothing commanded while faulted"
+        assert not rows[1:, dcol("f_act")].any(), "exactly zero force from the e-stop tick on"
+        assert np.isnan(rows[1:, dcol("f_mot")]).all(), "nothing commanded while faulted"
         info = s.publish_status()
         assert info["cause"] == "ESTOP"
         assert "FAULT" in DeviceViewerServer.status_text(info) and "ESTOP" in DeviceViewerServer.status_text(info)
@@ -206,7 +206,7 @@ def test_replay_device_shows_the_recording_then_disconnect_fault(tmp_path):
         assert recorded[599, 0] > 0.01, "the recording moved along x"
         info = s.publish_status()
         assert info["state"] == "fault" and info["cause"] == "DISCONNECT", info
-        assert not rows[-40:, dcol("f_written_n")].any()
+        assert not rows[-40:, dcol("f_act")].any()
     finally:
         s.stop()
 
@@ -277,11 +277,11 @@ def _pulse_run(srv, session, amplitude_n: float = 0.1, start=None, tries: int = 
         _enabled(session)
         (start or (lambda: srv.start_pulses(amplitude_n, 0)))()
         _wait(lambda: session.script == "pulses", 30.0, "the pulses to start")
-        _wait(lambda: session.ring.latest(1)[1][-1, dcol("f_button_n")][0] != 0, 30.0, "pulses running")
+        _wait(lambda: session.ring.latest(1)[1][-1, dcol("f_ext")][0] != 0, 30.0, "pulses running")
         # 1.0 s of the half-pulse is needed (_pulse_velocity's window); wait for the ticks, not the clock
         _wait(lambda: _pulse_ticks(session) >= int(1.05 / DT), 120.0, "1.05 s of pulse ticks")
         rows = session.ring.latest(5000)[1]
-        i0 = int(np.argmax(rows[:, dcol("f_button_n")][:, 0] != 0))
+        i0 = int(np.argmax(rows[:, dcol("f_ext")][:, 0] != 0))
         if (rows[i0:, dcol("device_state")] == 2.0).all():
             return _pulse_velocity(rows)[0]
         session.run_script(None)
@@ -291,7 +291,7 @@ def _pulse_run(srv, session, amplitude_n: float = 0.1, start=None, tries: int = 
 
 def _pulse_ticks(session) -> int:
     """Ticks since the first pulse tick among the ring's latest 5000 (0 if none)."""
-    fb = session.ring.latest(5000)[1][:, dcol("f_button_n")][:, 0]
+    fb = session.ring.latest(5000)[1][:, dcol("f_ext")][:, 0]
     nz = np.flatnonzero(fb != 0)
     return 0 if nz.size == 0 else fb.shape[0] - int(nz[0])
 
@@ -311,8 +311,8 @@ def _assert_dead_link_zero_force(session) -> None:
         return [after] if after.shape[0] >= 3 else None
 
     after = _wait(faulted_rows, 3 * LINK_TIMEOUT_S + 30.0, "ticks after the fault")[0]
-    assert not after[:, dcol("f_written_n")].any(), "zero force from the fault on"
-    assert np.isnan(after[:, dcol("f_cmd_n")]).all(), "never commanding after the fault"
+    assert not after[:, dcol("f_act")].any(), "zero force from the fault on"
+    assert np.isnan(after[:, dcol("f_mot")]).all(), "never commanding after the fault"
 
 
 def test_serve_device_udp_page_pulse_and_killed_emulator():

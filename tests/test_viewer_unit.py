@@ -95,14 +95,14 @@ def _run(session: Session, n: int) -> np.ndarray:
 def test_released_hand_applies_exactly_zero_force(backend):
     s = Session(SessionConfig(mode="pd"), backend=backend)
     rows = _run(s, 200)
-    assert not rows[:, col("f_hand_n")].any()
-    assert np.abs(rows[:, col("f_felt_n")]).max() < 1e-6  # the sensor reads only the 1 g grip's inertia
+    assert not rows[:, col("f_hand")].any()
+    assert np.abs(rows[:, col("f_o")]).max() < 1e-6  # the sensor reads only the 1 g grip's inertia
     s.hand_target_m = s.grip_home_m + np.array([0.02, 0.0, 0.0])
     rows = _run(s, 250)
-    assert rows[:, col("f_felt_n")][:, 0].max() > 0.5  # the spring pulls +x
+    assert rows[:, col("f_o")][:, 0].max() > 0.5  # the spring pulls +x
     s.hand_target_m = None  # what a disconnect does
     rows = _run(s, 3)
-    assert not rows[:, col("f_hand_n")].any()
+    assert not rows[:, col("f_hand")].any()
 
 
 def test_spiral_force_felt_orders_of_magnitude():
@@ -112,7 +112,7 @@ def test_spiral_force_felt_orders_of_magnitude():
         s = Session(SessionConfig.table1(mode, wall_enabled=False))
         s.run_script("spiral")
         rows = _run(s, 2500)
-        peak[mode] = np.abs(rows[:, col("f_felt_n")][:, 0]).max()
+        peak[mode] = np.abs(rows[:, col("f_o")][:, 0]).max()
     assert peak["none"] > 3 * peak["pd"] > 3 * peak["pd_sm"]
     assert peak["pd_sm"] < 0.2
 
@@ -122,10 +122,10 @@ def test_pulses_apply_square_operator_force(backend):
     s = Session(SessionConfig(mode="pd_sm", pulse_amplitude_n=0.01, pulse_period_s=0.2), backend=backend)
     s.run_script("pulses")
     rows = _run(s, 500)
-    fx = rows[:, col("f_ext_n")][:, 0]
+    fx = rows[:, col("f_ext")][:, 0]
     assert set(np.round(fx, 6)) == {0.01, -0.01}  # F_ext: the motors apply the pulses, as in haptic pulses
-    assert not rows[:, col("f_hand_n")].any()  # the hand let go
-    assert np.abs(rows[:, col("v_m_per_s")][:, 0]).max() > 1e-3  # and the handle moves
+    assert not rows[:, col("f_hand")].any()  # the hand let go
+    assert np.abs(rows[:, col("v")][:, 0]).max() > 1e-3  # and the handle moves
 
 
 def test_session_process_shares_ring_and_takes_commands():
@@ -138,10 +138,10 @@ def test_session_process_shares_ring_and_takes_commands():
         assert s.stats.steps > 250 and s.ring.count > 250
         s.hand_target_m = s.grip_home_m + np.array([0.0, 0.0, 0.03])
         time.sleep(0.3)
-        assert s.ring.latest(1)[1][-1, col("f_felt_n")][2] != 0.0
+        assert s.ring.latest(1)[1][-1, col("f_o")][2] != 0.0
         s.hand_target_m = None
         time.sleep(0.1)
-        assert not s.ring.latest(50)[1][:, col("f_hand_n")].any()
+        assert not s.ring.latest(50)[1][:, col("f_hand")].any()
     finally:
         s.stop()
 

@@ -344,7 +344,7 @@ def serve(args) -> int:
             "viewer_frames": srv.frames,
             "viewer_ms_per_frame_last": round(1e3 * srv.frame_cost_s, 2),
         }
-        # The force felt over the bench window (the ring's f_felt_n: the grip F/T sensor on a device).
+        # The force felt over the bench window (the ring's f_o: the grip F/T sensor on a device).
         n_new = min(session.ring.count - i0, session.ring.capacity)
         if n_new > 0:
             import numpy as np
@@ -378,10 +378,10 @@ def _felt_slice(device) -> slice:
     if device is None:
         from viewer.session import col
 
-        return col("f_felt_n")
+        return col("f_o")
     from viewer.device_session import dcol
 
-    return dcol("f_felt_n")
+    return dcol("f_o")
 
 
 def _cmd(args) -> int:

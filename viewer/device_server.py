@@ -172,14 +172,14 @@ class DeviceViewerServer(ViewerServer):
             nt = min(t.shape[0], int(TRAIL_S / s.dt_s))
             step = max(1, nt // TRAIL_POINTS)
             tr = rows[-nt::step]
-            ok = np.isfinite(tr[:, dcol("pos_m")]).all(axis=1)
+            ok = np.isfinite(tr[:, dcol("x_m")]).all(axis=1)
             tr = tr[ok]
             if tr.shape[0] >= 2 and self.live_trails:
-                self._show_trails(s.grip_home_m + tr[:, dcol("pos_m")], _finite(tr[:, dcol("f_felt_n")]))
+                self._show_trails(s.grip_home_m + tr[:, dcol("x_m")], _finite(tr[:, dcol("f_o")]))
             pts = np.zeros((2, 2, 3))
             pts[:, 0] = grip
-            pts[0, 1] = grip + arrow_length_m(_finite(last[dcol("f_felt_n")]))
-            pts[1, 1] = grip + arrow_length_m(_finite(last[dcol("f_written_n")]))
+            pts[0, 1] = grip + arrow_length_m(_finite(last[dcol("f_o")]))
+            pts[1, 1] = grip + arrow_length_m(_finite(last[dcol("f_act")]))
             self.arrows.points = pts.astype(np.float32)
             self.readout.content = self._readout(rows, n_plot)
             if self.live_plots:
@@ -228,9 +228,9 @@ class DeviceViewerServer(ViewerServer):
     def _readout(self, rows: np.ndarray, n_plot: int) -> str:
         s, st, cfg = self.session, self.session.stats, self.session.config
         w = rows[-n_plot:]
-        fm = np.abs(w[:, dcol("f_felt_n")])
+        fm = np.abs(w[:, dcol("f_o")])
         felt = np.nanmax(fm, axis=0) if np.isfinite(fm).any() else np.full(3, np.nan)
-        v = w[-1, dcol("v_m_per_s")]
+        v = w[-1, dcol("v")]
         rec = f"on -> `{self.recorder.path}`" if self.recorder else "off"
         script = s.script
         op = (f"pulses {cfg.pulse_amplitude_n:g} N on {'xyz'[cfg.pulse_axis]}" if script == "pulses" else "no pulses")

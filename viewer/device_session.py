@@ -68,14 +68,14 @@ DEVICE_DESIGNS = ("default", "pulses")
 #: The amplitudes of the page's pulse buttons [N] (Figs. 10-23).
 PULSE_AMPLITUDES_N = (0.1, 0.01, 0.005, 0.001)
 
-#: Row layout of the device ring: name -> columns (``f_felt_n`` is the force the F/T sensor measures:
-#: the operator's force on the handle, the force felt). A recording names each column by its
-#: ``haptic.loop.SIGNALS`` source (``viewer.session.recorded_layout``).
+#: Row layout of the device ring: name -> columns (``f_o`` is the force the F/T sensor measures:
+#: the operator's force on the handle, the force felt). Each column is named by its
+#: ``haptic.loop.SIGNALS`` source, in the ring and in a recording; the rest: ``viewer.session.RING_EXTRAS``.
 DEVICE_SIGNALS: dict[str, int] = {
     **_COMMON_SIGNALS,
-    "f_button_n": 3,
-    "f_cmd_n": 3,
-    "f_written_n": 3,
+    "f_ext": 3,
+    "f_mot": 3,
+    "f_act": 3,
     "joint_pos": 6,
     "device_state": 1,
     "link_state": 1,
@@ -186,7 +186,7 @@ class _DisplayMixin:
 
     def handle_pos_m(self) -> np.ndarray:
         _, rows = self.ring.latest(1)
-        q = rows[-1, _DCOL["pos_m"]] if rows.shape[0] else np.zeros(3)
+        q = rows[-1, _DCOL["x_m"]] if rows.shape[0] else np.zeros(3)
         return self.grip_home_m + np.nan_to_num(q)
 
     # The simulated session's hand interface: there is none in device mode (a real hand moves a
@@ -354,9 +354,9 @@ class DeviceSession(_DisplayMixin, _LoopThread):
         row = self._row
         row[:-3] = self._signals.flat[_DEVICE_RING_INDEX]
         if not enabled:
-            row[_DCOL["f_cmd_n"]] = np.nan  # nothing commanded: the safety layer holds zero
+            row[_DCOL["f_mot"]] = np.nan  # nothing commanded: the safety layer holds zero
         if not self.master.sensor_valid:
-            row[_DCOL["f_felt_n"]] = np.nan  # no (finite) reading: unknown, never zero as data
+            row[_DCOL["f_o"]] = np.nan  # no (finite) reading: unknown, never zero as data
         st = dev.status()
         row[-3] = STATE_CODES[st.state.value]
         row[-2] = LINK_CODES[st.link.value]

@@ -104,10 +104,10 @@ class LivePlots:
         """
         w = rows[-n_plot:]
         tw = t[-n_plot:] - t[-1]
-        sel = np.stack([w[:, col("v_m_per_s")][:, ax], w[:, col("v_ref_m_per_s")][:, ax],
-                        w[:, col("f_in_n")][:, ax], w[:, col("f_sys_n")][:, ax],
-                        w[:, col("s_m_per_s")][:, ax]], axis=1)
-        felt = w[:, col("f_felt_n")]
+        sel = np.stack([w[:, col("v")][:, ax], w[:, col("v_hat")][:, ax],
+                        w[:, col("f_in")][:, ax], w[:, col("f_sys")][:, ax],
+                        w[:, col("s")][:, ax]], axis=1)
+        felt = w[:, col("f_o")]
         ys = np.concatenate([sel, felt], axis=1)
         td, yd = minmax_decimate(tw, ys if clean is None else clean(ys), PLOT_POINTS)
         # mm/s and mN (module docstring: SI ticks below 1e-3 all read "0").

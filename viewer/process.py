@@ -398,4 +398,4 @@ class SessionProcess(_WorkerProcess):
         t, rows = self.ring.latest(1)
         from viewer.session import col
 
-        return self.grip_home_m + (rows[-1, col("pos_m")] if rows.shape[0] else 0.0)
+        return self.grip_home_m + (rows[-1, col("x_m")] if rows.shape[0] else 0.0)

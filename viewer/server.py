@@ -27,7 +27,7 @@ import numpy as np
 from viewer.panels import PLOT_POINTS, PLOT_WINDOW_S, ClientUiBase, LivePlots  # noqa: F401 - PLOT_* re-exported
 from viewer.recording import PERCEPTION_THRESHOLD_N, Recorder
 from viewer.scene import add_model
-from viewer.session import SIGNALS_RING, Session, SessionConfig, col, recorded_layout
+from viewer.session import SIGNALS_RING, Session, SessionConfig, col
 
 if False:  # typing only
     from viewer.process import SessionProcess
@@ -552,7 +552,7 @@ class ViewerServer:
         s = self.session
         if self.recorder is None:
             path = self.save_path or Path(time.strftime(f"haptic-{tag}-%Y%m%d-%H%M%S.rrd"))
-            self.recorder = Recorder(path, recorded_layout(signals), ring=s.ring, params=params(),
+            self.recorder = Recorder(path, signals, ring=s.ring, params=params(),
                                      recording_id=f"{tag}-{int(time.time())}")
             s.recorder = self.recorder
         else:
@@ -606,7 +606,7 @@ class ViewerServer:
         if t.shape[0] < 2:
             return
         last = rows[-1]
-        q = last[col("pos_m")]
+        q = last[col("x_m")]
         grip = s.grip_home_m + q
         ax = self.plots.axis_index()
         with self.server.atomic():
@@ -634,22 +634,22 @@ class ViewerServer:
                 self.wall_node.position = (k * self.environment.wall_pos_x_m, 0.0, 0.0)
                 self.sample_node.position = (0.0, 0.0, k * self.environment.sample_surface_z_m - 0.002)
             self.sample_node.visible = env_on
-            hand = s.grip_home_m + last[col("hand_m")]
+            hand = s.grip_home_m + last[col("x_d")]
             self.hand_marker.position = tuple(hand)
             # Trail of the handle (Fig. 24), coloured by |F_felt|.
             nt = min(t.shape[0], int(TRAIL_S / s.dt_s))
             step = max(1, nt // TRAIL_POINTS)
             tr = rows[-nt::step]
-            p = s.grip_home_m + tr[:, col("pos_m")]
+            p = s.grip_home_m + tr[:, col("x_m")]
             if p.shape[0] >= 2 and self.live_trails:
                 # Force space (Fig. 25): auto scale so the window's peak fills the cube.
-                self._show_trails(p, tr[:, col("f_felt_n")])
+                self._show_trails(p, tr[:, col("f_o")])
             # Arrows at the grip: operator force, scaled environment force (on the hand), compensation.
             pts = np.zeros((3, 2, 3))
             pts[:, 0] = grip
-            pts[0, 1] = grip + arrow_length_m(last[col("f_felt_n")])
-            pts[1, 1] = grip + arrow_length_m(-last[col("f_env_scaled_n")])
-            pts[2, 1] = grip + arrow_length_m(last[col("f_comp_n")])
+            pts[0, 1] = grip + arrow_length_m(last[col("f_o")])
+            pts[1, 1] = grip + arrow_length_m(-last[col("f_rm")])
+            pts[2, 1] = grip + arrow_length_m(last[col("f_comp")])
             self.arrows.points = pts.astype(np.float32)
             # Gizmos follow the handle while nobody drags them.
             for ui in list(self._uis.values()):
@@ -664,7 +664,7 @@ class ViewerServer:
 
     def _readout(self, rows: np.ndarray, n_plot: int) -> str:
         s, st, cfg = self.session, self.session.stats, self.session.config
-        felt = np.abs(rows[-n_plot:, col("f_felt_n")]).max(axis=0)
+        felt = np.abs(rows[-n_plot:, col("f_o")]).max(axis=0)
         rec = f"on -> `{self.recorder.path}`" if self.recorder else "off"
         state = "paused" if s.paused else (s.script or ("hand" if s.hand_target_m is not None else "released"))
         prio = getattr(s, "priority", "thread")

@@ -39,7 +39,7 @@ from haptic.scaling import AxisScaling, BilateralScaling, LinearScale
 from viewer.ring import SignalRing
 
 __all__ = ["BACKENDS", "MODES", "SIGNALS_RING", "ROW_WIDTH", "col", "SessionConfig", "SessionStats",
-           "Session", "SessionHand", "recorded_layout", "ring_index"]
+           "Session", "SessionHand", "RING_EXTRAS", "ring_index"]
 
 #: ``bilateral``: the spine on scene.xml (master + slave + environment); ``master``: the master alone.
 BACKENDS = ("bilateral", "master")
@@ -50,30 +50,26 @@ SessionStats = LiveStats
 _LATE_EDGES_S = LATE_EDGES_S
 
 #: The ring columns both pages share, in this order (what ``viewer.panels`` plots), each the first
-#: three axes of a ``haptic.loop`` signal (``RING_SOURCES``), under which a recording names it.
+#: three axes (x, y, z) of the ``haptic.loop.SIGNALS`` signal it is named by; a recording names
+#: each column the same (one vocabulary: the ring, the recordings, the record and the tick).
 _COMMON_SIGNALS: dict[str, int] = {
-    "pos_m": 3,
-    "v_m_per_s": 3,
-    "v_ref_m_per_s": 3,
-    "f_in_n": 3,
-    "f_sys_n": 3,
-    "f_comp_n": 3,
-    "f_felt_n": 3,
-    "s_m_per_s": 3,
+    "x_m": 3,
+    "v": 3,
+    "v_hat": 3,
+    "f_in": 3,
+    "f_sys": 3,
+    "f_comp": 3,
+    "f_o": 3,
+    "s": 3,
 }
-#: ring column -> the ``haptic.loop.SIGNALS`` name it is taken from (x, y, z).
-RING_SOURCES: dict[str, str] = {
-    "pos_m": "x_m", "v_m_per_s": "v", "v_ref_m_per_s": "v_hat", "f_in_n": "f_in", "f_sys_n": "f_sys",
-    "f_comp_n": "f_comp", "f_felt_n": "f_o", "s_m_per_s": "s", "f_env_scaled_n": "f_rm", "f_mot_n": "f_mot",
-    "hand_m": "x_d", "f_ext_n": "f_ext", "f_hand_n": "f_hand", "f_button_n": "f_ext", "f_cmd_n": "f_mot",
-    "f_written_n": "f_act",
+#: The ring columns that are no tick signal (only the device page's ring has them), with what they
+#: hold: every other ring column is a ``haptic.loop.SIGNALS`` name (``tests/test_signal_vocabulary``).
+RING_EXTRAS: dict[str, str] = {
+    "joint_pos": "all six axes of the tick's x_m, the device page's pose and trails [m, rad]",
+    "device_state": "the device's state as a code, viewer.device_session.STATE_CODES [-]",
+    "link_state": "the device link's state as a code, viewer.device_session.LINK_CODES [-]",
+    "fault_cause": "the latched fault's cause as a code (0: none) [-]",
 }
-
-
-def recorded_layout(signals: dict[str, int]) -> dict[str, int]:
-    """A ring layout under the names its recording uses: each column's ``haptic.loop.SIGNALS`` name
-    (``RING_SOURCES``), the columns that are no signal (``joint_pos``, the device codes) as they are."""
-    return {RING_SOURCES.get(k, k): w for k, w in signals.items()}
 
 
 def _column_slices(signals: dict[str, int]) -> tuple[dict[str, slice], int]:
@@ -89,13 +85,13 @@ def _column_slices(signals: dict[str, int]) -> tuple[dict[str, slice], int]:
 def ring_index(signals: dict[str, int], n_extra: int = 0) -> np.ndarray:
     """Flat indices into ``ControlLoop.signals.array`` (K, 6) that make a ring row.
 
-    Every ring column of ``signals`` whose name is in ``RING_SOURCES`` takes the first ``width``
-    axes of its source; ``joint_pos`` takes all six of ``x_m``. ``n_extra`` trailing columns are
-    filled by the caller.
+    Every ring column of ``signals`` is named by its ``haptic.loop.SIGNALS`` source and takes its
+    first ``width`` axes; ``joint_pos`` takes all six of ``x_m``. ``n_extra`` trailing columns (the
+    device codes of ``RING_EXTRAS``) are filled by the caller.
     """
     idx = []
     for name, width in list(signals.items())[: len(signals) - n_extra]:
-        src = "x_m" if name == "joint_pos" else RING_SOURCES[name]
+        src = "x_m" if name == "joint_pos" else name
         base = SIGNALS.index(src) * 6
         idx.extend(base + i for i in range(width))
     return np.array(idx, dtype=np.intp)
@@ -104,11 +100,11 @@ def ring_index(signals: dict[str, int], n_extra: int = 0) -> np.ndarray:
 #: Row layout of the simulated session's ring: name -> columns (x, y, z).
 SIGNALS_RING: dict[str, int] = {
     **_COMMON_SIGNALS,
-    "f_env_scaled_n": 3,
-    "f_mot_n": 3,
-    "hand_m": 3,
-    "f_ext_n": 3,
-    "f_hand_n": 3,
+    "f_rm": 3,
+    "f_mot": 3,
+    "x_d": 3,
+    "f_ext": 3,
+    "f_hand": 3,
 }
 #: Kept under its earlier name (the recorder and the page read it).
 _COL, ROW_WIDTH = _column_slices(SIGNALS_RING)
