@@ -472,6 +472,13 @@ class BilateralLoop(ControlLoop):
         """Both devices at home, controllers and filters at rest, operator at the path start."""
         super().reset()
 
+    def reconfigure(self, **parts) -> None:
+        """``ControlLoop.reconfigure``; a new ``master`` is also the loop's :attr:`sim` (as at
+        construction: the master is the simulation whose scene the page draws)."""
+        super().reconfigure(**parts)
+        if "master" in parts:
+            self.sim = parts["master"]
+
     def run(self, n_steps: int | None = None, *, record: bool = True) -> RunRecord | None:
         """Reset and run the whole trajectory (or ``n_steps``); return the record (``record``).
 
@@ -482,6 +489,6 @@ class BilateralLoop(ControlLoop):
         rec = super().run(n, record=record)
         if not record:
             return None
-        if not np.isfinite(rec.operator_force).all() or not np.isfinite(rec.master_pos).all():
+        if not np.isfinite(rec.f_o).all() or not np.isfinite(rec.x_m).all():
             raise FloatingPointError("bilateral run produced NaN/inf (unstable configuration)")
         return rec
