@@ -8,9 +8,10 @@ hand and path, its own force law -- and runs them in lockstep. Per tick it does 
 
 1. read the N masters (pose, velocity, grip F/T in the world frame) from state arrays;
 2. free-space slave: ``F_rm = 0`` (the single loop's idle path returns exactly zero);
-3. the force law: the PD in numpy, the compensator as **one**
-   ``controllers.ModelFollowingCompensator`` over ``6 N`` axes (the numpy twin of the float
-   ``AxisModelFollowing`` the single loop runs), the mode's motor command;
+3. the force law: **one** call of the compiled ``controllers.law_kernel.law_step``
+   (``haptic.kernels``) over the ``6 N`` axes, each environment's own six coefficient rows (its
+   ``ForceLaw.coef``): PD, compensator of any variant, the mode's motor command -- the very
+   function the single loop's ``ForceLaw`` calls for its six;
 4. the slave's position scaling and its safety limiter (per 3-vector group, as
    ``haptic.scaling.SafetyLimiter.step``);
 5. the hand (``haptic.operator.Operator.step_l``);
@@ -24,16 +25,15 @@ restarts every call from a state vector with a zeroed (or supplied) solver warm 
 not hand back, so a closed loop through it would not be the single loop's trajectory; identical
 numbers need identical calls.
 
-Same numbers: every operation is the single loop's IEEE operation in its order (the
-compensator's friction feed-forward takes ``math.tanh`` element by element, as the float twin
-does: ``np.tanh`` differs by an ulp now and then, and the sliding-mode loop amplifies an ulp to
-1e-7 of ``s`` over a Table 1 run). ``tests/test_batch.py`` checks a batch of different
-configurations against ``ControlLoop`` runs of each, signal by signal, to 1e-9.
+Same numbers: the force law is the single loop's own compiled function, and every other
+operation is the single loop's IEEE operation in its order. ``tests/test_batch.py`` checks a
+batch of different configurations against ``ControlLoop`` runs of each, signal by signal, bit for
+bit.
 
 Scope (anything else raises ``ValueError`` naming it): ``MasterSim`` masters with the
 ``stiction`` or ``none`` friction law and the grip sensor on, a slave in free space with linear
-position scaling, an ``Operator`` hand, no input force, one force-law mode and one compensator
-variant and velocity filter for the whole batch (``haptic.sweep`` groups its points so), and no
+position scaling, an ``Operator`` hand, no input force, one force-law mode for the whole batch
+(``haptic.sweep`` groups its points by :func:`batch_key`; variants and filters may differ), and no
 realism model (``haptic.rig``). The runtime safety net (``controllers.passivity``) is not run by the
 batch: a sweep measures the law itself, as ``table1 --no-net`` does (the net would show the PD row
 wherever the law fails, hiding where it fails).
@@ -48,140 +48,19 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from controllers import ModelFollowingCompensator
-from controllers.sliding_mode import SLIDING_WINDOW_STEPS
+from controllers import law_kernel as _lk
+from haptic.kernels import law_step, warm_up
 from haptic.loop import FLAG_SLAVE_CLAMP, MODES, SIGNALS, RunRecord
 from haptic.operator import BatchOperator
 from haptic.scaling import BatchSafetyLimiter
 
-__all__ = ["BatchLoop", "batch_key", "FUSED_AVAILABLE"]
-
-try:  # optional: the compiled compensator (pip install ".[sweep]")
-    import numba as _numba
-except ImportError:  # pragma: no cover - without the extra the numpy twin runs
-    _numba = None
-
-#: The compiled boundary-layer compensator is available (numba installed).
-FUSED_AVAILABLE: bool = _numba is not None
-
-def _boundary_step(fin, pos, first, dt, va, vb_now, vb, ra, rb, gamma, phi, a, b, ff, dm, dnu, fc, fs, ivs2, iw,
-                   off, window, track, x_prev, vy, vu, f_prev, v_ref, y, f_sm, last_sign, since, sliding, s_out, v_meas,
-                   f_comp, f_sys):
-    """One sample of ``ModelFollowingCompensator.step`` (variant boundary) per axis, in its order of
-    operations: velocity filter stages, reference model, ``s``, boundary layer, feed-forward."""
-    n = fin.shape[0]
-    stages = vy.shape[0]
-    for i in range(n):
-        p = pos[i]
-        if first:
-            x_prev[i] = p
-        u = (p - x_prev[i]) / dt
-        x_prev[i] = p
-        for k in range(stages):
-            yk = vy[k, i] * va + vb * vu[k, i]
-            if vb_now != 0.0:
-                yk = yk + vb_now * u
-            vy[k, i] = yk
-            vu[k, i] = u
-            u = yk
-        v = u
-        vr = v_ref[i] * ra[i] + rb[i] * f_prev[i]
-        f_prev[i] = fin[i]
-        v_ref[i] = vr
-        si = v - vr
-        v_meas[i] = v
-        s_out[i] = si
-        yi = y[i] * a[i] + b[i] * f_sm[i]
-        y[i] = yi
-        r = max(si / phi[i], -1.0)
-        r = min(r, 1.0)
-        f = yi - gamma[i] * r
-        f_sm[i] = f
-        if track:
-            sg = 1.0 if si > 0.0 else (-1.0 if si < 0.0 else 0.0)
-            if sg != last_sign[i] and sg != 0.0:
-                since[i] = 0
-            else:
-                since[i] = since[i] + 1
-            sliding[i] = since[i] < window or abs(si) <= phi[i]
-            last_sign[i] = sg
-        if ff:
-            vn = ra[i] * vr + rb[i] * fin[i]
-            vm = 0.5 * (vr + vn)
-            tot = f + (dm[i] * (vn - vr) / dt + dnu[i] * vm - off[i])
-            tot = tot + (fc[i] + fs[i] / (1.0 + vm * vm * ivs2[i])) * math.tanh(vm * iw[i])
-            f = tot
-        f_comp[i] = f
-        f_sys[i] = fin[i] + f
-
-
-_boundary_kernel = _numba.njit(cache=True, fastmath=False)(_boundary_step) if _numba is not None else None
-
-
-class FusedBoundary:
-    """``ModelFollowingCompensator`` (variant ``boundary``, no ``dob``) as one compiled loop per sample.
-
-    The numpy twin's ~40 array operations per sample touch ~30 arrays that the batch's physics steps
-    have evicted from the caches; one pass per axis does the same arithmetic in the same order
-    (tests: bit for bit against the float tick). Same interface as the numpy twin for the batch:
-    :meth:`reset`, :meth:`step`, ``v_ref``, ``s``, ``f_comp``, ``sliding``, ``switching.track_sliding``.
-
-    Args:
-        twin: the numpy ``ModelFollowingCompensator`` whose coefficients it runs.
-    """
-
-    class _Switching:
-        track_sliding = True
-
-    def __init__(self, twin) -> None:
-        if _boundary_kernel is None:
-            raise ValueError("the compiled compensator needs numba (pip install \".[sweep]\")")
-        c = twin.coefficients()
-        if c["variant"] != "boundary" or c["dob"]:
-            raise ValueError(f"FusedBoundary runs the boundary variant only, got {c['variant']!r}")
-        n = twin.n_axes
-        self.n_axes = n
-        self._c = c
-        f8 = np.float64
-        self._const = (float(c["dt_s"]), float(c["va"]), float(c["vb_now"]), float(c["vb"]),
-                       *(np.ascontiguousarray(c[k], dtype=f8) for k in ("ra", "rb", "gamma", "phi", "a", "b")),
-                       bool(c["ff"]),
-                       *(np.ascontiguousarray(c[k], dtype=f8) for k in ("dm", "dnu", "fc", "fs", "ivs2", "iw", "off")),
-                       int(SLIDING_WINDOW_STEPS))
-        self._vy = np.zeros((int(c["stages"]), n))
-        self._vu = np.zeros((int(c["stages"]), n))
-        self._x_prev, self._f_prev, self.v_ref, self._y, self._f_sm = (np.zeros(n) for _ in range(5))
-        self._last_sign = np.zeros(n)
-        self._since = np.full(n, SLIDING_WINDOW_STEPS, dtype=np.int64)
-        self.sliding = np.zeros(n, dtype=np.bool_)
-        self.s, self.v_meas, self.f_comp, self.f_sys = (np.zeros(n) for _ in range(4))
-        self.switching = self._Switching()
-        self.reset()
-
-    def reset(self) -> None:
-        """Every block at rest (the numpy twin's ``reset``)."""
-        for arr in (self._vy, self._vu, self._x_prev, self._f_prev, self.v_ref, self._y, self._f_sm,
-                    self._last_sign, self.s, self.v_meas, self.f_comp, self.f_sys):
-            arr[...] = 0.0
-        self._since[:] = SLIDING_WINDOW_STEPS
-        self.sliding[:] = False
-        self._first = True
-
-    def step(self, force_in_n: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """One sample: F_in (n_axes,) and position (n_axes,) -> F_sys (n_axes,)."""
-        _boundary_kernel(np.ascontiguousarray(force_in_n), np.ascontiguousarray(pos), self._first, *self._const,
-                         bool(self.switching.track_sliding), self._x_prev, self._vy, self._vu, self._f_prev,
-                         self.v_ref, self._y, self._f_sm, self._last_sign, self._since, self.sliding, self.s,
-                         self.v_meas, self.f_comp, self.f_sys)
-        self._first = False
-        return self.f_sys
-
+__all__ = ["BatchLoop", "batch_key"]
 
 def batch_key(loop) -> tuple:
-    """What must be equal for two loops to share one :class:`BatchLoop` (mode, variant, filter)."""
-    c = loop.law.compensator_params[0]
-    return (loop.law.mode, c.variant, c.velocity_filter_tau_s, c.velocity_filter_stages, c.velocity_filter_form,
-            loop.master.friction, round(loop.dt_s * 1e12))
+    """What must be equal for two loops to share one :class:`BatchLoop`: force-law mode, friction
+    law and period. Variants, velocity filters and observers differ freely: they are per-axis rows
+    of the one kernel's coefficients."""
+    return (loop.law.mode, loop.master.friction, round(loop.dt_s * 1e12))
 
 
 def _check(loops) -> None:
@@ -214,7 +93,7 @@ def _check(loops) -> None:
         if tuple(lp.law.axes) != tuple(range(6)):
             raise ValueError(f"{what}: the force law must run on all six axes, got {lp.law.axes}")
         if batch_key(lp) != key0:
-            raise ValueError(f"{what}: mode/variant/velocity filter/friction law/period {batch_key(lp)} differ from "
+            raise ValueError(f"{what}: mode/friction law/period {batch_key(lp)} differ from "
                              f"loop 0's {key0}; group loops with haptic.batch.batch_key")
 
 
@@ -225,11 +104,9 @@ class BatchLoop:
         loops: the configurations (``BilateralLoop``-like: ``master``, ``law``, ``hand``,
             ``slave``); they are reset by :meth:`reset` and their MuJoCo data is stepped.
         threads: physics threads (1: the calling thread only).
-        fused: run the boundary-layer compensator compiled (``FusedBoundary``) when numba is
-            installed; False, another variant or no numba: the numpy twin. Same numbers either way.
     """
 
-    def __init__(self, loops: Sequence, *, threads: int = 1, fused: bool = True) -> None:
+    def __init__(self, loops: Sequence, *, threads: int = 1) -> None:
         loops = list(loops)
         _check(loops)
         if not isinstance(threads, int) or threads < 1:
@@ -290,30 +167,16 @@ class BatchLoop:
         self._fc = arr([la.coulomb_n for la in lay])
         self._fsv = arr([la.fs_vs2 for la in lay])
         self._vs2 = arr([la.vs2 for la in lay])
-        co = [lp.law.coefficients for lp in loops]
-        self._kp = arr([c["kp"] for c in co])
-        self._kd = arr([c["kd"] for c in co])
-        self._db = arr([c["db"] for c in co])
-        self._da = arr([c["da"] for c in co])
-        self._pa = arr([c["pa"] for c in co])
-        self._one_m_pa = 1.0 - self._pa
-        kp_only = arr([c["kp_only"] for c in co])
-        pfilt = arr([c["p_filter"] for c in co])
-        self._kp_only_rows = kp_only[:, None]
-        self._pfilt_rows = pfilt[:, None]
-        self._all_kp_only, self._any_kp_only = bool(kp_only.all()), bool(kp_only.any())
-        self._all_pfilt, self._any_pfilt = bool(pfilt.all()), bool(pfilt.any())
-        self._none = arr([lp.law.none_output for lp in loops])
         self._pg = arr([sl["position_gain"] for sl in s_lay])
         self._limiter = BatchSafetyLimiter([sl["limiter"] for sl in s_lay])
-        self._zeros = np.zeros((n, 6))
-        comp = [c for lp in loops for c in lp.law.compensator_params]
-        ref = [r for lp in loops for r in lp.law.reference]
-        twin = ModelFollowingCompensator(comp, ref, self.dt_s, n_axes=6 * n, math_tanh=True)
-        self.fused = bool(fused and FUSED_AVAILABLE and twin.switching.variant == "boundary"
-                          and not twin.coefficients()["dob"])
-        """The compensator runs compiled (``FusedBoundary``) rather than as the numpy twin."""
-        self.compensator = FusedBoundary(twin) if self.fused else twin
+        # the force law: every loop's own six kernel rows (its law's coefficients), one kernel call
+        self._kcoef = np.ascontiguousarray(np.concatenate([lp.law.coef for lp in loops]))
+        self._krest = _lk.rest_state(self._kcoef)
+        self._kstate = self._krest.copy()
+        self._kaxes = np.arange(6 * n, dtype=np.int64)
+        self._kin = np.zeros((_lk.N_IN, 6 * n))  # rows f_rm and f_ext stay zero (free space, no input force)
+        self._kout = np.zeros((_lk.N_OUT, 6 * n))
+        warm_up()
         self._hands = BatchOperator([lp.hand for lp in loops])
         self.path_ticks = self._hands.n_ticks.copy()
         """(N,) ticks of each environment's path (a run's default length)."""
@@ -358,10 +221,8 @@ class BatchLoop:
             for i, (m, d) in enumerate(zip(self.models, self.datas))
         ]
         self._x0 = np.array([lp.x0 for lp in self.loops])
-        self._first = True
-        z = np.zeros((n, 6))
-        self._ef, self._efp, self._ep, self._pf = z.copy(), z.copy(), z.copy(), z.copy()
-        self.compensator.reset()
+        np.copyto(self._kstate, self._krest)
+        self._kout[...] = 0.0
         self._limiter.reset()
         self._hands.reset()
         self.active = np.ones(n, dtype=bool)
@@ -384,44 +245,17 @@ class BatchLoop:
         np.subtract(-f, self._gw, out=fo[:, 0:3])
         np.negative(t, out=fo[:, 3:6])
         xs = self._qp[:, self._sq0: self._sq0 + 6]
-        # 2. free-space slave: F_rm = 0; 3. force law (haptic.loop.ForceLaw.step)
+        # 2. free-space slave: F_rm = 0; 3. force law (haptic.force_law.ForceLaw.step's kernel, all 6N axes)
+        kin, kout = self._kin, self._kout
+        kin[_lk.I_F_O] = fo.reshape(-1)
+        kin[_lk.I_X] = x.reshape(-1)
+        law_step(self._kcoef, self._kstate, self._kaxes, kin, self._mode, kout)
         e = fo  # F_e = F_o - F_rm with F_rm = 0: x - 0.0 is x, -0.0 included
-        if self._first:
-            self._ef[:] = e
-            self._ep[:] = e
-            self._pf[:] = e
-            self._first = False
-        general = not self._all_kp_only
-        if general:
-            efp = self._ef
-            ef = efp * self._da + self._db * self._ep
-            self._efp, self._ef, self._ep = efp, ef, e
-            deriv = self._kd * (ef - efp) / dt
-            if self._any_pfilt:
-                self._pf = self._pf * self._pa + self._one_m_pa * e
-                u_f = self._kp * self._pf + deriv
-            if not self._all_pfilt:
-                u_n = self._kp * e + deriv
-            u = u_f if self._all_pfilt else (u_n if not self._any_pfilt else np.where(self._pfilt_rows, u_f, u_n))
-        if self._any_kp_only:
-            u_k = self._kp * e
-            u = u_k if self._all_kp_only else np.where(self._kp_only_rows, u_k, u)
-        fin = u + e  # + F_ext = 0 (the float tick's + 0.0 only turns a -0.0 into +0.0)
-        comp = self.compensator
-        f_sys = comp.step(fin.reshape(-1), x.reshape(-1)).reshape(n, 6)
+        fin = kout[_lk.O_F_IN].reshape(n, 6)
+        fmot = kout[_lk.O_F_MOT].reshape(n, 6)
+        fsys = kout[_lk.O_F_SYS].reshape(n, 6)
+        fcomp = kout[_lk.O_F_COMP].reshape(n, 6)
         mode = self._mode
-        if mode == 2:
-            fmot = f_sys - fo
-            fsys = f_sys
-            fcomp = comp.f_comp.reshape(n, 6)
-        elif mode == 1:
-            fmot = u  # u - F_rm + F_ext with both zero
-            fsys = fo + fmot
-            fcomp = self._zeros
-        else:
-            fmot = self._none
-            fsys = fo + fmot
-            fcomp = self._zeros
         # 4. master -> slave: linear scaling, then the limiter (SafetyLimiter.step, batched)
         ynew, hit = self._limiter.step((x - self._x0) * self._pg, self.active)
         # 5. hand (Operator.step_l, batched)
@@ -446,11 +280,11 @@ class BatchLoop:
         if rec is not None and k < self._rec_len:
             flags = None
             if "flags" in rec:  # the only signal with work of its own: computed when it is kept
-                flags = comp.sliding.reshape(n, 6).astype(np.float64) if mode == 2 else self._zeros
+                flags = kout[_lk.O_SLIDING].reshape(n, 6)  # 1.0 / 0.0, zero outside pd_sm
                 if hit.any():
                     flags = flags + np.where(hit, FLAG_SLAVE_CLAMP, 0.0)[:, None]
             values = {"f_o": fo, "f_in": fin, "f_rm": 0.0, "f_e": e, "f_comp": fcomp, "f_sys": fsys, "f_mot": fmot,
-                      "f_act": mot, "v": v, "v_hat": comp.v_ref.reshape(n, 6), "s": comp.s.reshape(n, 6), "x_m": x,
+                      "f_act": mot, "v": v, "v_hat": kout[_lk.O_V_HAT].reshape(n, 6), "s": kout[_lk.O_S].reshape(n, 6), "x_m": x,
                       "x_d": xd, "x_s": xs, "x_s_ref": ynew, "f_r": 0.0, "f_ext": 0.0, "f_hand": grip,
                       "flags": flags}
             for name, buf in rec.items():
@@ -508,15 +342,11 @@ class BatchLoop:
     def start(self, signals: Sequence[str] = SIGNALS, n_ticks: int | None = None) -> np.ndarray:
         """Reset and prepare to record ``signals`` for each path's length (or ``n_ticks``); then
         call :meth:`tick` (what :meth:`run` does). Returns the (N,) run lengths.
-
-        The compensator keeps its sliding flags only when ``flags`` is recorded (they do not act
-        on the forces).
         """
         sig = tuple(signals)
         for s in sig:
             if s not in SIGNALS:
                 raise ValueError(f"unknown tick signal {s!r}; signals are {', '.join(SIGNALS)}")
-        self.compensator.switching.track_sliding = "flags" in sig
         self.reset()
         lengths = self.path_ticks.copy() if n_ticks is None else np.full(self.n, int(n_ticks))
         self.n_ticks = lengths

@@ -6,9 +6,12 @@ from __future__ import annotations
 
 import math
 
-from controllers import AxisModelFollowing, CompensatorParams, PDParams
-from controllers.filters import zoh_first_order
+import numpy as np
+
+from controllers import CompensatorParams, PDParams
+from controllers import law_kernel as _lk
 from controllers.passivity import AxisNet, NetParams
+from haptic.kernels import law_step, warm_up
 from haptic.params import ReferenceModelParams
 from haptic.signals import FLAG_NET_OFF, FLAG_NET_PD, MODES
 
@@ -52,25 +55,32 @@ class ForceLaw:
         self.reference: tuple[ReferenceModelParams, ...] = reference
         self.kp = [p.kp for p in pd]
         self.kd = [p.kd_s for p in pd]
-        self._kp_only = all(p.kd_s == 0.0 for p in pd)
-        coeffs = [zoh_first_order(p.derivative_tau_s, dt_s) for p in pd]
-        self._db = [c[0] for c in coeffs]
-        self._da = [c[1] for c in coeffs]
         comp = [c if mode == "pd_sm" else c.replace(variant="relay", switching_gain_n=0.0) for c in compensator]
-        self.compensators = [AxisModelFollowing(comp[i], reference[i], dt_s) for i in range(6)]
         self.compensator_params: tuple[CompensatorParams, ...] = tuple(comp)
         """The six compensators as run (outside ``pd_sm``: relay with zero gain, for v_hat and s)."""
         self.none_output = [0.0] * 6 if none_output is None else [float(v) for v in none_output]
         # Proportional low-pass pole per axis (``PDParams.proportional_filter_tau_s``; 0: none). It
         # separates the grip loop from the compensator's velocity loop (controllers.design), so it
-        # acts in pd_sm only: without the compensator there is no velocity loop, and filtering the
-        # force error lags the environment's force in contact (PD with it limit-cycles against the
-        # 1 kN/m wall of ``haptic contact``, 27 N felt; without it 968 N/m, limit-cycle free).
-        self._pa = [math.exp(-dt_s / p.proportional_filter_tau_s)
-                    if p.proportional_filter_tau_s > 0 and mode == "pd_sm" else 0.0 for p in pd]
-        self._pfilt = any(a > 0.0 for a in self._pa)
-        if self._pfilt:
-            self._kp_only = False
+        # acts in pd_sm only (``law_kernel.coefficients``): without the compensator there is no
+        # velocity loop, and filtering the force error lags the environment's force in contact (PD
+        # with it limit-cycles against the 1 kN/m wall of ``haptic contact``, 27 N felt; without it
+        # 968 N/m, limit-cycle free). The PD's branch is chosen over the six axes together, as the
+        # float tick always did: any low-pass, or any K_d, runs the general branch on every axis.
+        p_filter = mode == "pd_sm" and any(p.proportional_filter_tau_s > 0 for p in pd)
+        kp_only = all(p.kd_s == 0.0 for p in pd) and not p_filter
+        self.coef = np.array([_lk.coefficients(pd[i], comp[i], reference[i], dt_s, self._mode,
+                                               none_output=self.none_output[i], kp_only=kp_only, p_filter=p_filter)
+                              for i in range(6)])
+        """The law's constants, one ``controllers.law_kernel.COEF_FIELDS`` row per axis (``haptic.batch``
+        runs the same rows)."""
+        self.state = _lk.rest_state(self.coef)
+        """The law's state, one ``STATE_FIELDS`` row per axis (advanced in place by :meth:`step`)."""
+        self._rest = self.state.copy()
+        self._inp = np.zeros((_lk.N_IN, 6))
+        self._out = np.zeros((_lk.N_OUT, 6))
+        self._axes = np.array(self.axes, dtype=np.int64)
+        self._obs = [bool(c[_lk.C_OBS]) for c in self.coef]
+        warm_up()  # compile (or load) the kernel now, not in the first tick
         self.net_params = net if mode != "none" else None
         self.nets: list[AxisNet] | None = None
         """The safety net of each axis (None: no net)."""
@@ -84,23 +94,10 @@ class ForceLaw:
                          for i in range(6)]
         self.reset()
 
-    @property
-    def coefficients(self) -> dict:
-        """The PD's per-axis constants as :meth:`step` uses them (``haptic.batch``): ``kp``, ``kd``
-        [s], derivative filter ``db``, ``da`` and proportional low-pass pole ``pa`` (lists of six),
-        ``kp_only`` and ``p_filter`` (which branch of :meth:`step` runs)."""
-        return {"kp": list(self.kp), "kd": list(self.kd), "db": list(self._db), "da": list(self._da),
-                "pa": list(self._pa), "kp_only": self._kp_only, "p_filter": self._pfilt}
-
     def reset(self) -> None:
         """PD filters and compensators at rest; per-axis outputs zero (NaN on axes it does not run)."""
-        self._started = False
-        self._ef = [0.0] * 6
-        self._ef_prev = [0.0] * 6
-        self._e_prev = [0.0] * 6
-        self._pf = [0.0] * 6
-        for c in self.compensators:
-            c.reset()
+        np.copyto(self.state, self._rest)
+        self._out[...] = 0.0
         if self.nets is not None:
             for n in self.nets:
                 n.reset()
@@ -120,80 +117,85 @@ class ForceLaw:
         """Sliding variable per axis [m/s, rad/s] (NaN on axes the law does not run)."""
         self.sliding = [0.0] * 6
         """1.0 where the compensator is in sliding mode (pd_sm), else 0.0."""
+        self.v_meas = [0.0] * 6
+        """The compensator's velocity estimate per axis [m/s, rad/s] (what the safety net watches)."""
+        self._u_pd = [0.0] * 6
         self.flags = self.sliding if self.nets is None else [0.0] * 6
         """The law's per-axis flags: sliding, plus the net's FLAG_NET_PD / FLAG_NET_OFF."""
         # The references step() works with, in one tuple (one attribute load instead of ~20 per
         # tick). The lists are changed in place only; a rebound attribute counts from the next reset.
-        self._hot = (self._mode, self.kp, self.kd, self.f_e, self.f_in, self.f_mot, self.f_comp, self.f_sys,
-                     self.v_hat, self.s, self.sliding, self.compensators, self._ef, self._ef_prev, self._e_prev,
-                     self._da, self._db, self.dt_s, self._pf, self._pa, self._kp_only, self._pfilt,
-                     self.none_output, self.axes, self.nets, self.flags)
+        axes = self.axes
+        self._hot = (law_step, self.coef, self.state, self._axes, self._inp, self._out, self._mode,
+                     axes[0] if len(axes) == 1 else None, sorted(axes) == list(range(6)), axes, self.f_mot, self.f_e, self.f_in,
+                     self.f_comp, self.f_sys, self.v_hat, self.s, self.sliding, self.v_meas, self._u_pd, self.nets,
+                     self.flags, self.none_output, self._obs)
 
     def step(self, f_o: list, f_rm: list, f_ext: list, x_m: list) -> list:
         """One period: measured F_o, scaled slave force F_rm, input force F_ext and pose x_m -> F_mot.
 
-        All arguments and the result are plain lists of six floats (AXIS_NAMES order). The PD is
-        the plain-float twin of ``controllers.PDForceController`` (tests check them sample by
-        sample); the per-axis results (``f_e``, ``f_in``, ``f_comp``, ``f_sys``, ``v_hat``, ``s``,
-        ``sliding``) stay readable until the next step.
+        All arguments and the result are plain lists of six floats (AXIS_NAMES order). The PD,
+        compensator and motor command of every axis are one call of the compiled
+        ``controllers.law_kernel.law_step``; the safety net then runs per axis in Python. The per-axis
+        results (``f_e``, ``f_in``, ``f_comp``, ``f_sys``, ``v_hat``, ``s``, ``sliding``, ``v_meas``)
+        stay readable until the next step.
         """
-        (mode, kp, kd, fe_l, fin_l, fmot, fc_l, fs_l, vh_l, s_l, sl_l, comps, ef, efp, ep, da, db, dt, pf, pa,
-         kp_only, pfilt, none, axes, nets, flags) = self._hot
-        first = not self._started
-        self._started = True
-        for i in axes:
-            fo = f_o[i]
-            e = fo - f_rm[i]
-            if kp_only:
-                u = kp[i] * e
+        (step, coef, state, axes_a, inp, out, mode, one, six, axes, fmot, fe_l, fin_l, fc_l, fs_l, vh_l, s_l, sl_l,
+         vm_l, upd, nets, flags, none, obs) = self._hot
+        # Python lists in, the kernel, lists out: the conversions are the cheapest measured
+        # (timeit: one 4x6 slice assignment and one tolist for all axes; per element for one axis)
+        if one is not None:
+            i = one
+            inp[0, i] = f_o[i]
+            inp[1, i] = f_rm[i]
+            inp[2, i] = f_ext[i]
+            inp[3, i] = x_m[i]
+            step(coef, state, axes_a, inp, mode, out)
+            fmot[i], fe_l[i], fin_l[i], fc_l[i], fs_l[i], vh_l[i], s_l[i], sl_l[i], vm_l[i], _, upd[i] = \
+                out[:, i].tolist()
+        else:
+            inp[:] = (f_o, f_rm, f_ext, x_m)
+            step(coef, state, axes_a, inp, mode, out)
+            r = out.tolist()
+            if six:
+                fmot[:], fe_l[:], fin_l[:], fc_l[:], fs_l[:], vh_l[:], s_l[:], sl_l[:], vm_l[:], _, upd[:] = r
             else:
-                if first:
-                    ef[i] = e
-                    ep[i] = e
-                    pf[i] = e
-                efp[i] = ef[i]
-                ef[i] = ef[i] * da[i] + db[i] * ep[i]
-                ep[i] = e
-                if pfilt:
-                    pf[i] = pf[i] * pa[i] + (1.0 - pa[i]) * e
-                    u = kp[i] * pf[i] + kd[i] * (ef[i] - efp[i]) / dt
-                    if nets is not None:  # the net's fallback is the plain PD (the low-pass serves pd_sm only)
-                        u_pd = kp[i] * e + kd[i] * (ef[i] - efp[i]) / dt
-                else:
-                    u = kp[i] * e + kd[i] * (ef[i] - efp[i]) / dt
-            if not pfilt or nets is None:
-                u_pd = u
-            fin = u + e + f_ext[i]
-            fe_l[i] = e
-            fin_l[i] = fin
-            c = comps[i]
-            f_sys = c.step(fin, x_m[i])
-            vh_l[i] = c.v_ref
-            s_l[i] = c.s
-            if mode == 2:
-                fmot[i] = f_sys - fo
-                fs_l[i] = f_sys
-                fc_l[i] = c.f_comp
-                sl_l[i] = 1.0 if c.sliding else 0.0
-            elif mode == 1:
-                fm = u - f_rm[i] + f_ext[i]
-                fmot[i] = fm
-                fs_l[i] = fo + fm
-            else:
-                fmot[i] = none[i]
-                fs_l[i] = fo + none[i]
-            if nets is not None:
+                for i in axes:
+                    fmot[i], fe_l[i], fin_l[i], fc_l[i], fs_l[i], vh_l[i], s_l[i], sl_l[i], vm_l[i], _, upd[i] = \
+                        [row[i] for row in r]
+        if nets is not None:
+            for i in axes:
                 net = nets[i]
-                fm = net.step(e, c.v_meas, fmot[i], u_pd - f_rm[i] + f_ext[i], none[i])
+                fm = net.step(fe_l[i], vm_l[i], fmot[i], upd[i] - f_rm[i] + f_ext[i], none[i])
                 if net.realign:
-                    c.align()
+                    _lk.align(coef[i], state[i])
                 if fm != fmot[i]:  # the net is blending or holds a lower level
                     fmot[i] = fm
-                    fs_l[i] = fo + fm
-                    c.applied(fo + fm)  # a velocity observer predicts from what the motors get
+                    fs_l[i] = f_o[i] + fm
+                    if obs[i]:  # a velocity observer predicts from what the motors get
+                        state[i, _lk.S_OH] = f_o[i] + fm
                 t = net.target
                 flags[i] = sl_l[i] + (FLAG_NET_OFF if t == 2 else (FLAG_NET_PD if t == 1 and net.floor == 0 else 0.0))
         return fmot
+
+    def align(self, axis: int) -> None:
+        """Restart ``axis``' compensator from its present motion (``controllers.law_kernel.align``)."""
+        _lk.align(self.coef[axis], self.state[axis])
+
+    def applied(self, axis: int, f_sys: float) -> None:
+        """The mechanism input actually commanded on ``axis`` this sample when it differs from
+        ``f_sys[axis]`` (the safety net blends to PD or holds the motors off): a velocity observer
+        predicts from it (no effect without one)."""
+        if self._obs[axis]:
+            self.state[axis, _lk.S_OH] = float(f_sys)
+
+    def elapsed(self, axis: int, periods: int) -> None:
+        """The next sample of ``axis`` comes ``periods`` sampling periods after the last one (a device
+        whose samples the host skipped after a stall): the velocity estimate differentiates over the
+        time that really passed (the observer predicts over it) instead of taking the position change
+        of several periods for one. The rest of the law steps once, as always."""
+        if not (isinstance(periods, int) and periods >= 1):
+            raise ValueError(f"periods must be an int >= 1, got {periods!r}")
+        self.state[axis, _lk.S_GAP] = float(periods)
 
     def net_summary(self) -> dict | None:
         """Per-axis trips, level changes, last cause and present level of the safety net (None: no net)."""

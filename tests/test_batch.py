@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from haptic import sweep
-from haptic.batch import FUSED_AVAILABLE, BatchLoop, batch_key
+from haptic.batch import BatchLoop, batch_key
 from haptic.bilateral import FREE_SPACE, BilateralLoop, default_params
 from haptic.loop import SIGNALS
 from haptic.master import MasterSim
@@ -50,15 +50,12 @@ def _same(a, b) -> None:
     assert a.slave_clamps == b.slave_clamps
 
 
-@pytest.mark.parametrize("mode, fused", [("pd_sm", True), ("pd_sm", False), ("pd", True), ("none", True)])
-def test_batch_equals_single_loops(mode, fused):
-    if fused and mode == "pd_sm" and not FUSED_AVAILABLE:
-        pytest.skip("numba is not installed: the compiled compensator is not built")
+@pytest.mark.parametrize("mode", ["pd_sm", "pd", "none"])
+def test_batch_equals_single_loops(mode):
     pts = _points()
     n = 1200
     single = [_loop(p, mode).run(n) for p in pts]
-    batch = BatchLoop([_loop(p, mode) for p in pts], fused=fused)
-    assert batch.fused == (fused and mode == "pd_sm")  # none / pd run the numpy twin (gain-0 relay)
+    batch = BatchLoop([_loop(p, mode) for p in pts])
     for a, b in zip(single, batch.run(n_ticks=n)):
         _same(a, b)
     # a second run from rest repeats the first
@@ -82,15 +79,29 @@ def test_batch_paths_of_different_lengths_and_threads():
 
 
 def test_batch_records_the_sliding_flags_like_the_single_loop():
-    """With ``flags`` recorded the compensator keeps its sliding bookkeeping (compiled or numpy)."""
+    """The batch publishes the kernel's sliding flags, as the single loop does."""
     pts = _points()[:2]
     single = [_loop(p, "pd_sm").run(800) for p in pts]
-    for fused in (True, False):
-        out = BatchLoop([_loop(p, "pd_sm") for p in pts], fused=fused).run(n_ticks=800, signals=("flags", "f_o"))
-        for a, b in zip(single, out):
-            np.testing.assert_array_equal(a.flags, b.flags)
-            np.testing.assert_array_equal(a.f_o, b.f_o)
-            assert (b.flags == 1.0).any()
+    out = BatchLoop([_loop(p, "pd_sm") for p in pts]).run(n_ticks=800, signals=("flags", "f_o"))
+    for a, b in zip(single, out):
+        np.testing.assert_array_equal(a.flags, b.flags)
+        np.testing.assert_array_equal(a.f_o, b.f_o)
+        assert (b.flags == 1.0).any()
+
+
+def test_one_batch_runs_different_variants_like_single_loops():
+    """The kernel's variant is a coefficient: eqest, super-twisting and the default boundary layer
+    (one with two velocity filter stages) share one batch and still equal their single runs (the
+    batch runs no safety net: the single runs go without it too, the relay variants trip it)."""
+    traj = SpiralPath(turns=1.0).sample(CONTROL_PERIOD_S)
+    p = default_params("pd_sm").replace(net=None)
+    qs = [p.replace(compensator=tuple(c.replace(variant=v) for c in p.compensator)) for v in ("eqest", "super_twisting")]
+    qs.append(p.replace(compensator=tuple(c.replace(velocity_filter_stages=2) for c in p.compensator)))
+    loops = lambda: [BilateralLoop(q, traj, environment=FREE_SPACE) for q in qs]  # noqa: E731
+    assert len({batch_key(lp) for lp in loops()}) == 1
+    single = [lp.run(1000) for lp in loops()]
+    for a, b in zip(single, BatchLoop(loops()).run(n_ticks=1000)):
+        _same(a, b)
 
 
 def test_batch_slave_limiter_clamps_like_the_single_loop():

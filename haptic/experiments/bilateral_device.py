@@ -82,7 +82,7 @@ class SampleTimedMaster(DeviceMaster):
                     self.max_gap = max(self.max_gap, n)
                     law = self.law
                     for i in law.axes:
-                        law.compensators[i].elapsed(n)
+                        law.elapsed(i, n)
         return ok
 
 

@@ -1,0 +1,57 @@
+"""The compiled forms of ``controllers``' kernels (numba, ``fastmath=False``, ``cache=True``).
+
+``controllers.law_kernel.law_step`` is the one definition of the per-axis force law (PD,
+compensator, motor command); this module compiles it unchanged, so the single tick
+(``haptic.force_law.ForceLaw``), the batch (``haptic.batch.BatchLoop``) and the bench run the
+same maths, and ``tests/test_law_kernel.py`` checks compiled against interpreted bit for bit.
+
+``error_model="numpy"``: a division by zero would give inf/NaN, as numpy does, instead of a
+Python exception checked at every division; the kernel's divisors are periods, masses and layer
+widths that its parameters' validation keeps positive (so the interpreted form never raises
+either), and a diverging batch environment only produces NaN, which the batch reports.
+
+No fastmath: reassociation or fused multiply-adds would change the last bits, which the sliding
+loop amplifies (``controllers.law_kernel``'s docstring). ``cache=True``: the machine code is
+kept beside ``controllers/law_kernel.py`` (``__pycache__``, or numba's user cache where that is
+read-only) and reloaded by the next process; the first call of a process compiles or loads it,
+which :func:`warm_up` does on a tiny input and times, so that no measurement hides it
+(``haptic bench`` prints it on its own line).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numba
+import numpy as np
+
+from controllers import law_kernel as _lk
+
+__all__ = ["law_step", "warm_up", "warm_up_s"]
+
+law_step = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")(_lk.law_step)
+"""``controllers.law_kernel.law_step`` compiled (same arguments)."""
+
+#: Seconds the first :func:`warm_up` of this process took (compile, or load from the cache); None
+#: before it ran.
+warm_up_s: float | None = None
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) :data:`law_step` on a one-axis input; returns the
+    seconds it took (microseconds once this process has it). ``ForceLaw`` and ``BatchLoop`` run it
+    when they are built, so the compile lands there, not in the first tick of a measurement; the
+    first call's time is kept in :data:`warm_up_s`."""
+    global warm_up_s
+    from controllers.pd import PDParams
+    from controllers.reference_model import ReferenceModelParams
+    from controllers.sliding_mode import CompensatorParams
+
+    t0 = time.perf_counter()
+    coef = _lk.coefficients(PDParams(kp=1.0), CompensatorParams(), ReferenceModelParams(), 4e-4, _lk.MODE_PD_SM)[None]
+    law_step(coef, _lk.rest_state(coef), np.zeros(1, dtype=np.int64), np.zeros((_lk.N_IN, 1)), _lk.MODE_PD_SM,
+             np.zeros((_lk.N_OUT, 1)))
+    dt = time.perf_counter() - t0
+    if warm_up_s is None:
+        warm_up_s = dt
+    return dt
