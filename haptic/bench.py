@@ -14,8 +14,12 @@ both see the same states and the same machine load (this machine is shared and n
 * ``master_loop_*``: the master alone with the simulated hand on the Table 1 spiral (the
   ``serve --backend master`` configuration; 4 substeps of 0.1 ms);
 * ``bilateral_*``: master + slave on ``scene.xml`` with the hand (``haptic table1``, ``serve``);
-* ``controller_us_per_step`` / ``axis_controller_us_per_step``: the 6-axis numpy compensator and
-  its single-axis float twin alone; ``table1_wall_s``: a whole ``haptic table1`` (three runs).
+* ``controller_us_per_step`` / ``axis_controller_us_per_step``: the compensator alone through its
+  object API (``controllers.law.KernelLaw`` on the compiled kernel), 6 axes and one axis per call;
+  ``table1_wall_s``: a whole ``haptic table1`` (three runs);
+* ``kernel_warm_up_s``: the first call of the compiled force-law kernel in this process
+  (``haptic.kernels.warm_up``: a compile, or a load from numba's cache, ``kernel_cache_hit``),
+  measured before everything else so that no figure above carries it.
 
 * ``batch_*`` (``--batch N``): ``haptic.batch.BatchLoop`` over N bilateral loops (the sweep's
   configuration, recording what a sweep records) against bare ``mj_step`` of the same N datas,
@@ -176,22 +180,23 @@ def _interleaved_fn(tick, bare, n_steps: int, *, chunk: int = CHUNK) -> dict:
 
 
 def _time_controller(n: int) -> tuple[float, float]:
-    from controllers import AxisModelFollowing, ModelFollowingCompensator
+    from controllers.law import KernelLaw
+    from haptic.kernels import law_step
 
-    vec = ModelFollowingCompensator(ROBUST_COMPENSATOR, list(REFERENCE_AXES), CONTROL_PERIOD_S, n_axes=6)
+    vec = KernelLaw.compensator(ROBUST_COMPENSATOR, list(REFERENCE_AXES), CONTROL_PERIOD_S, n_axes=6, step=law_step)
     f = np.full(6, 0.01)
     x = np.zeros(6)
     t0 = time.perf_counter()
     for _ in range(n):
         x += 1e-6
-        vec.step(f, x)
+        vec.step_compensator(f, x)
     t_vec = (time.perf_counter() - t0) / n
-    sca = AxisModelFollowing(PAPER_COMPENSATOR, REFERENCE_AXES[0], CONTROL_PERIOD_S)
+    sca = KernelLaw.compensator(PAPER_COMPENSATOR, REFERENCE_AXES[0], CONTROL_PERIOD_S, step=law_step)
     xs = 0.0
     t0 = time.perf_counter()
     for _ in range(n):
         xs += 1e-6
-        sca.step(0.01, xs)
+        sca.step_compensator(0.01, xs)
     return t_vec, (time.perf_counter() - t0) / n
 
 
@@ -202,6 +207,9 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
     ``progress(text)`` (optional) is told each measurement as it starts (``haptic bench`` prints
     it on standard error).
     """
+    from haptic import kernels
+
+    kernels.warm_up()  # the compile (or cache load) first, on its own line, out of every figure
     med = statistics.median
     ctrl, actrl, pulse, pulse_rec, master, bil, bat, bat_t = [], [], [], [], [], [], [], []
     n_threads = threads if threads is not None else (os.cpu_count() or 1)
@@ -234,7 +242,9 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
     def pick(rs, key):
         return med(r[key] for r in rs)
 
-    out: dict = {"control_period_s": CONTROL_PERIOD_S, "n_steps": n_steps, "rounds": rounds}
+    out: dict = {"control_period_s": CONTROL_PERIOD_S, "n_steps": n_steps, "rounds": rounds,
+                 "kernel_warm_up_s": kernels.warm_up_s,
+                 "kernel_cache_hit": bool(kernels.law_step.stats.cache_hits)}
     if batch:
         out.update({
             "batch_envs": batch,
@@ -325,6 +335,9 @@ def _cmd(args) -> int:
         _pacing_floor(args, r, say)
         _write(args, r, say)
         return 0
+    if r.get("kernel_warm_up_s") is not None:
+        how = "loaded from numba's cache" if r["kernel_cache_hit"] else "compiled (numba; cached for the next process)"
+        say(f"force-law kernel {how} in {r['kernel_warm_up_s']:.2f} s (its first call, in no figure below)")
     say(f"per 0.4 ms control tick, median of {r['rounds']} rounds of {r['n_steps']} ticks (chunks of {CHUNK} ticks "
         "interleaved with bare physics):")
     if "batch_us_per_env_step" in r:
@@ -376,8 +389,8 @@ def _say_spine(r: dict, say, verdict) -> None:
         say(f"  bilateral, master + slave + hand         {r['bilateral_us_per_step']:8.2f} us, bare mj_step "
             f"{r['physics_us_per_step_combined']:6.2f} us, ratio {r['bilateral_over_physics']:5.2f}  "
             f"({verdict(r['bilateral_over_physics'])})")
-    say(f"  6-axis compensator (numpy)              {r['controller_us_per_step']:8.2f} us")
-    say(f"  1-axis compensator (floats)             {r['axis_controller_us_per_step']:8.2f} us")
+    say(f"  6-axis compensator (kernel, one call)   {r['controller_us_per_step']:8.2f} us")
+    say(f"  1-axis compensator (kernel)             {r['axis_controller_us_per_step']:8.2f} us")
     say(f"  real-time factor of the pulse loop      {r['realtime_factor']:8.1f} x")
     if r.get("table1_wall_s") is not None:
         say(f"  full haptic table1 wall time            {r['table1_wall_s']:8.1f} s")

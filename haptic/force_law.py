@@ -11,7 +11,7 @@ import numpy as np
 from controllers import CompensatorParams, PDParams
 from controllers import law_kernel as _lk
 from controllers.passivity import AxisNet, NetParams
-from haptic.kernels import law_step, warm_up
+from haptic.kernels import law_step, law_step_one, warm_up
 from haptic.params import ReferenceModelParams
 from haptic.signals import FLAG_NET_OFF, FLAG_NET_PD, MODES
 
@@ -125,7 +125,7 @@ class ForceLaw:
         # The references step() works with, in one tuple (one attribute load instead of ~20 per
         # tick). The lists are changed in place only; a rebound attribute counts from the next reset.
         axes = self.axes
-        self._hot = (law_step, self.coef, self.state, self._axes, self._inp, self._out, self._mode,
+        self._hot = (law_step, law_step_one, self.coef, self.state, self._axes, self._inp, self._out, self._mode,
                      axes[0] if len(axes) == 1 else None, sorted(axes) == list(range(6)), axes, self.f_mot, self.f_e, self.f_in,
                      self.f_comp, self.f_sys, self.v_hat, self.s, self.sliding, self.v_meas, self._u_pd, self.nets,
                      self.flags, self.none_output, self._obs)
@@ -139,19 +139,15 @@ class ForceLaw:
         results (``f_e``, ``f_in``, ``f_comp``, ``f_sys``, ``v_hat``, ``s``, ``sliding``, ``v_meas``)
         stay readable until the next step.
         """
-        (step, coef, state, axes_a, inp, out, mode, one, six, axes, fmot, fe_l, fin_l, fc_l, fs_l, vh_l, s_l, sl_l,
+        (step, step_one, coef, state, axes_a, inp, out, mode, one, six, axes, fmot, fe_l, fin_l, fc_l, fs_l, vh_l, s_l, sl_l,
          vm_l, upd, nets, flags, none, obs) = self._hot
-        # Python lists in, the kernel, lists out: the conversions are the cheapest measured
-        # (timeit: one 4x6 slice assignment and one tolist for all axes; per element for one axis)
+        # Python lists in, the kernel, lists out, the cheapest ways measured (timeit): one axis (the
+        # pulse runs) through law_step_one (floats in, a tuple out: 0.9 against 1.4 us with array
+        # writes and a tolist); more axes: one 4x6 slice assignment in, one tolist out
         if one is not None:
             i = one
-            inp[0, i] = f_o[i]
-            inp[1, i] = f_rm[i]
-            inp[2, i] = f_ext[i]
-            inp[3, i] = x_m[i]
-            step(coef, state, axes_a, inp, mode, out)
             fmot[i], fe_l[i], fin_l[i], fc_l[i], fs_l[i], vh_l[i], s_l[i], sl_l[i], vm_l[i], _, upd[i] = \
-                out[:, i].tolist()
+                step_one(coef, state, axes_a, inp, mode, out, i, f_o[i], f_rm[i], f_ext[i], x_m[i])
         else:
             inp[:] = (f_o, f_rm, f_ext, x_m)
             step(coef, state, axes_a, inp, mode, out)

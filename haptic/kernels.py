@@ -27,10 +27,16 @@ import numpy as np
 
 from controllers import law_kernel as _lk
 
-__all__ = ["law_step", "warm_up", "warm_up_s"]
+__all__ = ["law_step", "law_step_one", "warm_up", "warm_up_s"]
 
-law_step = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")(_lk.law_step)
+_jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+law_step = _jit(_lk.law_step)
 """``controllers.law_kernel.law_step`` compiled (same arguments)."""
+law_step_one = numba.njit(cache=False, fastmath=False, nogil=True, error_model="numpy")(_lk.make_law_step_one(law_step))
+"""``controllers.law_kernel.make_law_step_one`` around the compiled step (one axis, floats in, tuple
+out). Not cached: numba keys a closure's cache entry by its closure's objects, so every process
+missed it and wrote one more entry; it compiles in ~0.2 s around the cached step (its maths is
+the step's, linked in), inside :func:`warm_up`."""
 
 #: Seconds the first :func:`warm_up` of this process took (compile, or load from the cache); None
 #: before it ran.
@@ -49,8 +55,10 @@ def warm_up() -> float:
 
     t0 = time.perf_counter()
     coef = _lk.coefficients(PDParams(kp=1.0), CompensatorParams(), ReferenceModelParams(), 4e-4, _lk.MODE_PD_SM)[None]
-    law_step(coef, _lk.rest_state(coef), np.zeros(1, dtype=np.int64), np.zeros((_lk.N_IN, 1)), _lk.MODE_PD_SM,
-             np.zeros((_lk.N_OUT, 1)))
+    args = (coef, _lk.rest_state(coef), np.zeros(1, dtype=np.int64), np.zeros((_lk.N_IN, 1)), _lk.MODE_PD_SM,
+            np.zeros((_lk.N_OUT, 1)))
+    law_step(*args)
+    law_step_one(*args, 0, 0.0, 0.0, 0.0, 0.0)
     dt = time.perf_counter() - t0
     if warm_up_s is None:
         warm_up_s = dt
