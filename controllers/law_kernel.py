@@ -251,7 +251,7 @@ def law_step(coef, state, axes, inp, mode, out):
                 u_pd = u
         fin = u + e + fext
 
-        # ---- compensator (AxisModelFollowing.step's order)
+        # ---- compensator (the former AxisModelFollowing.step's order)
         if first:
             st[S_X_PREV] = pos
             st[S_OX] = pos

@@ -25,7 +25,7 @@ Levels: 0 the compensator (``pd_sm``), 1 PD, 2 motors off. A trip moves one leve
 linearly over ``ramp_s`` (bumpless: the output is the mix of the two laws, both computed every
 tick). A level held ``clear_s * 2**trips`` without a trip moves one level back up (back-off: a
 condition that returns costs ever less felt time); the compensator comes back only with the axis
-at rest, and the caller re-aligns its states then (``AxisModelFollowing.align``).
+at rest, and the caller re-aligns its states then (``controllers.law_kernel.align``, ``ForceLaw.align``).
 """
 
 from __future__ import annotations

@@ -41,7 +41,6 @@ wherever the law fails, hiding where it fails).
 
 from __future__ import annotations
 
-import math
 from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 

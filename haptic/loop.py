@@ -75,7 +75,7 @@ from haptic.signals import (
 )
 
 # Every other name the module had before the split (the loop's importers may read any of them).
-from controllers import AxisModelFollowing, CompensatorParams, PDParams  # noqa: E402,F401
+from controllers import CompensatorParams, PDParams  # noqa: E402,F401
 from controllers.filters import zoh_first_order  # noqa: E402,F401
 from controllers.passivity import AxisNet, NetParams  # noqa: E402,F401
 from haptic.params import ReferenceModelParams  # noqa: E402,F401

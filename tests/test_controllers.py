@@ -9,20 +9,17 @@ from hypothesis import strategies as st
 from scipy import signal
 
 from controllers import (
-    COMPENSATOR_VARIANTS,
-    AxisModelFollowing,
     CompensatorParams,
     EncoderVelocity,
+    KernelLaw,
     LowPass,
-    ModelFollowingCompensator,
-    PDForceController,
     PDParams,
     ReferenceModel,
     ReferenceModelParams,
-    SlidingModeCompensator,
     reference_model_coefficients,
     zoh_first_order,
 )
+from controllers import law_kernel as lk
 
 TS = 4e-4
 
@@ -89,76 +86,28 @@ def test_three_velocity_filters_add_delay():
     assert outs3[5] < outs1[5] < 0.1
 
 
+def _pd(params, mode=lk.MODE_PD, n_axes=1) -> KernelLaw:
+    """The force-law kernel's PD (its output ``u`` for the force error ``F_o - F_rm``)."""
+    return KernelLaw.from_params(params, CompensatorParams(), ReferenceModelParams(), TS, mode, n_axes)
+
+
+def _pd_out(law: KernelLaw, e) -> np.ndarray:
+    return law.step(e, 0.0, 0.0, 0.0)[lk.O_U].copy()
+
+
 def test_pd_controller_proportional_and_derivative():
-    pd = PDForceController(PDParams(kp=7.0, kd_s=0.0), TS, n_axes=3)
-    out = pd.step(np.array([1.0, -2.0, 0.0]))
-    np.testing.assert_allclose(out, [7.0, -14.0, 0.0])
-    pdd = PDForceController(PDParams(kp=0.0, kd_s=0.01, derivative_tau_s=1e-4), TS)
+    pd = _pd(PDParams(kp=7.0, kd_s=0.0), n_axes=3)
+    np.testing.assert_allclose(_pd_out(pd, np.array([1.0, -2.0, 0.0])), [7.0, -14.0, 0.0])
+    pdd = _pd(PDParams(kp=0.0, kd_s=0.01, derivative_tau_s=1e-4))
     # Ramp error of slope 10 N/s: derivative term settles to kd*10 = 0.1 N.
     for k in range(200):
-        out = pdd.step(np.array([10.0 * k * TS]))
+        out = _pd_out(pdd, 10.0 * k * TS)
     assert out[0] == pytest.approx(0.1, rel=1e-6)
 
 
-_FF = dict(model_mass_kg=0.88, model_damping_n_s_per_m=2.5, model_coulomb_n=0.36, model_stribeck_n=1.3,
-           model_offset_n=0.07)
-
-
-@pytest.mark.parametrize("variant, extra", [(v, {}) for v in COMPENSATOR_VARIANTS if v != "dob"]
-                         + [(v, _FF) for v in COMPENSATOR_VARIANTS]
-                         + [("adaptive", dict(adaptation_rate_n_per_m=2e3, adaptive_gain_min_n=0.1))])
-def test_scalar_and_vector_compensators_agree(variant, extra):
-    cp = CompensatorParams(variant=variant, switching_gain_n=0.7, relay_filter_tau_s=2e-3, **extra)
-    ref = ReferenceModelParams()
-    vec = ModelFollowingCompensator(cp, ref, TS, n_axes=1)
-    sca = AxisModelFollowing(cp, ref, TS)
-    rng = np.random.default_rng(1)
-    x = 0.0
-    for k in range(500):
-        f_in = 0.1 if (k // 100) % 2 == 0 else -0.1
-        x += rng.normal(scale=1e-5) + 2e-5
-        a = vec.step(np.array([f_in]), np.array([x]))[0]
-        b = sca.step(f_in, x)
-        assert a == pytest.approx(b, abs=1e-12), (variant, k)
-        assert vec.f_comp[0] == pytest.approx(sca.f_comp, abs=1e-12)
-        assert bool(vec.sliding[0]) == sca.sliding
-
-
-def test_relay_sign_convention_opposes_excess_velocity():
-    sm = SlidingModeCompensator(CompensatorParams(variant="relay", switching_gain_n=0.5), TS, n_axes=2)
-    f = sm.step(np.array([0.01, -0.01]))  # s = v - v_hat: too fast on axis 0, too slow on axis 1
-    np.testing.assert_allclose(f, [-0.5, 0.5])
-
-
-def test_plain_relay_output_is_bounded_by_gamma():
-    sm = SlidingModeCompensator(CompensatorParams(variant="plain", switching_gain_n=0.5), TS)
-    out = [abs(sm.step(np.array([-1.0]))[0]) for _ in range(2000)]
-    assert max(out) <= 0.5 + 1e-12 and out[-1] == pytest.approx(0.5, rel=1e-6)
-
-
-def test_eqest_integrates_beyond_gamma_like_a_pi_on_sign():
-    cp = CompensatorParams(variant="eqest", switching_gain_n=0.5, relay_filter_tau_s=1e-3)
-    sm = SlidingModeCompensator(cp, TS)
-    b, a = zoh_first_order(1e-3, TS)
-    y = f = 0.0
-    outs = []
-    for _ in range(10):
-        out = sm.step(np.array([-1.0]))[0]
-        y = a * y + b * f  # oracle: the recursion written out
-        f = y + 0.5
-        assert out == pytest.approx(f, abs=1e-12)
-        outs.append(out)
-    assert np.all(np.diff(outs) > 0) and outs[-1] > 2 * 0.5  # unlike "plain", it is not bounded by Gamma
-
-
-def test_super_twisting_has_no_relay_jump_at_the_surface():
-    cp = CompensatorParams(variant="super_twisting", switching_gain_n=0.5, super_twisting_gain=1e-9)
-    sm = SlidingModeCompensator(cp, TS)
-    outs = [sm.step(np.array([s]))[0] for s in np.linspace(1e-4, -1e-4, 201)]
-    assert max(abs(np.diff(outs))) < 0.05  # a relay would jump by 2 Gamma = 1 N at s = 0
-    relay = SlidingModeCompensator(CompensatorParams(variant="relay", switching_gain_n=0.5), TS)
-    routs = [relay.step(np.array([s]))[0] for s in np.linspace(1e-4, -1e-4, 201)]
-    assert max(abs(np.diff(routs))) == pytest.approx(1.0)
+# The switching laws against their oracles (relay sign, plain bounded, eqest recursion,
+# super-twisting continuity), the sliding window and the twins' other behaviours:
+# tests/test_law_kernel.py, on the one kernel.
 
 
 @settings(max_examples=50, deadline=None)
@@ -234,17 +183,18 @@ def test_feedthrough_velocity_stages_add_no_sample_delay():
     assert out_ft[1] > 0.3 * 0.94 and out_ft[5] == pytest.approx(0.3, rel=1e-6)
 
 
-@pytest.mark.parametrize("form", ["feedthrough", "tustin"])
-def test_scalar_and_vector_velocity_forms_agree(form):
-    cp = CompensatorParams(velocity_filter_stages=3, velocity_filter_form=form)
-    vec = ModelFollowingCompensator(cp, ReferenceModelParams(), TS, n_axes=1)
-    sca = AxisModelFollowing(cp, ReferenceModelParams(), TS)
+@pytest.mark.parametrize("form, stages", [("strictly_proper", 1), ("feedthrough", 3), ("tustin", 3), ("tustin", 5)])
+def test_the_kernels_velocity_estimate_is_the_encoder_velocity_filter(form, stages):
+    """The force-law kernel's filtered difference against ``EncoderVelocity`` (stage by stage)."""
+    cp = CompensatorParams(velocity_filter_stages=stages, velocity_filter_form=form)
+    law = KernelLaw.compensator(cp, ReferenceModelParams(), TS)
+    oracle = EncoderVelocity(TS, cp.velocity_filter_tau_s, stages, form=form)
     rng = np.random.default_rng(2)
     x = 0.0
     for k in range(300):
         x += rng.normal(scale=1e-5) + 2e-5
-        assert vec.step(np.array([0.05]), np.array([x]))[0] == pytest.approx(sca.step(0.05, x), abs=1e-12)
-        assert vec.v_meas[0] == pytest.approx(sca.v_meas, abs=1e-12)
+        law.step_compensator(0.05, x)
+        assert law.v_meas[0] == pytest.approx(oracle.step(np.array([x]))[0], abs=1e-12)
 
 
 def test_bad_velocity_filter_form_is_named():
@@ -254,40 +204,51 @@ def test_bad_velocity_filter_form_is_named():
 
 def test_pd_proportional_filter_is_a_feedthrough_low_pass_and_off_by_default():
     tau = 20e-3
-    pd = PDForceController(PDParams(kp=3.0, proportional_filter_tau_s=tau), TS)
+    pd = _pd(PDParams(kp=3.0, proportional_filter_tau_s=tau), mode=lk.MODE_PD_SM)  # the low-pass acts in pd_sm
     rng = np.random.default_rng(4)
     e = rng.normal(size=300)
-    out = [pd.step(np.array([ei]))[0] for ei in e]
+    out = [_pd_out(pd, ei)[0] for ei in e]
     a = math.exp(-TS / tau)
     # oracle: y[0] = e[0] (the filter starts at the first sample), then y = a y + (1 - a) e
     y = [e[0]]
     for ei in e[1:]:
         y.append(a * y[-1] + (1 - a) * ei)
     np.testing.assert_allclose(out, 3.0 * np.array(y), atol=1e-12)
-    plain = PDForceController(PDParams(kp=3.0), TS)
-    np.testing.assert_allclose([plain.step(np.array([ei]))[0] for ei in e[:20]], 3.0 * e[:20], atol=1e-12)
+    plain = _pd(PDParams(kp=3.0), mode=lk.MODE_PD_SM)
+    np.testing.assert_allclose([_pd_out(plain, ei)[0] for ei in e[:20]], 3.0 * e[:20], atol=1e-12)
+    outside = _pd(PDParams(kp=3.0, proportional_filter_tau_s=tau), mode=lk.MODE_PD)  # no low-pass in pd
+    np.testing.assert_allclose([_pd_out(outside, ei)[0] for ei in e[:20]], 3.0 * e[:20], atol=1e-12)
 
 
 # ------------------------------------------------------------------------------ velocity observer
-def _observer_run(obs_rad_s: float, *, q: float = 0.0, delay: int = 0, n: int = 2500):
+def _observer_run(obs_rad_s: float, *, q: float = 0.0, delay: int = 0, n: int = 2500, skip=()):
     """An axis of mass 2 kg (no friction) under its own compensator; the command reaches the mass
     ``delay`` periods late (ZOH, exact integration); positions rounded to ``q`` before the law.
+    Samples ``skip`` never reach the law (the mass keeps its command; the law is told ``elapsed``).
     Returns the true and estimated velocities."""
     m = 2.0
     cp = CompensatorParams(variant="boundary", switching_gain_n=2.0, boundary_layer_m_per_s=2e-3,
                            relay_filter_tau_s=5e-3, velocity_filter_tau_s=4e-4, velocity_filter_form="feedthrough",
                            model_mass_kg=m, inertia_feedforward=False, velocity_observer_rad_s=obs_rad_s,
                            velocity_observer_delay_samples=float(delay))
-    c = AxisModelFollowing(cp, ReferenceModelParams(), TS)
+    c = KernelLaw.compensator(cp, ReferenceModelParams(), TS)
     x = v = 0.0
     line = [0.0] * (delay + 1)
     vs, vh = [], []
+    gap = 1
+    f = 0.0
     for k in range(n):
         f_in = 0.02 * math.sin(2 * math.pi * 1.5 * k * TS)  # the operator's push into the reference model
         xm = round(x / q) * q if q > 0 else x
-        f = c.step(f_in, xm)
-        vs.append(v)
-        vh.append(c.v_meas)
+        if k in skip:
+            gap += 1
+        else:
+            if gap > 1:
+                c.elapsed(gap)
+                gap = 1
+            f = float(c.step_compensator(f_in, xm)[0])
+            vs.append(v)
+            vh.append(float(c.v_meas[0]))
         line = [f] + line[:-1]
         u = line[-1]
         x += v * TS + 0.5 * u / m * TS * TS
@@ -314,11 +275,16 @@ def test_the_velocity_observer_rolls_encoder_counts_off_better_than_the_filtered
     assert np.abs(v2).max() > 0.01
 
 
-def test_velocity_observer_needs_a_model_and_is_not_in_the_vectorised_twin():
+def test_the_velocity_observer_predicts_over_skipped_samples():
+    """Samples that never arrive (``elapsed``): the mass kept its last command, and the observer,
+    told how many periods passed, predicts over them with that command: still exact."""
+    v, vh = _observer_run(300.0, skip=set(range(700, 703)) | {1500, 1900, 1901})
+    assert len(v) == 2500 - 6 and np.abs(v).max() > 0.01
+    assert np.abs(vh - v).max() < 1e-9 * np.abs(v).max() + 1e-12
+
+
+def test_velocity_observer_needs_a_model():
     with pytest.raises(ValueError, match="needs model_mass_kg"):
         CompensatorParams(velocity_observer_rad_s=300.0)
     with pytest.raises(ValueError, match="velocity_observer_delay_samples"):
         CompensatorParams(model_mass_kg=1.0, velocity_observer_rad_s=300.0, velocity_observer_delay_samples=-1.0)
-    cp = CompensatorParams(model_mass_kg=1.0, velocity_observer_rad_s=300.0)
-    with pytest.raises(ValueError, match="no velocity observer"):
-        ModelFollowingCompensator(cp, ReferenceModelParams(), TS, n_axes=1)

@@ -6,7 +6,7 @@ and sends its STATEs back to back; a loaded host stalls for milliseconds. The ho
 newest STATE once more than 8 are queued, and the law then took the position change of many device
 periods for one (the velocity estimate jumped; over the emulator the safety net fell back, X felt up
 to 9.9 N). Now a burst is read in order with only its newest command sent, and after a skip the law
-differentiates over the time that passed (``SampleTimedMaster``, ``AxisModelFollowing.elapsed``).
+differentiates over the time that passed (``SampleTimedMaster``, ``ForceLaw.elapsed``).
 The fake device is deterministic in content (sample ``k`` is a function of ``k`` only), so without
 a skip the law's outputs must be those of the same samples fed one at a time, bit for bit.
 """

@@ -28,8 +28,8 @@ Checks (each opens a fresh device):
     ``estop()`` makes the very next tick write zero and latches FAULT(ESTOP); ``clear_fault()``
     then works and the device can be enabled again.
 ``units_and_frames``
-    0.1 N of operator force into the reference model 20/(s+8) (``AxisModelFollowing`` with the
-    paper's sliding-mode compensator) moves the handle at 0.25 m/s along +axis within 2 %, and
+    0.1 N of operator force into the reference model 20/(s+8) (``controllers.law.KernelLaw.compensator``,
+    the force-law kernel's compensator, with the robust design) moves the handle at 0.25 m/s along +axis within 2 %, and
     -0.1 N at -0.25 m/s: SI units, sign convention and axis order end to end.
 ``samples_valid_or_nan``
     Every sample seen is either valid with finite joint positions and velocities, or invalid with
@@ -279,7 +279,8 @@ def _check_estop(factory, limits, seen, axis) -> CheckResult:
 
 
 def _check_units(factory, limits, seen, axis, duration_s: float = 1.6) -> CheckResult:
-    from controllers import AxisModelFollowing
+    from controllers.law import KernelLaw
+    from haptic.kernels import law_step
     from haptic.params import REFERENCE_ROTATION, REFERENCE_TRANSLATION, ROBUST_COMPENSATOR
 
     ref = REFERENCE_TRANSLATION if axis < 3 else REFERENCE_ROTATION
@@ -289,7 +290,7 @@ def _check_units(factory, limits, seen, axis, duration_s: float = 1.6) -> CheckR
         try:
             _enable_ramped(dev, seen)
             dt = dev.period_s
-            ctrl = AxisModelFollowing(ROBUST_COMPENSATOR, ref, dt)
+            ctrl = KernelLaw.compensator(ROBUST_COMPENSATOR, ref, dt, step=law_step)
             e = np.zeros(6)
             n = int(round(duration_s / dt))
             tail = int(round(0.25 / dt))
@@ -297,7 +298,7 @@ def _check_units(factory, limits, seen, axis, duration_s: float = 1.6) -> CheckR
             v_other = np.empty(tail)
             s = dev.sample
             for k in range(n):
-                e[axis] = ctrl.step(amp, float(s.joint_pos[axis]))
+                e[axis] = ctrl.step_compensator(amp, float(s.joint_pos[axis]))[0]
                 dev.command(e)
                 s = _tick(dev, seen)
                 if k >= n - tail:

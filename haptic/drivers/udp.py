@@ -190,7 +190,7 @@ class UdpBackend(UdpReceiver, DeviceBackend):
         order would keep the device on a stale command while the host catches up). Up to it every
         STATE is returned in order (the free-running emulator sends its STATEs in bursts of 4). A
         skip shows in ``Sample.t_device_s``: a law must differentiate over the time that passed
-        (``haptic.experiments.bilateral_device`` tells its compensators, ``AxisModelFollowing.elapsed``)."""
+        (``haptic.experiments.bilateral_device`` tells its force law, ``ForceLaw.elapsed``)."""
         self.supersede_s = 0.5 * max_state_age_s
         """With ``wait_for_new``: a COMMAND computed while a newer STATE is already queued is superseded
         (not sent: the next tick's command, from the newer sample, replaces it before the device can

@@ -53,7 +53,7 @@ class SampleTimedMaster(DeviceMaster):
     """A ``DeviceMaster`` that runs the law's velocity estimate on the device's sample times: when
     the next sample comes more than one period after the last (``Sample.t_device_s``: the host
     skipped STATEs after a stall, or STATEs were lost), the compensators differentiate over the time
-    that passed (``AxisModelFollowing.elapsed``) instead of taking it for one period (the velocity
+    that passed (``ForceLaw.elapsed``) instead of taking it for one period (the velocity
     estimate jumped by the number of periods skipped). ``gaps`` counts such samples."""
 
     def __init__(self, device, **kw) -> None:
