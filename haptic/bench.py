@@ -14,8 +14,9 @@ both see the same states and the same machine load (this machine is shared and n
 * ``master_loop_*``: the master alone with the simulated hand on the Table 1 spiral (the
   ``serve --backend master`` configuration; 4 substeps of 0.1 ms);
 * ``bilateral_*``: master + slave on ``scene.xml`` with the hand (``haptic table1``, ``serve``);
-* ``controller_us_per_step`` / ``axis_controller_us_per_step``: the compensator alone through its
-  object API (``controllers.law.KernelLaw`` on the compiled kernel), 6 axes and one axis per call;
+* ``controller_us_per_step`` / ``axis_controller_us_per_step``: the force law's compiled kernel
+  alone, called as ``ForceLaw.step`` calls it (lists in and out), six axes and one axis (until
+  issue 18: the 6-axis numpy compensator and the single-axis float twin);
   ``table1_wall_s``: a whole ``haptic table1`` (three runs);
 * ``kernel_warm_up_s``: the first call of the compiled force-law kernel in this process
   (``haptic.kernels.warm_up``: a compile, or a load from numba's cache, ``kernel_cache_hit``),
@@ -180,23 +181,29 @@ def _interleaved_fn(tick, bare, n_steps: int, *, chunk: int = CHUNK) -> dict:
 
 
 def _time_controller(n: int) -> tuple[float, float]:
+    """The force law's kernel call as ``ForceLaw.step`` makes it, without the rest of the tick: six
+    axes (lists in through one slice assignment, ``law_step``, one ``tolist`` out) and one axis
+    (``law_step_one``: floats in, a tuple out); the robust compensator, zero PD gains."""
+    from controllers import law_kernel as lk
     from controllers.law import KernelLaw
-    from haptic.kernels import law_step
+    from haptic.kernels import law_step, law_step_one
 
-    vec = KernelLaw.compensator(ROBUST_COMPENSATOR, list(REFERENCE_AXES), CONTROL_PERIOD_S, n_axes=6, step=law_step)
-    f = np.full(6, 0.01)
-    x = np.zeros(6)
+    law = KernelLaw.compensator(ROBUST_COMPENSATOR, list(REFERENCE_AXES), CONTROL_PERIOD_S, n_axes=6)
+    coef, state, inp, out, axes = law.coef, law.state, law.inp, law.out, np.arange(6, dtype=np.int64)
+    zero, f = [0.0] * 6, [0.01] * 6
+    x = [0.0] * 6
     t0 = time.perf_counter()
-    for _ in range(n):
-        x += 1e-6
-        vec.step_compensator(f, x)
+    for k in range(n):
+        x[0] = x[1] = x[2] = x[3] = x[4] = x[5] = 1e-6 * k
+        inp[:] = (zero, zero, f, x)
+        law_step(coef, state, axes, inp, lk.MODE_PD_SM, out)
+        out.tolist()
     t_vec = (time.perf_counter() - t0) / n
-    sca = KernelLaw.compensator(PAPER_COMPENSATOR, REFERENCE_AXES[0], CONTROL_PERIOD_S, step=law_step)
-    xs = 0.0
+    one = KernelLaw.compensator(PAPER_COMPENSATOR, REFERENCE_AXES[0], CONTROL_PERIOD_S)
+    coef, state, inp, out, axes = one.coef, one.state, one.inp, one.out, np.zeros(1, dtype=np.int64)
     t0 = time.perf_counter()
-    for _ in range(n):
-        xs += 1e-6
-        sca.step_compensator(0.01, xs)
+    for k in range(n):
+        law_step_one(coef, state, axes, inp, lk.MODE_PD_SM, out, 0, 0.0, 0.0, 0.01, 1e-6 * k)
     return t_vec, (time.perf_counter() - t0) / n
 
 
@@ -389,8 +396,8 @@ def _say_spine(r: dict, say, verdict) -> None:
         say(f"  bilateral, master + slave + hand         {r['bilateral_us_per_step']:8.2f} us, bare mj_step "
             f"{r['physics_us_per_step_combined']:6.2f} us, ratio {r['bilateral_over_physics']:5.2f}  "
             f"({verdict(r['bilateral_over_physics'])})")
-    say(f"  6-axis compensator (kernel, one call)   {r['controller_us_per_step']:8.2f} us")
-    say(f"  1-axis compensator (kernel)             {r['axis_controller_us_per_step']:8.2f} us")
+    say(f"  6-axis force law (kernel call + lists)  {r['controller_us_per_step']:8.2f} us")
+    say(f"  1-axis force law (law_step_one)         {r['axis_controller_us_per_step']:8.2f} us")
     say(f"  real-time factor of the pulse loop      {r['realtime_factor']:8.1f} x")
     if r.get("table1_wall_s") is not None:
         say(f"  full haptic table1 wall time            {r['table1_wall_s']:8.1f} s")
