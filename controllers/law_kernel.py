@@ -47,7 +47,7 @@ from controllers.velocity import velocity_filter_coefficients
 
 __all__ = [
     "COEF_FIELDS", "STATE_FIELDS", "IN_FIELDS", "OUT_FIELDS", "N_COEF", "N_STATE", "N_IN", "N_OUT",
-    "MAX_STAGES", "MAX_HISTORY", "coefficients", "rest_state", "align", "law_step", "make_law_step_one",
+    "MAX_STAGES", "MAX_HISTORY", "coefficients", "rest_state", "align", "law_step", "law_step_one",
 ]
 
 #: Most velocity filter stages (``CompensatorParams.velocity_filter_stages`` is 1..5).
@@ -405,24 +405,19 @@ def law_step(coef, state, axes, inp, mode, out):
         out[O_U_PD, i] = u_pd
 
 
-def make_law_step_one(step):
-    """``law_step_one(coef, state, axes, inp, mode, out, i, f_o, f_rm, f_ext, x)``: :func:`law_step`
-    (given as ``step``, interpreted or compiled) for the one row ``i`` listed in ``axes``, with its
-    four inputs as floats and its outputs returned as a tuple in ``OUT_FIELDS`` order.
+def law_step_one(coef, state, axes, inp, mode, out, i, f_o, f_rm, f_ext, x):
+    """:func:`law_step` for the one row ``i`` listed in ``axes``, with its four inputs as floats and
+    its outputs returned as a tuple in ``OUT_FIELDS`` order.
 
     Only marshalling: the single-axis tick (the pulse runs) saves the four array writes and the
-    read-back a Python caller would pay around ``step`` (0.5 us of its ~1.3 us, timeit). A closure
-    over ``step`` so that ``haptic.kernels`` compiles it around the compiled step, from this file
-    (numba's cache of it is invalidated with the step's own source).
+    read-back a Python caller would pay around the step (0.5 us of its ~1.3 us, timeit).
+    ``haptic.kernels`` compiles it with ``law_step`` bound to the compiled step (the same code over
+    other globals, so numba's cache of it lives beside this file and goes stale with it).
     """
-
-    def law_step_one(coef, state, axes, inp, mode, out, i, f_o, f_rm, f_ext, x):
-        inp[I_F_O, i] = f_o
-        inp[I_F_RM, i] = f_rm
-        inp[I_F_EXT, i] = f_ext
-        inp[I_X, i] = x
-        step(coef, state, axes, inp, mode, out)
-        return (out[O_F_MOT, i], out[O_F_E, i], out[O_F_IN, i], out[O_F_COMP, i], out[O_F_SYS, i], out[O_V_HAT, i],
-                out[O_S, i], out[O_SLIDING, i], out[O_V_MEAS, i], out[O_U, i], out[O_U_PD, i])
-
-    return law_step_one
+    inp[I_F_O, i] = f_o
+    inp[I_F_RM, i] = f_rm
+    inp[I_F_EXT, i] = f_ext
+    inp[I_X, i] = x
+    law_step(coef, state, axes, inp, mode, out)
+    return (out[O_F_MOT, i], out[O_F_E, i], out[O_F_IN, i], out[O_F_COMP, i], out[O_F_SYS, i], out[O_V_HAT, i],
+            out[O_S, i], out[O_SLIDING, i], out[O_V_MEAS, i], out[O_U, i], out[O_U_PD, i])

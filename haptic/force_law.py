@@ -1,9 +1,11 @@
 """The force law of the spine (``ForceLaw``, step 3 of a tick in ``haptic.loop``'s docstring):
 PD on the force error, the reference model and the sliding-mode compensator, the safety net.
-``haptic.loop`` re-exports it."""
+The first three are ``controllers.law_kernel`` (written once, compiled by ``haptic.kernels``, also
+what ``haptic.batch`` runs); the net stays here, per axis in Python. ``haptic.loop`` re-exports it."""
 
 from __future__ import annotations
 
+import gc
 import math
 
 import numpy as np
@@ -17,9 +19,20 @@ from haptic.signals import FLAG_NET_OFF, FLAG_NET_PD, MODES
 
 __all__ = ["ForceLaw"]
 
+# The kernel's compile (fresh clone) or load from numba's cache (0.3-2 s) happens when the law is
+# imported, i.e. before any caller opens a device: a device's link watchdog counts from open, and
+# `haptic run` on a lossy link saw 1.9 s without a STATE read while its first ForceLaw loaded it.
+# Then every object alive (numba's and llvmlite's ~100k: modules, type registries) moves to the
+# collector's permanent generation: a real-time loop collects once before its first tick, with the
+# device already open, and that collection went from 15 to 200 ms with them (LATE_STATE faults in
+# tests/test_drivers_udp.py's lossy-link run); frozen, it walks only what came after (3 ms).
+warm_up()
+gc.freeze()
+
 
 class ForceLaw:
-    """Step 3 of the tick: the master's force law, per axis in plain floats (``haptic.loop``'s docstring).
+    """Step 3 of the tick: the master's force law (``haptic.loop``'s docstring): one call of the compiled
+    ``controllers.law_kernel.law_step`` for its axes, then the safety net per axis in Python.
 
     Args:
         mode: ``"none"``, ``"pd"`` or ``"pd_sm"``.
@@ -80,7 +93,7 @@ class ForceLaw:
         self._out = np.zeros((_lk.N_OUT, 6))
         self._axes = np.array(self.axes, dtype=np.int64)
         self._obs = [bool(c[_lk.C_OBS]) for c in self.coef]
-        warm_up()  # compile (or load) the kernel now, not in the first tick
+        warm_up()  # (done at import; microseconds) the kernel is ready before the first tick
         self.net_params = net if mode != "none" else None
         self.nets: list[AxisNet] | None = None
         """The safety net of each axis (None: no net)."""

@@ -21,6 +21,7 @@ which :func:`warm_up` does on a tiny input and times, so that no measurement hid
 from __future__ import annotations
 
 import time
+import types
 
 import numba
 import numpy as np
@@ -32,11 +33,12 @@ __all__ = ["law_step", "law_step_one", "warm_up", "warm_up_s"]
 _jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 law_step = _jit(_lk.law_step)
 """``controllers.law_kernel.law_step`` compiled (same arguments)."""
-law_step_one = numba.njit(cache=False, fastmath=False, nogil=True, error_model="numpy")(_lk.make_law_step_one(law_step))
-"""``controllers.law_kernel.make_law_step_one`` around the compiled step (one axis, floats in, tuple
-out). Not cached: numba keys a closure's cache entry by its closure's objects, so every process
-missed it and wrote one more entry; it compiles in ~0.2 s around the cached step (its maths is
-the step's, linked in), inside :func:`warm_up`."""
+# law_step_one calls ``law_step`` by its global name: compiled with that name bound to the
+# compiled step (same code object, so numba caches it beside controllers/law_kernel.py and a change
+# there invalidates both; a closure instead was re-keyed by numba in every process and missed).
+law_step_one = _jit(types.FunctionType(_lk.law_step_one.__code__, {**vars(_lk), "law_step": law_step},
+                                       "law_step_one", _lk.law_step_one.__defaults__))
+"""``controllers.law_kernel.law_step_one`` around the compiled step (one axis, floats in, tuple out)."""
 
 #: Seconds the first :func:`warm_up` of this process took (compile, or load from the cache); None
 #: before it ran.

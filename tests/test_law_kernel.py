@@ -94,7 +94,7 @@ def test_compiled_kernel_equals_interpreted_bit_for_bit(mode):
         assert (a_out[:, lk.O_SLIDING] == 1.0).any() and (a_out[:, lk.O_SLIDING] == 0.0).any()
 
 
-def test_one_axis_entry_equals_the_step():
+def test_one_axis_entry_equals_the_step_compiled_and_interpreted():
     coef = _rows(lk.MODE_PD_SM)[[0, 7, 40]]
     law = KernelLaw(coef, lk.MODE_PD_SM, step=kernels.law_step)
     state = lk.rest_state(coef)
@@ -104,8 +104,12 @@ def test_one_axis_entry_equals_the_step():
         f = (0.1 * math.sin(k / 9.0), 0.02, -0.01, 1e-5 * k)
         ref = law.step(*(np.full(3, v) for v in f))
         for i in range(3):
-            got = kernels.law_step_one(coef, state, np.array([i], dtype=np.int64), inp, lk.MODE_PD_SM, out, i, *f)
+            ax = np.array([i], dtype=np.int64)
+            st0 = state.copy()
+            got = kernels.law_step_one(coef, state, ax, inp, lk.MODE_PD_SM, out, i, *f)
             assert _bits(np.array(got)).tolist() == _bits(ref[:, i].copy()).tolist()
+            interp = lk.law_step_one(coef, st0, ax, inp.copy(), lk.MODE_PD_SM, out.copy(), i, *f)
+            assert _bits(np.array(interp)).tolist() == _bits(np.array(got)).tolist()
 
 
 # ------------------------------------------------------------------------------ named layout
