@@ -3,7 +3,7 @@ per device sample and differentiates over the device's sample times.
 
 The free-running emulator steps in batches (``haptic device-emulator --batch-ticks``, 4 by default)
 and sends its STATEs back to back; a loaded host stalls for milliseconds. The host skips to the
-newest STATE once more than 8 are queued, and the law then took the position change of many device
+newest STATE once more than 32 are queued (``UdpBackend.max_backlog``), and the law then took the position change of many device
 periods for one (the velocity estimate jumped; over the emulator the safety net fell back, X felt up
 to 9.9 N). Now a burst is read in order with only its newest command sent, and after a skip the law
 differentiates over the time that passed (``SampleTimedMaster``, ``ForceLaw.elapsed``).
@@ -29,8 +29,10 @@ from haptic.loop import ControlLoop
 RATE_HZ = 1000.0
 BURST = 3
 """STATEs per burst (sent back to back every ``BURST`` periods)."""
-STALL_S = 0.030
-"""One host stall mid-run: 30 STATEs queue up, beyond the skip bound (8)."""
+STALL_S = 0.060
+"""One host stall mid-run: 60 STATEs queue up, beyond the skip bound (32)."""
+SHORT_STALL_S = 0.012
+"""A stall below the skip bound: 12 STATEs queue up (plus a burst), read in order."""
 INFO = dict(rate_hz=RATE_HZ, effort_limit=[60.0] * 3 + [1.0] * 3, workspace_lo=[-0.4] * 3 + [-1.0] * 3,
             workspace_hi=[0.4] * 3 + [1.0] * 3, max_force_n=60.0, max_torque_n_m=1.0, name="bursty-fake")
 
@@ -162,7 +164,7 @@ def test_bursts_reach_the_law_one_sample_at_a_time():
 
 
 def test_after_a_host_stall_the_law_differentiates_over_the_time_that_passed():
-    """A 30 ms stall: the host skips to the newest STATE (a fresh command first), and the law's
+    """A 60 ms stall: the host skips to the newest STATE (a fresh command first), and the law's
     velocity estimate stays the velocity of the motion (the fake reports it): over the gap the
     difference is the mean velocity of the gap, which lags the true one by at most a_max gap / 2
     (a 1 Hz, 10 mm sine: a_max 0.39 m/s^2), plus 1 mm/s for the velocity filter. It used to take the
@@ -176,3 +178,20 @@ def test_after_a_host_stall_the_law_differentiates_over_the_time_that_passed():
     bound = 0.5 * a_max * master.max_gap / RATE_HZ + 1e-3
     err = np.abs(v_meas - v_true)
     assert err[5:].max() < bound, (err.max(), bound, master.max_gap)
+
+
+def test_a_stall_below_the_skip_bound_is_read_in_order():
+    """A 12 ms stall (12 STATEs at 1 kHz, plus up to a burst): below the skip bound, every STATE is
+    read in order and the law sees no gap (at the old bound of 8 every run skipped to the newest).
+    The machine may stall the host beyond the bound on its own (17 ms more, under load): up to three
+    tries, one must skip nothing."""
+    for _ in range(3):
+        rec, stats, master, k_max = _run(SHORT_STALL_S)
+        if stats.get("backlog_dropped", 0) == 0:
+            break
+    assert stats.get("backlog_dropped", 0) == 0, stats
+    assert master.gaps == 0
+    x = rec.x_m[:, 0]
+    table = [_sample(k)[0] for k in range(k_max)]
+    start = next(i for i in range(len(table) - 2) if table[i] == x[0] and table[i + 1] == x[1])
+    np.testing.assert_array_equal(x, table[start:start + len(x)])

@@ -184,13 +184,19 @@ class UdpBackend(UdpReceiver, DeviceBackend):
         period; commands still reach the device with the real link latency. Lockstep devices always
         wait for the answer to the last command."""
         self._queue: collections.deque = collections.deque(maxlen=4096)
-        self.max_backlog = 8
-        """With ``wait_for_new``: more queued STATEs than this -> skip to the newest (3.2 ms at 2.5 kHz):
-        after a host stall a fresh command matters more than the samples in between (reading them in
-        order would keep the device on a stale command while the host catches up). Up to it every
-        STATE is returned in order (the free-running emulator sends its STATEs in bursts of 4). A
-        skip shows in ``Sample.t_device_s``: a law must differentiate over the time that passed
-        (``haptic.experiments.bilateral_device`` tells its force law, ``ForceLaw.elapsed``)."""
+        self.max_backlog = 32
+        """With ``wait_for_new``: more queued STATEs than this -> skip to the newest (12.8 ms at 2.5 kHz).
+        Up to it every STATE is returned in order (the free-running emulator sends its STATEs in
+        bursts of 4), and the host catches up at its own tick cost (32 bilateral ticks of ~40 us:
+        ~1.3 ms, with the commands of the backlog superseded); beyond it, after a long stall, a
+        fresh command matters more than the samples in between. A skip shows in
+        ``Sample.t_device_s``: a law must differentiate over the time that passed
+        (``haptic.experiments.bilateral_device`` tells its force law, ``ForceLaw.elapsed``), but the
+        rest of the law (the reference model) steps once over it. The bound was 8 (3.2 ms): on this
+        2-core machine a quiet host stalls 2-5 ms about twice a second (the OS, the collector), and
+        against a free-running ``haptic device-emulator --operator spiral`` each such stall in the
+        spiral's fast parts became a 9-19-period skip and a felt jolt of 0.08-0.28 N (against 0.055 N
+        in process); at 32 the same runs skipped nothing and felt 0.052-0.071 N (docs/realism.md)."""
         self.supersede_s = 0.5 * max_state_age_s
         """With ``wait_for_new``: a COMMAND computed while a newer STATE is already queued is superseded
         (not sent: the next tick's command, from the newer sample, replaces it before the device can
