@@ -255,6 +255,7 @@ def law_step(coef, state, axes, inp, mode, out):
         if first:
             st[S_X_PREV] = pos
             st[S_OX] = pos
+        gap = st[S_GAP]  # periods since the last sample (elapsed; 1.0 but after a skip)
         m_obs = cf[C_M]
         nu = cf[C_NU]
         fc = cf[C_FC]
@@ -309,6 +310,8 @@ def law_step(coef, state, axes, inp, mode, out):
         ra = cf[C_RA]
         rb = cf[C_RB]
         vr = ra * st[S_V_REF] + rb * st[S_FIN_PREV]
+        for _ in range(int(gap) - 1):  # periods without a sample: the model moves on with its held input
+            vr = ra * vr + rb * st[S_FIN_PREV]
         st[S_FIN_PREV] = fin
         s = v - vr
         sg = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)

@@ -201,7 +201,9 @@ class ForceLaw:
         """The next sample of ``axis`` comes ``periods`` sampling periods after the last one (a device
         whose samples the host skipped after a stall): the velocity estimate differentiates over the
         time that really passed (the observer predicts over it) instead of taking the position change
-        of several periods for one. The rest of the law steps once, as always."""
+        of several periods for one, and the reference model moves on over the gap with its input held
+        (it stepped once before: a skip was a felt jolt, ``tests/test_device_bursts.py``). The rest of
+        the law steps once."""
         if not (isinstance(periods, int) and periods >= 1):
             raise ValueError(f"periods must be an int >= 1, got {periods!r}")
         self.state[axis, _lk.S_GAP] = float(periods)

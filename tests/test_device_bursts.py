@@ -195,3 +195,41 @@ def test_a_stall_below_the_skip_bound_is_read_in_order():
     table = [_sample(k)[0] for k in range(k_max)]
     start = next(i for i in range(len(table) - 2) if table[i] == x[0] and table[i + 1] == x[1])
     np.testing.assert_array_equal(x, table[start:start + len(x)])
+
+
+def test_skips_on_the_emulators_delivery_feel_like_no_skip(monkeypatch):
+    """``sim://?batch=4`` (the free-running emulator's delivery, deterministic) with a skip of 10
+    periods every 1000 reads after the enable ramp (13 skips in 6 s: the host stalled 4 ms and read
+    only the newest sample, what a real host does beyond ``UdpBackend.max_backlog``): the lab
+    design's felt peak stays within 25 % of the run without skips on each axis. The law
+    differentiates over each gap and its reference model moves on over it; when the model stepped
+    once, Y and Z felt 0.19 / 0.24 N against 0.053 / 0.064 N (+260 %, +275 %). The band is wide
+    against the last bits of a CPU (the peaks are 0.05-0.07 N) and narrow against that regression."""
+    import haptic.drivers.sim as sim_mod
+    from haptic.experiments.bilateral_device import run_bilateral_device
+
+    def felt(skip: bool):
+        orig = sim_mod.SimBackend.read
+        count = [0]
+
+        def read(self):
+            count[0] += 1
+            if skip and count[0] > 3000 and count[0] % 1000 == 0:
+                self._batch_q.clear()
+                for _ in range(10):
+                    self._step(self._batch_cmd)  # the device runs on with the command it holds
+                return self._sample()
+            return orig(self)
+
+        monkeypatch.setattr(sim_mod.SimBackend, "read", read)
+        try:
+            rec = run_bilateral_device("sim://?batch=4", "pd_sm", 6.0, design_rig="lab-ethercat")
+        finally:
+            monkeypatch.setattr(sim_mod.SimBackend, "read", orig)
+        assert not rec.fault, rec.fault
+        return np.abs(rec.f_o[:, :3]).max(axis=0), rec.info["sample_gaps"]
+
+    ref, gaps0 = felt(False)
+    got, gaps = felt(True)
+    assert gaps0 == 0 and gaps >= 10
+    assert np.all(got <= 1.25 * ref), (got, ref)

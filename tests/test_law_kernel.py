@@ -187,6 +187,34 @@ def test_elapsed_differentiates_over_the_time_that_passed():
         KernelLaw.compensator(cp, REF, TS).elapsed(0)
 
 
+def test_the_reference_model_moves_on_over_a_gap():
+    """Samples k = 40, 41 never arrive under a constant F_in: told ``elapsed(3)``, the reference
+    model's velocity at k = 42 is the model's over the three periods with its input held
+    (``v = a^3 v + b (1 + a + a^2) F_in``: a law that sees every sample), not one period's. It
+    stepped once before, and after a host's skip the compensator then pushed to catch the model up
+    (the jolt of ``test_device_bursts``' skips on a free-running device; docs/realism.md, section 6)."""
+    cp = CompensatorParams(velocity_filter_form="feedthrough")
+    f_in = 0.7
+    b, a = reference_model_coefficients(REF, TS)
+
+    def run(skip: bool) -> float:
+        law = KernelLaw.compensator(cp, REF, TS, step=kernels.law_step)
+        for k in range(43):
+            if skip and k in (40, 41):
+                continue
+            if skip and k == 42:
+                law.elapsed(3)
+            law.step_compensator(f_in, 0.0)
+        return float(law.output("v_hat")[0])
+
+    every, skipped = run(False), run(True)
+    assert skipped == pytest.approx(every, rel=1e-12, abs=1e-15)
+    v = 0.0
+    for k in range(42):  # the model alone: v[k] = a v[k-1] + b F_in[k-1], F_in from the first sample on
+        v = a * v + b * (f_in if k > 0 else 0.0)
+    assert every == pytest.approx(a * v + b * f_in, rel=1e-9)
+
+
 def test_align_restarts_the_law_from_the_present_motion():
     cp = CompensatorParams(variant="adaptive", adaptation_rate_n_per_m=5e3, adaptive_gain_min_n=0.1, **_FF,
                            velocity_filter_form="feedthrough")

@@ -191,8 +191,8 @@ class UdpBackend(UdpReceiver, DeviceBackend):
         ~1.3 ms, with the commands of the backlog superseded); beyond it, after a long stall, a
         fresh command matters more than the samples in between. A skip shows in
         ``Sample.t_device_s``: a law must differentiate over the time that passed
-        (``haptic.experiments.bilateral_device`` tells its force law, ``ForceLaw.elapsed``), but the
-        rest of the law (the reference model) steps once over it. The bound was 8 (3.2 ms): on this
+        (``haptic.experiments.bilateral_device`` tells its force law, ``ForceLaw.elapsed``; its
+        reference model moves on over the gap). The bound was 8 (3.2 ms): on this
         2-core machine a quiet host stalls 2-5 ms about twice a second (the OS, the collector), and
         against a free-running ``haptic device-emulator --operator spiral`` each such stall in the
         spiral's fast parts became a 9-19-period skip and a felt jolt of 0.08-0.28 N (against 0.055 N
