@@ -124,6 +124,14 @@ def nonnegative_int(text: str) -> int:
     return _int_at_least(text, 0)
 
 
+def rt_priority(text: str) -> int:
+    """argparse type: a SCHED_FIFO priority 1..99."""
+    v = _int_at_least(text, 1)
+    if v > 99:
+        raise argparse.ArgumentTypeError(f"must be a SCHED_FIFO priority in 1..99, got {text!r}")
+    return v
+
+
 def port(text: str) -> int:
     """argparse type: a TCP/UDP port 0..65535 (0: any free port)."""
     try:

@@ -32,12 +32,13 @@ import os
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
-__all__ = ["LoopStats", "LiveStats", "RealtimeLoop", "run_lockstep", "pacing_floor", "LATE_EDGES_S",
+__all__ = ["LoopStats", "LiveStats", "RealtimeLoop", "enter_fifo", "leave_fifo", "realtime_section", "run_lockstep", "pacing_floor", "LATE_EDGES_S",
            "SPIN_WHOLE_WAIT", "RT_NAP_S"]
 
 #: ``spin_s`` that never sleeps: the loop busy-waits for the whole of every wait (the default).
@@ -180,6 +181,52 @@ def _pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if a.size else math.nan
 
 
+def enter_fifo(priority: int | None, who: str = "haptic"):
+    """Put the calling thread under ``SCHED_FIFO`` at ``priority`` (1-99; Linux, root or
+    CAP_SYS_NICE). Returns what :func:`leave_fifo` restores, or None when ``priority`` is None, the
+    platform has no such call, or it was refused (then one line on standard error says why and
+    the thread runs at normal priority)."""
+    if priority is None or not hasattr(os, "sched_setscheduler"):
+        return None
+    if not (isinstance(priority, int) and 1 <= priority <= 99):
+        raise ValueError(f"SCHED_FIFO priority must be an int in 1..99, got {priority!r}")
+    try:
+        old = (os.sched_getscheduler(0), os.sched_getparam(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, ValueError) as exc:
+        print(f"{who}: SCHED_FIFO {priority} refused ({exc}); running at normal priority", file=sys.stderr)
+        return None
+    return old
+
+
+def leave_fifo(old) -> None:
+    """Undo :func:`enter_fifo` (``old`` its result; None: nothing to undo)."""
+    if old is not None:
+        try:
+            os.sched_setscheduler(0, old[0], old[1])
+        except OSError:
+            pass
+
+
+@contextmanager
+def realtime_section(priority: int | None, *, pause_gc: bool = True, who: str = "haptic"):
+    """A block run as :class:`RealtimeLoop` runs its ticks, for a loop that paces itself (a device's
+    stream, ``haptic bilateral --device``): under ``SCHED_FIFO`` at ``priority`` (None: normal
+    priority) and, with ``pause_gc``, with the cyclic garbage collector collected first and then
+    off (a gen-2 pass is a pause of milliseconds). Yields whether ``SCHED_FIFO`` was granted."""
+    old = enter_fifo(priority, who)
+    gc_was_enabled = gc.isenabled()
+    if pause_gc:
+        gc.collect()
+        gc.disable()
+    try:
+        yield old is not None
+    finally:
+        if pause_gc and gc_was_enabled:
+            gc.enable()
+        leave_fifo(old)
+
+
 class RealtimeLoop:
     """Pace a tick function against the wall clock (see the module docstring).
 
@@ -213,6 +260,8 @@ class RealtimeLoop:
             raise ValueError(f"rate_hz must be finite and > 0, got {rate_hz!r}")
         if not isinstance(batch_ticks, int) or batch_ticks < 1:
             raise ValueError(f"batch_ticks must be an int >= 1, got {batch_ticks!r}")
+        if rt_priority is not None and not (isinstance(rt_priority, int) and 1 <= rt_priority <= 99):
+            raise ValueError(f"rt_priority must be None or an int in 1..99 (SCHED_FIFO), got {rt_priority!r}")
         if not spin_s >= 0:  # NaN fails too; inf is SPIN_WHOLE_WAIT
             raise ValueError(f"spin_s must be >= 0 (inf: spin the whole wait), got {spin_s!r}")
         self.tick = tick
@@ -264,26 +313,13 @@ class RealtimeLoop:
         return self.last_stats
 
     def _enter_rt(self):
-        self.rt_applied = False
-        if self.rt_priority is None or not hasattr(os, "sched_setscheduler"):
-            return None
-        try:
-            old = (os.sched_getscheduler(0), os.sched_getparam(0))
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(self.rt_priority)))
-        except (OSError, ValueError) as exc:
-            print(f"RealtimeLoop: SCHED_FIFO {self.rt_priority} refused ({exc}); running at normal priority",
-                  file=sys.stderr)
-            return None
-        self.rt_applied = True
+        old = enter_fifo(self.rt_priority, "RealtimeLoop")
+        self.rt_applied = old is not None
         return old
 
     @staticmethod
     def _leave_rt(old) -> None:
-        if old is not None:
-            try:
-                os.sched_setscheduler(0, old[0], old[1])
-            except OSError:
-                pass
+        leave_fifo(old)
 
     def run(self, duration_s: float | None = None, *, n_ticks: int | None = None) -> LoopStats:
         """Run until ``duration_s`` elapsed, ``n_ticks`` ran or ``stop()`` (or KeyboardInterrupt).

@@ -267,3 +267,42 @@ def test_the_rate_range_is_what_info_may_declare():
     from haptic.drivers.protocol import INFO_BOUNDS
 
     assert RATE_HZ_RANGE == INFO_BOUNDS.rate_hz
+
+
+def test_realtime_section_restores_the_scheduler_and_the_collector():
+    """``haptic.pacing.realtime_section`` (``bilateral --rt-priority``): inside, SCHED_FIFO where
+    granted and the collector off; after, both as they were, also when the block raises. A
+    priority outside 1..99 is refused by name before anything changes."""
+    import gc
+    import os
+
+    from haptic.pacing import realtime_section
+
+    policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    assert gc.isenabled()
+    with pytest.raises(RuntimeError, match="inside"):
+        with realtime_section(1) as granted:
+            assert not gc.isenabled()
+            if granted:
+                assert os.sched_getscheduler(0) == os.SCHED_FIFO
+            raise RuntimeError("inside")
+    assert gc.isenabled()
+    if policy is not None:
+        assert os.sched_getscheduler(0) == policy
+    with pytest.raises(ValueError, match="1..99"):
+        with realtime_section(100):
+            pass
+    with pytest.raises(ValueError, match="rt_priority"):
+        RealtimeLoop(lambda: None, 2500.0, rt_priority=0)
+
+
+def test_bilateral_rt_priority_changes_timing_not_the_maths():
+    """The lockstep sim:// run under ``rt_priority`` (granted or refused) is the run without it,
+    bit for bit: the section only changes who gets the CPU."""
+    from haptic.experiments.bilateral_device import run_bilateral_device
+
+    plain = run_bilateral_device("sim://", "pd_sm", 0.4)
+    rt = run_bilateral_device("sim://", "pd_sm", 0.4, rt_priority=1)
+    assert isinstance(rt.info["rt_granted"], bool) and plain.info["rt_granted"] is False
+    np.testing.assert_array_equal(plain.f_o, rt.f_o)
+    np.testing.assert_array_equal(plain.f_mot, rt.f_mot)

@@ -313,6 +313,7 @@ def register(sub) -> None:
         port,
         positive_float,
         positive_int,
+        rt_priority,
         spin_ms,
     )
 
@@ -326,7 +327,7 @@ def register(sub) -> None:
     p.add_argument("--friction", choices=["stiction", "smooth", "none"], default="stiction", help="friction law")
     p.add_argument("--duration-s", type=positive_float, default=None, help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--batch-ticks", type=positive_int, default=4, help="real-time loop batch size")
-    p.add_argument("--rt-priority", type=positive_int, default=None, metavar="N",
+    p.add_argument("--rt-priority", type=rt_priority, default=None, metavar="N",
                    help="serve under SCHED_FIFO priority N (Linux, root/CAP_SYS_NICE; default off)")
     p.add_argument("--save", default=None, metavar="FILE.rrd", help="record the served session to a rerun file")
     p.add_argument("--spin-ms", type=nonnegative_float, default=1.0,
@@ -356,7 +357,7 @@ def register(sub) -> None:
     r.add_argument("--spin-ms", type=spin_ms, default="all",
                    help="busy-wait the last MS of each wait instead of sleeping; 'all' (default) never sleeps: one "
                         "core stays busy and the first tick of a batch does not run cold (haptic.pacing)")
-    r.add_argument("--rt-priority", type=positive_int, default=None, metavar="N",
+    r.add_argument("--rt-priority", type=rt_priority, default=None, metavar="N",
                    help="run the servo loop under SCHED_FIFO priority N (Linux, root/CAP_SYS_NICE; default off)")
     r.add_argument("--axis", default="x", help="axis the pulses drive: x, y, z, roll, pitch or yaw (default x)")
     r.add_argument("--amplitude-n", type=positive_float, default=0.1, help="F_in pulse amplitude [N] (default 0.1)")

@@ -186,7 +186,7 @@ def register(sub) -> None:
         add_json_option,
         help_text,
         positive_float,
-        positive_int,
+        rt_priority,
     )
 
     p = sub.add_parser("flood-check", help="flood a free-running device and time its session's STATE stream",
@@ -197,7 +197,7 @@ def register(sub) -> None:
     p.add_argument("--baseline-s", type=float, default=10.0, help="no-flood phase before it [s] (0: none)")
     p.add_argument("--bound-ms", type=positive_float, default=20.0, help="largest STATE gap that passes [ms]")
     p.add_argument("--key-file", default=None, help="the device's shared key (beyond loopback)")
-    p.add_argument("--rt-priority", type=positive_int, default=None, metavar="N",
+    p.add_argument("--rt-priority", type=rt_priority, default=None, metavar="N",
                    help="measure under SCHED_FIFO at this priority (Linux; needs the permission)")
     p.add_argument("--allow-remote", action="store_true", help="allow flooding a device beyond loopback")
     add_json_option(p, "the record of both phases")

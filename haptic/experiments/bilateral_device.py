@@ -220,7 +220,7 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
                          spiral_freq_hz: float = 1.2, start_delay_s: float = 1.0, seed: int = 0,
                          limits=None, max_force_rate_n_per_s: float | None = None,
                          on_progress=None, rig=None, design_rig=None, catch_interrupt: bool = False,
-                         slave_url: str | None = None) -> RunRecord:
+                         slave_url: str | None = None, rt_priority: int | None = None) -> RunRecord:
     """Open ``url``, run the bilateral loop in ``mode`` for ``duration_s``, close; return the record.
 
     Args:
@@ -240,6 +240,9 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
             instead of raising (the device is disabled and closed either way).
         slave_url: ``udp://HOST:PORT`` of ``haptic slave`` (None: the slave in process); a slave
             link that goes down e-stops the device and ends the run with the link named in ``fault``.
+        rt_priority: run the loop under ``SCHED_FIFO`` at this priority with the collector paused
+            (``haptic.pacing.realtime_section``; None: normal priority, the collector running).
+            ``info["rt_granted"]`` says whether it was granted.
 
     Returns:
         The ``RunRecord``; ``info`` holds ``mode``, ``url``, ``device_state``, ``device_stats``
@@ -280,8 +283,12 @@ def run_bilateral_device(url: str, mode: str, duration_s: float, *, operator: st
             params = params.replace(rig=rig)
         loop = device_loop(dev, params) if slave_url is None else device_loop(dev, params, slave_url=slave_url)
         n = max(int(round(duration_s / loop.dt_s)), 1)
-        rec = loop.run(n, on_progress=None if on_progress is None else (lambda k: on_progress(k, n)),
-                       catch_interrupt=catch_interrupt)
+        from haptic.pacing import realtime_section
+
+        with realtime_section(rt_priority, pause_gc=rt_priority is not None, who="haptic bilateral") as granted:
+            rec = loop.run(n, on_progress=None if on_progress is None else (lambda k: on_progress(k, n)),
+                           catch_interrupt=catch_interrupt)
+        rec.info["rt_granted"] = granted
         st = dev.status()
         rec.info["sample_gaps"] = loop.master.gaps
         rec.info.update(mode=mode, url=url, device_state=st.state.value,
@@ -369,7 +376,7 @@ def _cmd(args: argparse.Namespace) -> int:
                                        rig=rig_from_args(args),
                                        design_rig=None if args.design_rig is None else rig_from_options(args.design_rig),
                                        catch_interrupt=True,  # Ctrl-C: the ticks that ran are still reported
-                                       slave_url=args.slave)
+                                       slave_url=args.slave, rt_priority=args.rt_priority)
         finally:
             progress.close()
     except DeviceError as exc:
@@ -382,6 +389,8 @@ def _cmd(args: argparse.Namespace) -> int:
     print(f"haptic bilateral: {args.device}, mode {args.mode}, {args.duration_s:g} s"
           + (f" (interrupted after {rec.n_ticks} ticks)" if rec.interrupted else ""))
     _print(rec, met)
+    if args.rt_priority is not None:
+        print(f"SCHED_FIFO priority {args.rt_priority}: {'granted' if rec.info.get('rt_granted') else 'refused'}")
     if args.json:
         cfg = run_config_record("bilateral", record_params(args))
         write_json(args.json, {"config": cfg, "metrics": met, "device": rec.info.get("device_stats", {}),
@@ -414,6 +423,7 @@ def register(subparsers) -> None:
         help_text,
         nonnegative_float,
         positive_float,
+        rt_priority,
     )
 
     p = subparsers.add_parser("bilateral", help="run the bilateral loop with the master behind a device driver",
@@ -441,5 +451,8 @@ def register(subparsers) -> None:
     add_rig_arguments(p, design_rig=f"{FREE_RUNNING_DESIGN_RIG}'s on a free-running device (udp:// without "
                                     "--lockstep: its commands act 1-4+ periods late, where the ideal loop's design "
                                     "falls back), the default design (ideal loop) on a lockstep one")
+    p.add_argument("--rt-priority", type=rt_priority, default=None, metavar="N",
+                   help="run the loop under SCHED_FIFO priority N with the garbage collector paused, as a "
+                        "real-time host would (Linux, root/CAP_SYS_NICE; default off)")
     p.add_argument("--quiet", action="store_true", help="no progress line on standard error")
     p.set_defaults(func=_cmd)
