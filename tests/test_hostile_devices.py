@@ -577,11 +577,18 @@ def test_haptic_run_realtime_against_a_lying_device_exits_1_naming_the_cause(kin
             return dict(_good(k), _bad=True, **FAULT_WORTHY[kind](k))
         return {"_silent": True}
 
-    with FakeDevice(fn) as fake:
-        rc = main(["run", "--realtime", "--device", f"udp://127.0.0.1:{fake.port}", "--duration-s", "20",
-                   "--compensator", "none", "--quiet"])
-    out = capsys.readouterr()
-    text = out.out + out.err
+    for _ in range(3):
+        with FakeDevice(fn) as fake:
+            rc = main(["run", "--realtime", "--device", f"udp://127.0.0.1:{fake.port}", "--duration-s", "20",
+                       "--compensator", "none", "--quiet"])
+        out = capsys.readouterr()
+        text = out.out + out.err
+        if fake.bad_sent_s is not None:
+            break
+        # The fake is a thread of this process: beside a CPU-bound neighbour it can be starved for
+        # longer than the host's link timeout before it ever lies, and the host then rightly ends
+        # on LINK_DOWN (a silent device). That run says nothing about lies: try again.
+        assert rc == 1 and "LINK_DOWN" in text, text[-800:]
+    assert fake.bad_sent_s is not None, "the fake device was starved before its lie in three tries"
     assert rc == 1 and ("PROTOCOL" in text), text[-800:]
-    assert fake.bad_sent_s is not None
     print(f"{kind}: exit {rc}; {[ln for ln in out.err.splitlines() if 'fault' in ln][-1:]}")

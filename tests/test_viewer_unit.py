@@ -177,7 +177,10 @@ def test_cli_serve_ctrl_c_closes_recording(tmp_path):
         c.to_record_batch().column("sim_time").cast("int64").to_numpy()
         for c in reader.stream() if c.entity_path == "/plots/felt/f_o" and not c.is_static
     ])) * 1e-9
-    assert t.shape[0] > 500, t.shape  # >= 1.5 s of wall time (fewer only on a stalled machine)
+    # what this test is about: the file is closed with every control step in it, none dropped. How
+    # many steps 1.5 s of wall time holds depends on the machine (3750 at real time; 410 beside a
+    # CPU-bound process on 2 cores): a tenth of a second of simulation is enough to show contiguity
+    assert t.shape[0] > 250, t.shape
     np.testing.assert_allclose(np.diff(t), 4e-4, atol=1e-9)  # every control step, none dropped
 
 
