@@ -38,8 +38,8 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["LoopStats", "LiveStats", "RealtimeLoop", "enter_fifo", "leave_fifo", "realtime_section", "run_lockstep", "pacing_floor", "LATE_EDGES_S",
-           "SPIN_WHOLE_WAIT", "RT_NAP_S"]
+__all__ = ["LoopStats", "LiveStats", "RealtimeLoop", "enter_fifo", "leave_fifo", "realtime_section", "run_lockstep",
+           "pacing_floor", "LATE_EDGES_S", "SPIN_WHOLE_WAIT", "RT_NAP_S"]
 
 #: ``spin_s`` that never sleeps: the loop busy-waits for the whole of every wait (the default).
 SPIN_WHOLE_WAIT = math.inf
