@@ -468,8 +468,13 @@ def test_browser_device_page_pulse_button_and_link_down():
                 page.screenshot(path=os.environ["HAPTIC_SCREENSHOT_DEVICE"])
             emu.kill()
             emu.wait(timeout=10)
-            page.get_by_text("link DOWN").first.wait_for(timeout=20_000)
-            page.get_by_text("LINK_DOWN").first.wait_for(timeout=5_000)
+            # the host sees the silence first (LINK_TIMEOUT_S), then the page shows it. Both bounds
+            # are for a stalled machine only: beside a CPU-bound process on 2 cores (with the server,
+            # chromium and this test on the other one) the page's text took more than the 20 s this
+            # wait had (issue 18)
+            _wait(lambda: session.status().get("link") == "down", 60.0, "the host to see the link down")
+            page.get_by_text("link DOWN").first.wait_for(timeout=60_000)
+            page.get_by_text("LINK_DOWN").first.wait_for(timeout=30_000)
             _assert_dead_link_zero_force(session)
             browser.close()
     finally:
