@@ -109,9 +109,7 @@ class KernelLaw:
 
     def elapsed(self, periods: int, axis: int = 0) -> None:
         """The next sample of ``axis`` comes ``periods`` sampling periods after the last one."""
-        if not (isinstance(periods, int) and periods >= 1):
-            raise ValueError(f"periods must be an int >= 1, got {periods!r}")
-        self.state[axis, lk.S_GAP] = float(periods)
+        lk.elapsed(self.state[axis], periods)
 
     @property
     def f_sys(self) -> np.ndarray:

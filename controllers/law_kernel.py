@@ -47,7 +47,8 @@ from controllers.velocity import velocity_filter_coefficients
 
 __all__ = [
     "COEF_FIELDS", "STATE_FIELDS", "IN_FIELDS", "OUT_FIELDS", "N_COEF", "N_STATE", "N_IN", "N_OUT",
-    "MAX_STAGES", "MAX_HISTORY", "coefficients", "rest_state", "align", "law_step", "law_step_one",
+    "MAX_STAGES", "MAX_HISTORY", "MAX_GAP_PERIODS", "coefficients", "rest_state", "align", "elapsed", "law_step",
+    "law_step_one",
 ]
 
 #: Most velocity filter stages (``CompensatorParams.velocity_filter_stages`` is 1..5).
@@ -182,6 +183,22 @@ def rest_state(coef: np.ndarray) -> np.ndarray:
     st[..., S_SINCE] = coef[..., C_WINDOW]
     st[..., S_GAP] = 1.0
     return st
+
+
+#: The longest gap :func:`elapsed` passes to the step [periods] (1.6 s at 2.5 kHz): the step predicts
+#: over a gap period by period, so a forged or broken device clock must not make one tick a loop of
+#: millions; a longer gap is taken as this long (every link timeout has fired long before).
+MAX_GAP_PERIODS: int = 4096
+
+
+def elapsed(state: np.ndarray, periods: int) -> None:
+    """The next sample of the axis whose ``state`` row this is comes ``periods`` sampling periods after
+    the last one (``ForceLaw.elapsed``, ``KernelLaw.elapsed``): the next step differentiates, predicts
+    and moves its reference model over that time. Raises ``ValueError`` unless ``periods`` is an int
+    >= 1; more than :data:`MAX_GAP_PERIODS` counts as that many."""
+    if not (isinstance(periods, int) and not isinstance(periods, bool) and periods >= 1):
+        raise ValueError(f"periods must be an int >= 1, got {periods!r}")
+    state[S_GAP] = float(min(periods, MAX_GAP_PERIODS))
 
 
 def align(coef: np.ndarray, state: np.ndarray) -> None:

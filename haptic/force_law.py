@@ -204,9 +204,7 @@ class ForceLaw:
         of several periods for one, and the reference model moves on over the gap with its input held
         (it stepped once before: a skip was a felt jolt, ``tests/test_device_bursts.py``). The rest of
         the law steps once."""
-        if not (isinstance(periods, int) and periods >= 1):
-            raise ValueError(f"periods must be an int >= 1, got {periods!r}")
-        self.state[axis, _lk.S_GAP] = float(periods)
+        _lk.elapsed(self.state[axis], periods)
 
     def net_summary(self) -> dict | None:
         """Per-axis trips, level changes, last cause and present level of the safety net (None: no net)."""

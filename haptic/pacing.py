@@ -312,15 +312,6 @@ class RealtimeLoop:
             self._thread.join(timeout_s)
         return self.last_stats
 
-    def _enter_rt(self):
-        old = enter_fifo(self.rt_priority, "RealtimeLoop")
-        self.rt_applied = old is not None
-        return old
-
-    @staticmethod
-    def _leave_rt(old) -> None:
-        leave_fifo(old)
-
     def run(self, duration_s: float | None = None, *, n_ticks: int | None = None) -> LoopStats:
         """Run until ``duration_s`` elapsed, ``n_ticks`` ran or ``stop()`` (or KeyboardInterrupt).
 
@@ -346,17 +337,15 @@ class RealtimeLoop:
         n_edges = len(edges)
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(self.switch_interval_s)
-        old_sched = self._enter_rt()
+        # SCHED_FIFO and the paused collector: the one realtime_section (entered here, left in finally)
+        section = realtime_section(self.rt_priority, pause_gc=self.pause_gc, who="RealtimeLoop")
+        self.rt_applied = section.__enter__()
         rt_nap = 0.0
         if self.rt_applied and spin == SPIN_WHOLE_WAIT:
             # A SCHED_FIFO task that never sleeps is throttled by the kernel (sched_rt_runtime_us:
             # by default 50 ms off the CPU in every second, 5 % of the deadlines at once): under
             # FIFO the loop naps RT_NAP_S once per batch (if the wait allows) and spins the rest.
             rt_nap = RT_NAP_S
-        gc_was_enabled = gc.isenabled()
-        if self.pause_gc:
-            gc.collect()
-            gc.disable()
         k = 0  # ticks on the schedule (run + skipped)
         ran = 0
         b = 0
@@ -447,9 +436,7 @@ class RealtimeLoop:
             pass
         finally:
             sys.setswitchinterval(old_switch)
-            if self.pause_gc and gc_was_enabled:
-                gc.enable()
-            self._leave_rt(old_sched)
+            section.__exit__(None, None, None)
         duration = max(clock() - t_start, 1e-12)
         m = min(ran, store)
         tt, lt, wk = tick_time[:m], lateness[:m], wake[: min(b, n_batches)]

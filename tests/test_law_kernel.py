@@ -185,6 +185,13 @@ def test_elapsed_differentiates_over_the_time_that_passed():
     assert told == pytest.approx(0.3, rel=1e-6) and untold > 0.8
     with pytest.raises(ValueError, match="periods"):
         KernelLaw.compensator(cp, REF, TS).elapsed(0)
+    # a forged or broken device clock cannot make one tick a loop of millions of periods
+    law = KernelLaw.compensator(cp, REF, TS, step=kernels.law_step)
+    law.elapsed(10**9)
+    assert law.get("gap")[0] == lk.MAX_GAP_PERIODS
+    for bad in (True, 2.0, -3):
+        with pytest.raises(ValueError, match="periods"):
+            law.elapsed(bad)
 
 
 def test_the_reference_model_moves_on_over_a_gap():
