@@ -164,23 +164,27 @@ def test_cli_serve_ctrl_c_closes_recording(tmp_path):
             url = m.group(1) if m else None
         assert url, "server did not print its URL"
         assert b"<html" in urllib.request.urlopen(url, timeout=30).read(2000).lower()
-        time.sleep(1.5)
+        time.sleep(2.0)
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(timeout=60)
-        assert rc == 130, f"exit status {rc}: {proc.stdout.read()[-2000:]}"
+        tail = proc.stdout.read()
+        assert rc == 130, f"exit status {rc}: {tail[-2000:]}"
     finally:
         if proc.poll() is None:
             proc.kill()
+    m = re.search(r"recording closed: .* \((\d+) steps, (\d+) lost\)", tail)
+    assert m, tail[-2000:]
+    said, lost = int(m.group(1)), int(m.group(2))
     reader = RrdReader(rrd)
     assert reader.blueprints(), "blueprint missing"
     t = np.sort(np.concatenate([
         c.to_record_batch().column("sim_time").cast("int64").to_numpy()
         for c in reader.stream() if c.entity_path == "/plots/felt/f_o" and not c.is_static
     ])) * 1e-9
-    # what this test is about: the file is closed with every control step in it, none dropped. How
-    # many steps 1.5 s of wall time holds depends on the machine (3750 at real time; 410 beside a
-    # CPU-bound process on 2 cores): a tenth of a second of simulation is enough to show contiguity
-    assert t.shape[0] > 250, t.shape
+    # what this test is about: the file is closed with every control step the server ran in it, none
+    # dropped. How many steps 2 s of wall time holds depends on the machine (5000 at real time; 74 in 1.5 s
+    # were seen in CI beside other work), so the count is checked against what the server says it wrote
+    assert lost == 0 and said == t.shape[0] and t.shape[0] >= 20, (said, lost, t.shape)
     np.testing.assert_allclose(np.diff(t), 4e-4, atol=1e-9)  # every control step, none dropped
 
 

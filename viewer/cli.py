@@ -391,7 +391,8 @@ def serve(args) -> int:
             browser[1].join(timeout=10.0)
         srv.close()
         if srv.save_path is not None:
-            print(f"haptic serve: recording closed: {srv.save_path}", file=sys.stderr)
+            n, lost = srv.recorded or (0, 0)
+            print(f"haptic serve: recording closed: {srv.save_path} ({n} steps, {lost} lost)", file=sys.stderr)
 
 
 def _wait_status(session, key: str, timeout_s: float = 2.0) -> dict:

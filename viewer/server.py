@@ -299,6 +299,8 @@ class ViewerServer:
         self.session = session
         self.fps = float(fps)
         self.save_path = Path(save_path) if save_path else None
+        self.recorded: tuple[int, int] | None = None
+        """(rows written, rows lost) of the recording :meth:`close` closed, else None."""
         self.recorder: Recorder | None = None
         self.controller_id: int | None = None
         self.drag_updates = 0
@@ -577,6 +579,7 @@ class ViewerServer:
             rec, self.recorder = self.recorder, None
             self.session.recorder = None
             rec.close()
+            self.recorded = (rec.samples_written, rec.samples_lost)
         self.server.stop()
 
     def _render_loop(self) -> None:
