@@ -19,8 +19,11 @@ hand and path, its own force law -- and runs them in lockstep. Per tick it does 
 
 The physics stays MuJoCo's own and per environment: each environment's ``mj_step(model, data,
 n_substeps)`` on its own ``MjData``, exactly the calls the single loop makes, inside one loop that
-writes the inputs and copies the state out. With ``threads > 1`` chunks of environments are
-stepped on a thread pool (``mj_step`` releases the GIL). ``mujoco.rollout`` is not used: it
+writes the inputs and copies the state out. That loop is compiled (``haptic.mj_native``: the C
+``mj_step`` called from numba through the buffers' addresses, about 2.5 us per environment and
+tick less than through the bindings; ``native=False`` or a mujoco without its library file keeps
+the Python loop, same numbers). With ``threads > 1`` chunks of environments are stepped on a
+thread pool (both loops release the GIL). ``mujoco.rollout`` is not used: it
 restarts every call from a state vector with a zeroed (or supplied) solver warm start that it does
 not hand back, so a closed loop through it would not be the single loop's trajectory; identical
 numbers need identical calls.
@@ -48,6 +51,7 @@ import mujoco
 import numpy as np
 
 from controllers import law_kernel as _lk
+from haptic import mj_native
 from haptic.kernels import law_step, warm_up
 from haptic.loop import FLAG_SLAVE_CLAMP, MODES, SIGNALS, RunRecord
 from haptic.operator import BatchOperator
@@ -103,9 +107,12 @@ class BatchLoop:
         loops: the configurations (``BilateralLoop``-like: ``master``, ``law``, ``hand``,
             ``slave``); they are reset by :meth:`reset` and their MuJoCo data is stepped.
         threads: physics threads (1: the calling thread only).
+        native: step the physics from compiled code (``haptic.mj_native``: the C ``mj_step``
+            without the bindings' per-call cost, same numbers) where the library allows it; False:
+            through the Python bindings.
     """
 
-    def __init__(self, loops: Sequence, *, threads: int = 1) -> None:
+    def __init__(self, loops: Sequence, *, threads: int = 1, native: bool = True) -> None:
         loops = list(loops)
         _check(loops)
         if not isinstance(threads, int) or threads < 1:
@@ -156,6 +163,13 @@ class BatchLoop:
         self._v_xmat = [d.site_xmat[l0.site] for d in self.datas]
         self._v_fl = [m.dof_frictionloss[l0.dof_start: l0.dof_start + 6] for m in self.models]
         self._stiction = l0.friction == "stiction"
+        self.native = bool(native) and mj_native.available
+        """Whether the physics loop runs compiled (``haptic.mj_native``), else through the bindings."""
+        if self.native:
+            self._ptr = mj_native.address_table(self.models, self.datas, ft_force_adr=fa, ft_torque_adr=ta,
+                                                site=l0.site, dof_start=l0.dof_start)
+            self._a2d64 = self._a2d.astype(np.int64)
+            self._no_flev = np.zeros((0, 6))
         # ---- constants, (N, 6)
         arr = np.array
         self._off = arr([la.offset_n for la in lay])
@@ -184,6 +198,10 @@ class BatchLoop:
         bounds = np.linspace(0, n, threads + 1).round().astype(int)
         self._chunks = [(int(bounds[j]), int(bounds[j + 1])) for j in range(threads)]
         self.reset()
+        if self.native:  # compile or load the physics loop now (an empty range), not in the first tick
+            self._flev = np.zeros((n, 6))
+            self._physics(0, 0)
+            self._flev = None
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -306,6 +324,12 @@ class BatchLoop:
 
     def _physics(self, lo: int, hi: int) -> None:
         """Write the inputs of environments lo..hi-1, step them one period, read their state."""
+        if self.native:
+            mj_native.physics_chunk(mj_native.step_fn_address, self._ptr, self.active, lo, hi, self.n_substeps,
+                                    self._nu, self._n_in - self._nu, self._nq, self._nv, self._inp,
+                                    self._flev if self._stiction else self._no_flev, self._a2d64, self._st,
+                                    self._ft, self._Rf)
+            return
         step, get, set_ = mujoco.mj_step, mujoco.mj_getState, mujoco.mj_setState
         nsub = self.n_substeps
         spec_in, spec_out = self._spec_in, self._spec_out

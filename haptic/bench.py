@@ -25,14 +25,16 @@ both see the same states and the same machine load (this machine is shared and n
 * ``batch_*`` (``--batch N``): ``haptic.batch.BatchLoop`` over N bilateral loops (the sweep's
   configuration, recording what a sweep records) against bare ``mj_step`` of the same N datas,
   per environment step, one thread (``batch_over_physics``) and ``--threads`` physics threads
-  (``batch_threads_*``, over the same one-thread bare physics);
+  (``batch_threads_*``, over the same one-thread bare physics); the physics loop runs compiled
+  (``haptic.mj_native``, ``batch_native_physics``), and ``batch_bindings_*`` times the same batch
+  with it through the Python bindings in the same round, for comparison;
 * ``pacing_floor_*`` (``--pacing-floor S``, instead of the rest): the real-time loop of
   ``haptic run --realtime`` with an empty tick for S seconds: the deadline misses the machine
   alone causes.
 
-Targets: ``*_over_physics`` <= 2.0 (issue "one control spine": the loop's Python overhead no more
-than the physics it drives); ``batch_over_physics`` <= 1.3 (issue "robustness at scale").
-``realtime_factor`` = Ts / pulse-loop tick.
+Targets (:data:`TARGETS`, issue "each block's maths written once, compiled"): the pulse loop 1.3,
+the pulse loop recording every tick 1.4, master + hand 1.3, bilateral 1.3, the one-thread batch 1.1;
+each line says whether its figure meets its target. ``realtime_factor`` = Ts / pulse-loop tick.
 """
 
 from __future__ import annotations
@@ -47,6 +49,10 @@ from pathlib import Path
 import numpy as np
 
 from haptic.params import CONTROL_PERIOD_S, PAPER_COMPENSATOR, REFERENCE_AXES, ROBUST_COMPENSATOR
+
+#: The ratio each figure is held to (module docstring).
+TARGETS = {"loop_over_physics": 1.3, "loop_recording_over_physics": 1.4, "master_loop_over_physics": 1.3,
+           "bilateral_over_physics": 1.3, "batch_over_physics": 1.1}
 
 __all__ = ["bench_bilateral", "interleaved", "run_bench", "register"]
 
@@ -130,8 +136,9 @@ def _batch_loops(n_env: int):
     return [BilateralLoop(p, traj, environment=FREE_SPACE) for _ in range(n_env)], traj
 
 
-def _batch_config(n_env: int, n_steps: int, threads: int) -> dict:
-    """``haptic.batch.BatchLoop`` of ``n_env`` bilateral loops against bare ``mj_step`` of their datas."""
+def _batch_config(n_env: int, n_steps: int, threads: int, *, native: bool = True) -> dict:
+    """``haptic.batch.BatchLoop`` of ``n_env`` bilateral loops against bare ``mj_step`` of their datas
+    (``native``: the physics loop compiled, ``haptic.mj_native``; False: through the bindings)."""
     import mujoco
 
     from haptic.batch import BatchLoop
@@ -139,7 +146,7 @@ def _batch_config(n_env: int, n_steps: int, threads: int) -> dict:
     from haptic.sweep import METRIC_SIGNALS
 
     loops, traj = _batch_loops(n_env)
-    batch = BatchLoop(loops, threads=threads)
+    batch = BatchLoop(loops, threads=threads, native=native)
     batch.start(METRIC_SIGNALS)  # what a sweep's batch records
     models, datas, nsub = batch.models, batch.datas, batch.n_substeps
     pairs = list(zip(models, datas))
@@ -214,11 +221,11 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
     ``progress(text)`` (optional) is told each measurement as it starts (``haptic bench`` prints
     it on standard error).
     """
-    from haptic import kernels
+    from haptic import kernels, mj_native
 
     kernels.warm_up()  # the compile (or cache load) first, on its own line, out of every figure
     med = statistics.median
-    ctrl, actrl, pulse, pulse_rec, master, bil, bat, bat_t = [], [], [], [], [], [], [], []
+    ctrl, actrl, pulse, pulse_rec, master, bil, bat, bat_t, bat_b = [], [], [], [], [], [], [], [], []
     n_threads = threads if threads is not None else (os.cpu_count() or 1)
     t0 = time.perf_counter()
 
@@ -230,6 +237,9 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
         if batch:
             step(k, f"batch of {batch} bilateral loops, 1 thread, {n_steps} steps")
             bat.append(_batch_config(batch, n_steps, 1))
+            if mj_native.available:
+                step(k, f"batch of {batch}, physics through the Python bindings")
+                bat_b.append(_batch_config(batch, n_steps, 1, native=False))
             if n_threads > 1:
                 step(k, f"batch of {batch}, {n_threads} threads")
                 bat_t.append(_batch_config(batch, n_steps, n_threads))
@@ -258,7 +268,13 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
             "batch_us_per_env_step": pick(bat, "tick_us"),
             "batch_physics_us_per_env_step": pick(bat, "physics_us"),
             "batch_over_physics": pick(bat, "ratio"),
+            "batch_native_physics": bool(bat and mj_native.available),
         })
+        if bat_b:
+            out.update({
+                "batch_bindings_us_per_env_step": pick(bat_b, "tick_us"),
+                "batch_bindings_over_physics": pick(bat_b, "ratio"),
+            })
         if bat_t:
             out.update({
                 "batch_threads": n_threads,
@@ -335,8 +351,9 @@ def _cmd(args) -> int:
     def say(text: str) -> None:
         print(text, file=out_stream)
 
-    def verdict(x: float) -> str:
-        return "meets <= 2" if x <= 2.0 else "MISSES <= 2"
+    def verdict(key: str) -> str:
+        x, t = r[key], TARGETS[key]
+        return f"{'meets' if x <= t else 'MISSES'} <= {t:g}"
 
     if args.pacing_floor is not None:
         _pacing_floor(args, r, say)
@@ -351,7 +368,10 @@ def _cmd(args) -> int:
         v = r["batch_over_physics"]
         say(f"  batch of {r['batch_envs']} bilateral loops, 1 thread  {r['batch_us_per_env_step']:8.2f} us per env step, "
             f"bare mj_step {r['batch_physics_us_per_env_step']:6.2f} us, ratio {v:5.2f}  "
-            f"({'meets' if v <= 1.3 else 'MISSES'} <= 1.3)")
+            f"({verdict('batch_over_physics')}; physics {'compiled' if r['batch_native_physics'] else 'via bindings'})")
+        if "batch_bindings_over_physics" in r:
+            say(f"    the same, physics through the bindings  {r['batch_bindings_us_per_env_step']:8.2f} us per env step, "
+                f"ratio {r['batch_bindings_over_physics']:5.2f}")
         if "batch_threads_us_per_env_step" in r:
             say(f"  batch of {r['batch_envs']}, {r['batch_threads']} threads          "
                 f"{r['batch_threads_us_per_env_step']:8.2f} us per env step, over 1-thread bare mj_step "
@@ -385,17 +405,17 @@ def _pacing_floor(args, r: dict, say) -> None:
 
 def _say_spine(r: dict, say, verdict) -> None:
     say(f"  pulse loop (MuJoCo X, 1 physics step)   {r['loop_us_per_step']:8.2f} us, bare mj_step "
-        f"{r['physics_us_per_step']:6.2f} us, ratio {r['loop_over_physics']:5.2f}  ({verdict(r['loop_over_physics'])})")
+        f"{r['physics_us_per_step']:6.2f} us, ratio {r['loop_over_physics']:5.2f}  ({verdict('loop_over_physics')})")
     say(f"    the same, recording every tick (haptic pulses) {r['loop_recording_us_per_step']:5.2f} us, bare mj_step "
         f"{r['loop_recording_physics_us_per_step']:6.2f} us, ratio {r['loop_recording_over_physics']:5.2f}  "
-        f"({verdict(r['loop_recording_over_physics'])})")
+        f"({verdict('loop_recording_over_physics')})")
     say(f"  master + hand (4 substeps)              {r['master_loop_us_per_step']:8.2f} us, bare mj_step "
         f"{r['master_physics_us_per_step']:6.2f} us, ratio {r['master_loop_over_physics']:5.2f}  "
-        f"({verdict(r['master_loop_over_physics'])})")
+        f"({verdict('master_loop_over_physics')})")
     if "bilateral_us_per_step" in r:
         say(f"  bilateral, master + slave + hand         {r['bilateral_us_per_step']:8.2f} us, bare mj_step "
             f"{r['physics_us_per_step_combined']:6.2f} us, ratio {r['bilateral_over_physics']:5.2f}  "
-            f"({verdict(r['bilateral_over_physics'])})")
+            f"({verdict('bilateral_over_physics')})")
     say(f"  6-axis force law (kernel call + lists)  {r['controller_us_per_step']:8.2f} us")
     say(f"  1-axis force law (law_step_one)         {r['axis_controller_us_per_step']:8.2f} us")
     say(f"  real-time factor of the pulse loop      {r['realtime_factor']:8.1f} x")

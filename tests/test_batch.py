@@ -63,6 +63,41 @@ def test_batch_equals_single_loops(mode):
         _same(a, b)
 
 
+@pytest.mark.parametrize("mode", ["pd_sm", "none"])
+def test_compiled_physics_loop_equals_the_bindings(mode, tmp_path, monkeypatch):
+    """haptic.mj_native's physics loop (the C mj_step called from compiled code) gives the bindings'
+    numbers bit for bit: stiction and friction-free masters, two threads, a diverging environment."""
+    from haptic import mj_native
+
+    if not mj_native.available:
+        pytest.skip(f"no native mj_step here: {mj_native.why_not}")
+    monkeypatch.chdir(tmp_path)  # MuJoCo's divergence warning goes to MUJOCO_LOG.TXT in the cwd
+    pts = _points()[:2]
+
+    def loops():
+        out = [_loop(p, mode) for p in pts]
+        if mode == "pd_sm":
+            out.append(_unstable_loop())
+        return out
+
+    ref = BatchLoop(loops(), native=False)
+    assert not ref.native
+    want = ref.run(n_ticks=900)
+    for threads in (1, 2):
+        b = BatchLoop(loops(), native=True, threads=threads)
+        try:
+            assert b.native
+            for a, r in zip(want, b.run(n_ticks=900)):
+                if isinstance(a, Exception):
+                    assert type(r) is type(a) and str(r) == str(a)
+                else:
+                    _same(a, r)
+        finally:
+            b.close()
+    if mode == "pd_sm":
+        assert isinstance(want[2], Exception)  # the diverging one did diverge
+
+
 def test_batch_paths_of_different_lengths_and_threads():
     """Each environment runs its own path's length; a thread pool changes nothing."""
     pts = _points()[:2]

@@ -29,6 +29,11 @@ def test_bench_batch_and_pacing_floor_keys(tmp_path, capsys):
                 "batch_threads_us_per_env_step", "batch_threads_over_physics", "batch_threads_speedup"):
         assert data[key] > 0, key
     assert data["batch_envs"] == 2 and data["batch_threads"] == 2 and "loop_over_physics" not in data
+    from haptic import mj_native
+
+    assert data["batch_native_physics"] is mj_native.available
+    if mj_native.available:  # the bindings' path timed in the same round, for comparison
+        assert data["batch_bindings_us_per_env_step"] > 0 and data["batch_bindings_over_physics"] > 0
     assert "per env step" in capsys.readouterr().out
     assert main(["bench", "--pacing-floor", "0.2", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
