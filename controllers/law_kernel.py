@@ -40,7 +40,9 @@ import math
 
 import numpy as np
 
+from controllers import net_kernel as _nk
 from controllers.filters import zoh_first_order
+from controllers.net_kernel import net_step
 from controllers.reference_model import reference_model_coefficients
 from controllers.sliding_mode import COMPENSATOR_VARIANTS, SLIDING_WINDOW_STEPS, _adaptive_max, _feedforward_terms, _gains
 from controllers.velocity import velocity_filter_coefficients
@@ -48,7 +50,7 @@ from controllers.velocity import velocity_filter_coefficients
 __all__ = [
     "COEF_FIELDS", "STATE_FIELDS", "IN_FIELDS", "OUT_FIELDS", "N_COEF", "N_STATE", "N_IN", "N_OUT",
     "MAX_STAGES", "MAX_HISTORY", "MAX_GAP_PERIODS", "coefficients", "rest_state", "align", "elapsed", "law_step",
-    "law_step_one",
+    "law_step_one", "law_net_step",
 ]
 
 #: Most velocity filter stages (``CompensatorParams.velocity_filter_stages`` is 1..5).
@@ -84,9 +86,9 @@ IN_FIELDS: tuple[str, ...] = ("f_o", "f_rm", "f_ext", "x")
 #: Rows of the output array: motor command, F_e, reference-model input, F_comp, mechanism input,
 #: reference velocity, sliding variable, sliding flag (1.0/0.0), velocity estimate, the PD's
 #: output as used (``u``) and plain (``u_pd``: without the proportional low-pass, the safety net's
-#: fallback).
+#: fallback), and the axis' flags (the sliding flag, plus the net's level flags from :func:`law_net_step`).
 OUT_FIELDS: tuple[str, ...] = ("f_mot", "f_e", "f_in", "f_comp", "f_sys", "v_hat", "s", "sliding", "v_meas", "u",
-                               "u_pd")
+                               "u_pd", "flags")
 
 N_COEF, N_STATE, N_IN, N_OUT = len(COEF_FIELDS), len(STATE_FIELDS), len(IN_FIELDS), len(OUT_FIELDS)
 _C = COEF_FIELDS.index
@@ -113,9 +115,9 @@ S_OX, S_OV, S_EF, S_EF_PREV, S_E_PREV, S_PF = _S("ox"), _S("ov"), _S("ef"), _S("
 S_VY, S_VU, S_OH = _S("vy0"), _S("vu0"), _S("oh0")  # first of MAX_STAGES / MAX_STAGES / MAX_HISTORY
 
 I_F_O, I_F_RM, I_F_EXT, I_X = 0, 1, 2, 3
-O_F_MOT, O_F_E, O_F_IN, O_F_COMP, O_F_SYS, O_V_HAT, O_S, O_SLIDING, O_V_MEAS, O_U, O_U_PD = (
+O_F_MOT, O_F_E, O_F_IN, O_F_COMP, O_F_SYS, O_V_HAT, O_S, O_SLIDING, O_V_MEAS, O_U, O_U_PD, O_FLAGS = (
     _O("f_mot"), _O("f_e"), _O("f_in"), _O("f_comp"), _O("f_sys"), _O("v_hat"), _O("s"), _O("sliding"),
-    _O("v_meas"), _O("u"), _O("u_pd"))
+    _O("v_meas"), _O("u"), _O("u_pd"), _O("flags"))
 
 #: Force-law modes, as ``haptic.signals.MODES`` numbers them (the step's ``mode`` argument).
 MODE_NONE, MODE_PD, MODE_PD_SM = 0, 1, 2
@@ -423,6 +425,7 @@ def law_step(coef, state, axes, inp, mode, out):
         out[O_V_MEAS, i] = v
         out[O_U, i] = u
         out[O_U_PD, i] = u_pd
+        out[O_FLAGS, i] = out[O_SLIDING, i]
 
 
 def law_step_one(coef, state, axes, inp, mode, out, i, f_o, f_rm, f_ext, x):
@@ -440,4 +443,37 @@ def law_step_one(coef, state, axes, inp, mode, out, i, f_o, f_rm, f_ext, x):
     inp[I_X, i] = x
     law_step(coef, state, axes, inp, mode, out)
     return (out[O_F_MOT, i], out[O_F_E, i], out[O_F_IN, i], out[O_F_COMP, i], out[O_F_SYS, i], out[O_V_HAT, i],
-            out[O_S, i], out[O_SLIDING, i], out[O_V_MEAS, i], out[O_U, i], out[O_U_PD, i])
+            out[O_S, i], out[O_SLIDING, i], out[O_V_MEAS, i], out[O_U, i], out[O_U_PD, i], out[O_FLAGS, i])
+
+
+def law_net_step(coef, state, axes, inp, mode, out, ncoef, nstate):
+    """:func:`law_step`, then the runtime safety net of each listed axis
+    (``controllers.net_kernel.net_step``, one ``ncoef`` / ``nstate`` row per axis, as ``coef`` /
+    ``state``): the net chooses between the compensator's command (``f_mot``), the PD's (``u_pd``
+    with the slave force and the input force, as mode ``pd`` commands it) and motors off (the
+    mode-none output), blending over its ramp. Where it changes the command, ``f_mot`` and ``f_sys``
+    are what the motors get and a velocity observer predicts from that; when it hands an axis back to
+    the compensator, the axis is re-aligned (:func:`align`); ``flags`` adds the net's level flags.
+
+    ``haptic.force_law.ForceLaw`` runs this (compiled) for a law with a net; ``haptic.kernels``
+    compiles it with ``law_step``, ``net_step`` and ``align`` bound to their compiled forms.
+    """
+    law_step(coef, state, axes, inp, mode, out)
+    for j in range(axes.shape[0]):
+        i = axes[j]
+        nc = ncoef[i]
+        ns = nstate[i]
+        fmot = out[O_F_MOT, i]
+        fo = inp[I_F_O, i]
+        f_pd = out[O_U_PD, i] - inp[I_F_RM, i] + inp[I_F_EXT, i]
+        fm = net_step(nc, ns, out[O_F_E, i], out[O_V_MEAS, i], fmot, f_pd, coef[i, C_NONE])
+        if ns[_nk.NS_REALIGN] != 0.0:
+            align(coef[i], state[i])
+        if fm != fmot:  # the net is blending or holds a lower level
+            out[O_F_MOT, i] = fm
+            out[O_F_SYS, i] = fo + fm
+            if coef[i, C_OBS] != 0.0:  # a velocity observer predicts from what the motors get
+                state[i, S_OH] = fo + fm
+        t = ns[_nk.NS_LEVEL]
+        out[O_FLAGS, i] = out[O_SLIDING, i] + (nc[_nk.NC_FLAG_OFF] if t == 2.0 else
+                                               (nc[_nk.NC_FLAG_PD] if t == 1.0 else 0.0))

@@ -33,6 +33,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from controllers import net_kernel as _nk
+
 __all__ = ["NetParams", "AxisNet", "NET_LEVELS", "TRIP_ENERGY", "TRIP_SATURATION", "TRIP_OSCILLATION"]
 
 NET_LEVELS: tuple[str, ...] = ("pd_sm", "pd", "off")
@@ -116,7 +118,10 @@ class NetParams:
 
 
 class AxisNet:
-    """The net of one axis (module docstring).
+    """The net of one axis (module docstring): ``controllers.net_kernel.net_step`` on the axis'
+    coefficient and state rows, run interpreted (``haptic.force_law.ForceLaw`` runs the same step
+    compiled, inside ``controllers.law_kernel.law_net_step``, on rows it owns; this class then reads
+    them: ``ForceLaw.nets``).
 
     Args:
         params: ``NetParams``.
@@ -126,155 +131,88 @@ class AxisNet:
         rotation: a rotational axis (energies scaled by ``rotation_energy_scale``).
         floor: the level the law runs at when nothing trips (0: pd_sm, 1: a PD law).
         force_gain: ``1 + K_p`` of the axis (the reference model sees ``force_gain F_e``).
+        rows: ``(ncoef_row, nstate_row)`` to use instead of rows of its own (views into a caller's
+            arrays; ``ncoef_row`` must be what :func:`controllers.net_kernel.net_coefficients` gives
+            for the other arguments).
     """
 
-    __slots__ = ("p", "dt_s", "lim", "m_store", "e_tol", "hp_a", "rms_a", "osc_sq", "sat_n", "ramp_d",
-                 "clear_n", "e", "level", "target", "mix", "sat_count", "hp_y", "hp_u", "hp2_y", "hp2_u", "osc", "quiet",
-                 "trips", "last_trip", "sat_pd_n", "transitions", "realign", "floor", "settle_n", "settle", "v_rest", "rest_n", "at_rest", "f_rest", "e_tols",
-                 "fe_y", "fe_u", "felt", "felt_a", "felt_lim", "felt_sign")
+    __slots__ = ("p", "dt_s", "coef", "state")
 
     def __init__(self, params: NetParams, dt_s: float, motor_limit: float, masses: tuple[float, float, float],
-                 rotation: bool = False, floor: int = 0, force_gain: float = 1.0) -> None:
-        if floor not in (0, 1):
-            raise ValueError(f"AxisNet floor must be 0 (pd_sm) or 1 (pd), got {floor!r}")
-        self.floor = floor
+                 rotation: bool = False, floor: int = 0, force_gain: float = 1.0, *, rows=None) -> None:
         self.p = params
         self.dt_s = float(dt_s)
-        self.lim = float(motor_limit)
-        self.m_store = tuple(params.storage_mass_margin * float(m) for m in masses)
-        self.e_tol = params.energy_tolerance_j * (params.rotation_energy_scale if rotation else 1.0)
-        self.e_tols = (self.e_tol, self.e_tol * params.pd_energy_factor, self.e_tol * params.pd_energy_factor)
-        self.hp_a = math.exp(-2.0 * math.pi * params.oscillation_cutoff_hz * dt_s)
-        self.rms_a = math.exp(-dt_s / params.oscillation_window_s)
-        self.osc_sq = (params.oscillation_fraction * self.lim) ** 2
-        self.felt_a = math.exp(-dt_s / params.felt_window_s)
-        self.felt_lim = params.felt_oscillation_n * (params.rotation_felt_scale if rotation else 1.0)
-        self.sat_n = max(1, round(params.saturation_s / dt_s))
-        self.sat_pd_n = max(1, round(params.pd_saturation_s / dt_s))
-        self.ramp_d = dt_s / params.ramp_s
-        self.clear_n = max(1, round(params.clear_s / dt_s))
-        self.settle_n = max(1, round(params.settle_s / dt_s))
-        self.v_rest = params.rest_velocity_m_per_s * (params.rotation_rest_scale if rotation else 1.0)
-        self.rest_n = max(1, round(params.rest_s / dt_s))
-        self.f_rest = params.rest_force_n * (params.rotation_rest_scale * 1e-3 if rotation else 1.0) / force_gain
+        if rows is None:
+            self.coef = _nk.net_coefficients(params, dt_s, motor_limit, masses, rotation=rotation, floor=floor,
+                                             force_gain=force_gain)
+            """The axis' ``NET_COEF_FIELDS`` row."""
+            self.state = _nk.net_rest_state(self.coef)
+            """The axis' ``NET_STATE_FIELDS`` row (advanced in place by :meth:`step`)."""
+        else:
+            self.coef, self.state = rows
         self.reset()
 
     def reset(self) -> None:
         """At the floor level, full credit, detectors at rest, no trips."""
-        self.e = self.e_tols[self.floor]
-        self.level = self.floor
-        """Level the net is at or moving to: 0 pd_sm, 1 pd, 2 off."""
-        self.target = self.floor
-        self.mix = float(self.floor)
-        """Blend position in [0, 2]: 0 pd_sm, 1 pd, 2 off (fractions: a ramp in progress)."""
-        self.sat_count = 0
-        self.hp_y = 0.0
-        self.hp_u = 0.0
-        self.hp2_y = 0.0
-        self.hp2_u = 0.0
-        self.osc = 0.0
-        self.fe_y = 0.0
-        self.fe_u = 0.0
-        self.felt = 0.0
-        self.felt_sign = 0
-        self.quiet = 0
-        self.trips = 0
-        self.last_trip = ""
-        """Cause of the last trip (``energy``, ``saturation``, ``oscillation``; empty: none)."""
-        self.transitions = 0
-        """Level changes so far (down and up)."""
-        self.realign = False
-        """Set for one tick when the level returns to 0 (the caller re-aligns the compensator)."""
-        self.settle = 0
-        self.at_rest = 0
+        self.state[:] = _nk.net_rest_state(self.coef)
 
     def step(self, f_e: float, v: float, f_sm: float, f_pd: float, f_off: float) -> float:
         """One period: port force and velocity, the three laws' motor commands -> the command to apply."""
-        # the observer, with the credit capped at what the current level can hand back
-        m = self.m_store[self.level]
-        e = self.e + f_e * v * self.dt_s
-        cap = 0.5 * m * v * v + self.e_tols[self.level]
-        self.e = e = cap if e > cap else e
-        mix = self.mix
-        if mix <= 1.0:
-            f = (1.0 - mix) * f_sm + mix * f_pd
-        else:
-            f = (2.0 - mix) * f_pd + (mix - 1.0) * f_off
-        # saturation and oscillation of what the motors are told; the oscillation detector sees what they
-        # can apply (clipped at the limit): the demand beyond it is no oscillation (measured: the 2.4 Hz
-        # spiral asks Y for +-200 N, whose 2.4 Hz swing leaked 7-17 N RMS through the 50 Hz high-pass and
-        # tripped the PD to motors off)
-        self.sat_count = self.sat_count + 1 if abs(f) >= 0.98 * self.lim else 0
-        lim = self.lim
-        fc = lim if f > lim else (-lim if f < -lim else f)
-        y = self.hp_a * (self.hp_y + fc - self.hp_u)
-        self.hp_y, self.hp_u = y, fc
-        y2 = self.hp_a * (self.hp2_y + y - self.hp2_u)
-        self.hp2_y, self.hp2_u = y2, y
-        y = y2
-        self.osc = osc = self.rms_a * self.osc + (1.0 - self.rms_a) * y * y
-        y = self.hp_a * (self.fe_y + f_e - self.fe_u)
-        self.fe_y, self.fe_u = y, f_e
-        felt = self.felt * self.felt_a
-        lim = self.felt_lim
-        if y > lim and self.felt_sign != 1:
-            felt += 1.0 if self.felt_sign else 0.0
-            self.felt_sign = 1
-        elif y < -lim and self.felt_sign != -1:
-            felt += 1.0 if self.felt_sign else 0.0
-            self.felt_sign = -1
-        self.felt = felt
-        self.at_rest = self.at_rest + 1 if (abs(v) < self.v_rest and abs(f_e) < self.f_rest) else 0
-        cause = ""
-        if self.settle > 0:  # a level change is blending or has just completed: detectors at rest
-            self.settle -= 1
-            self.e = cap  # the credit restarts from what the mechanism now stores (capped as every tick)
-            self.sat_count = 0
-            self.osc = 0.0
-            self.felt = 0.0
-        elif e < 0.0:
-            cause = TRIP_ENERGY
-        elif self.sat_count >= (self.sat_n if self.target == 0 else self.sat_pd_n):
-            cause = TRIP_SATURATION
-        elif osc > self.osc_sq or (felt >= self.p.felt_alternations and self.target == 0):
-            cause = TRIP_OSCILLATION
-        self.realign = False
-        if cause and self.target < 2:
-            # one level down; a PD that stays saturated (pd_saturation_s) goes on to motors off (a fault
-            # such as a PD amplifying a sensor's bias saturates for good). Straight to motors off from the
-            # compensator was tried: an
-            # axis whose compensator saturated where PD would not (Z, 2 periods, 3 um, firm grip,
-            # 2.4 Hz) then felt the bare mechanism's 47 N instead of PD's 4 N.
-            self.target += 1
-            self.level = self.target
-            self.trips += 1
-            self.transitions += 1
-            self.last_trip = cause
-            self.quiet = 0
-            self.settle = self.settle_n + round(1.0 / self.ramp_d)
-        elif cause:  # already at motors off: the condition must build up again to count
-            self.quiet = 0
-            self.e = self.e_tols[self.level]
-            self.sat_count = 0
-            self.osc = 0.0
-            self.felt = 0.0
-        else:
-            # a level is not quiet while its motors are at the limit (a saturated PD must not hand back to
-            # the compensator before pd_saturation_s has decided)
-            self.quiet = self.quiet + 1 if self.sat_count == 0 else 0
-            back = self.clear_n << min(self.trips, self.p.max_backoff)
-            if self.target > self.floor and self.quiet >= back and (self.target > 1 or self.at_rest >= self.rest_n):
-                self.target -= 1
-                self.level = self.target
-                self.transitions += 1
-                self.quiet = 0
-                self.settle = self.settle_n + round(1.0 / self.ramp_d)
-                if self.target == 0:
-                    self.realign = True
-        t = self.target
-        if mix < t:
-            mix = min(float(t), mix + self.ramp_d)
-        elif mix > t:
-            mix = max(float(t), mix - self.ramp_d)
-        self.mix = mix
-        return f
+        return float(_nk.net_step(self.coef, self.state, f_e, v, f_sm, f_pd, f_off))
+
+    @property
+    def floor(self) -> int:
+        """The level the law runs at when nothing trips (0: pd_sm, 1: a PD law)."""
+        return int(self.coef[_nk.NC_FLOOR])
+
+    @property
+    def target(self) -> int:
+        """Level the net is at or moving to: 0 pd_sm, 1 pd, 2 off."""
+        return int(self.state[_nk.NS_LEVEL])
+
+    level = target
+
+    @property
+    def mix(self) -> float:
+        """Blend position in [0, 2]: 0 pd_sm, 1 pd, 2 off (fractions: a ramp in progress)."""
+        return float(self.state[_nk.NS_MIX])
+
+    @property
+    def e(self) -> float:
+        """The observer's energy credit [J]."""
+        return float(self.state[_nk.NS_E])
+
+    @property
+    def trips(self) -> int:
+        """Trips so far."""
+        return int(self.state[_nk.NS_TRIPS])
+
+    @property
+    def transitions(self) -> int:
+        """Level changes so far (down and up)."""
+        return int(self.state[_nk.NS_TRANSITIONS])
+
+    @property
+    def last_trip(self) -> str:
+        """Cause of the last trip (``energy``, ``saturation``, ``oscillation``; empty: none)."""
+        return _nk.TRIP_CODES[int(self.state[_nk.NS_LAST_TRIP])]
+
+    @property
+    def realign(self) -> bool:
+        """True for the one tick where the level returned to 0 (the caller re-aligns the compensator)."""
+        return bool(self.state[_nk.NS_REALIGN])
+
+    @property
+    def settle(self) -> int:
+        """Ticks left with the detectors held at rest after a level change."""
+        return int(self.state[_nk.NS_SETTLE])
+
+    @property
+    def m_store(self) -> tuple[float, float, float]:
+        """The masses levels 0, 1, 2 may hand back, times ``storage_mass_margin`` [kg or kg m^2]."""
+        return tuple(self.coef[_nk.NC_M0: _nk.NC_M0 + 3].tolist())
+
+    @property
+    def e_tols(self) -> tuple[float, float, float]:
+        """The energy tolerance of levels 0, 1, 2 [J]."""
+        return tuple(self.coef[_nk.NC_ET0: _nk.NC_ET0 + 3].tolist())

@@ -1,7 +1,8 @@
 """The force law of the spine (``ForceLaw``, step 3 of a tick in ``haptic.loop``'s docstring):
 PD on the force error, the reference model and the sliding-mode compensator, the safety net.
-The first three are ``controllers.law_kernel`` (written once, compiled by ``haptic.kernels``, also
-what ``haptic.batch`` runs); the net stays here, per axis in Python. ``haptic.loop`` re-exports it."""
+All four are written once in ``controllers`` (``law_kernel`` and ``net_kernel``), compiled by
+``haptic.kernels``; the law alone is also what ``haptic.batch`` runs. One compiled call a tick
+(``law_kernel.law_net_step`` with a net, ``law_step`` without). ``haptic.loop`` re-exports it."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ import numpy as np
 from controllers import CompensatorParams, PDParams
 from controllers import law_kernel as _lk
 from controllers.passivity import AxisNet, NetParams
-from haptic.kernels import law_step, law_step_one, warm_up
+from controllers import net_kernel as _nk
+from haptic.kernels import law_net_step, law_step, law_step_one, warm_up
 from haptic.params import ReferenceModelParams
 from haptic.signals import FLAG_NET_OFF, FLAG_NET_PD, MODES
 
@@ -32,7 +34,7 @@ gc.freeze()
 
 class ForceLaw:
     """Step 3 of the tick: the master's force law (``haptic.loop``'s docstring): one call of the compiled
-    ``controllers.law_kernel.law_step`` for its axes, then the safety net per axis in Python.
+    ``controllers.law_kernel.law_step`` for its axes (``law_net_step`` with the safety net).
 
     Args:
         mode: ``"none"``, ``"pd"`` or ``"pd_sm"``.
@@ -96,15 +98,22 @@ class ForceLaw:
         warm_up()  # (done at import; microseconds) the kernel is ready before the first tick
         self.net_params = net if mode != "none" else None
         self.nets: list[AxisNet] | None = None
-        """The safety net of each axis (None: no net)."""
+        """The safety net of each axis (None: no net): views of the rows :meth:`step` runs."""
+        self.ncoef = self.nstate = None
         if self.net_params is not None:
             if motor_limit is None or plant_mass_kg is None or len(motor_limit) != 6 or len(plant_mass_kg) != 6:
                 raise ValueError("the safety net needs motor_limit and plant_mass_kg (six values each)")
-            self.nets = [AxisNet(net, dt_s, float(motor_limit[i]),
-                                 (reference[i].mass_kg, float(plant_mass_kg[i]), float(plant_mass_kg[i])),
-                                 rotation=i >= 3, floor=0 if mode == "pd_sm" else 1,
-                                 force_gain=1.0 + pd[i].kp)
-                         for i in range(6)]
+            floor = 0 if mode == "pd_sm" else 1
+            args = [(net, dt_s, float(motor_limit[i]), (reference[i].mass_kg, float(plant_mass_kg[i]),
+                                                        float(plant_mass_kg[i])), i >= 3, floor, 1.0 + pd[i].kp)
+                    for i in range(6)]
+            self.ncoef = np.array([_nk.net_coefficients(a[0], a[1], a[2], a[3], rotation=a[4], floor=a[5],
+                                                        force_gain=a[6], flag_pd=FLAG_NET_PD if floor == 0 else 0.0,
+                                                        flag_off=FLAG_NET_OFF) for a in args])
+            """The net's constants, one ``controllers.net_kernel.NET_COEF_FIELDS`` row per axis."""
+            self.nstate = _nk.net_rest_state(self.ncoef)
+            """The net's state, one ``NET_STATE_FIELDS`` row per axis (advanced in place by :meth:`step`)."""
+            self.nets = [AxisNet(*a, rows=(self.ncoef[i], self.nstate[i])) for i, a in enumerate(args)]
         self.reset()
 
     def reset(self) -> None:
@@ -133,57 +142,48 @@ class ForceLaw:
         self.v_meas = [0.0] * 6
         """The compensator's velocity estimate per axis [m/s, rad/s] (what the safety net watches)."""
         self._u_pd = [0.0] * 6
-        self.flags = self.sliding if self.nets is None else [0.0] * 6
+        self.flags = [0.0] * 6
         """The law's per-axis flags: sliding, plus the net's FLAG_NET_PD / FLAG_NET_OFF."""
         # The references step() works with, in one tuple (one attribute load instead of ~20 per
         # tick). The lists are changed in place only; a rebound attribute counts from the next reset.
         axes = self.axes
-        self._hot = (law_step, law_step_one, self.coef, self.state, self._axes, self._inp, self._out, self._mode,
-                     axes[0] if len(axes) == 1 else None, sorted(axes) == list(range(6)), axes, self.f_mot, self.f_e, self.f_in,
-                     self.f_comp, self.f_sys, self.v_hat, self.s, self.sliding, self.v_meas, self._u_pd, self.nets,
-                     self.flags, self.none_output, self._obs)
+        net = self.nets is not None
+        self._hot = (law_step, law_step_one, law_net_step, self.coef, self.state, self._axes, self._inp, self._out,
+                     self._mode, axes[0] if len(axes) == 1 and not net else None, sorted(axes) == list(range(6)), axes,
+                     self.f_mot, self.f_e, self.f_in, self.f_comp, self.f_sys, self.v_hat, self.s, self.sliding,
+                     self.v_meas, self._u_pd, self.ncoef, self.nstate, self.flags)
 
     def step(self, f_o: list, f_rm: list, f_ext: list, x_m: list) -> list:
         """One period: measured F_o, scaled slave force F_rm, input force F_ext and pose x_m -> F_mot.
 
         All arguments and the result are plain lists of six floats (AXIS_NAMES order). The PD,
         compensator and motor command of every axis are one call of the compiled
-        ``controllers.law_kernel.law_step``; the safety net then runs per axis in Python. The per-axis
+        ``controllers.law_kernel.law_step`` (``law_net_step``: the safety net in the same call). The per-axis
         results (``f_e``, ``f_in``, ``f_comp``, ``f_sys``, ``v_hat``, ``s``, ``sliding``, ``v_meas``)
         stay readable until the next step.
         """
-        (step, step_one, coef, state, axes_a, inp, out, mode, one, six, axes, fmot, fe_l, fin_l, fc_l, fs_l, vh_l, s_l, sl_l,
-         vm_l, upd, nets, flags, none, obs) = self._hot
+        (step, step_one, step_net, coef, state, axes_a, inp, out, mode, one, six, axes, fmot, fe_l, fin_l, fc_l, fs_l,
+         vh_l, s_l, sl_l, vm_l, upd, ncoef, nstate, flags) = self._hot
         # Python lists in, the kernel, lists out, the cheapest ways measured (timeit): one axis (the
         # pulse runs) through law_step_one (floats in, a tuple out: 0.9 against 1.4 us with array
         # writes and a tolist); more axes: one 4x6 slice assignment in, one tolist out
         if one is not None:
             i = one
-            fmot[i], fe_l[i], fin_l[i], fc_l[i], fs_l[i], vh_l[i], s_l[i], sl_l[i], vm_l[i], _, upd[i] = \
+            fmot[i], fe_l[i], fin_l[i], fc_l[i], fs_l[i], vh_l[i], s_l[i], sl_l[i], vm_l[i], _, upd[i], flags[i] = \
                 step_one(coef, state, axes_a, inp, mode, out, i, f_o[i], f_rm[i], f_ext[i], x_m[i])
-        else:
-            inp[:] = (f_o, f_rm, f_ext, x_m)
+            return fmot
+        inp[:] = (f_o, f_rm, f_ext, x_m)
+        if ncoef is None:
             step(coef, state, axes_a, inp, mode, out)
-            r = out.tolist()
-            if six:
-                fmot[:], fe_l[:], fin_l[:], fc_l[:], fs_l[:], vh_l[:], s_l[:], sl_l[:], vm_l[:], _, upd[:] = r
-            else:
-                for i in axes:
-                    fmot[i], fe_l[i], fin_l[i], fc_l[i], fs_l[i], vh_l[i], s_l[i], sl_l[i], vm_l[i], _, upd[i] = \
-                        [row[i] for row in r]
-        if nets is not None:
+        else:  # the law and the safety net in one compiled call (controllers.law_kernel.law_net_step)
+            step_net(coef, state, axes_a, inp, mode, out, ncoef, nstate)
+        r = out.tolist()
+        if six:
+            fmot[:], fe_l[:], fin_l[:], fc_l[:], fs_l[:], vh_l[:], s_l[:], sl_l[:], vm_l[:], _, upd[:], flags[:] = r
+        else:
             for i in axes:
-                net = nets[i]
-                fm = net.step(fe_l[i], vm_l[i], fmot[i], upd[i] - f_rm[i] + f_ext[i], none[i])
-                if net.realign:
-                    _lk.align(coef[i], state[i])
-                if fm != fmot[i]:  # the net is blending or holds a lower level
-                    fmot[i] = fm
-                    fs_l[i] = f_o[i] + fm
-                    if obs[i]:  # a velocity observer predicts from what the motors get
-                        state[i, _lk.S_OH] = f_o[i] + fm
-                t = net.target
-                flags[i] = sl_l[i] + (FLAG_NET_OFF if t == 2 else (FLAG_NET_PD if t == 1 and net.floor == 0 else 0.0))
+                fmot[i], fe_l[i], fin_l[i], fc_l[i], fs_l[i], vh_l[i], s_l[i], sl_l[i], vm_l[i], _, upd[i], flags[i] = \
+                    [row[i] for row in r]
         return fmot
 
     def align(self, axis: int) -> None:

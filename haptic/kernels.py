@@ -27,8 +27,9 @@ import numba
 import numpy as np
 
 from controllers import law_kernel as _lk
+from controllers import net_kernel as _nk
 
-__all__ = ["law_step", "law_step_one", "warm_up", "warm_up_s"]
+__all__ = ["law_step", "law_step_one", "law_net_step", "net_step", "warm_up", "warm_up_s"]
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 law_step = _jit(_lk.law_step)
@@ -39,6 +40,14 @@ law_step = _jit(_lk.law_step)
 law_step_one = _jit(types.FunctionType(_lk.law_step_one.__code__, {**vars(_lk), "law_step": law_step},
                                        "law_step_one", _lk.law_step_one.__defaults__))
 """``controllers.law_kernel.law_step_one`` around the compiled step (one axis, floats in, tuple out)."""
+net_step = _jit(_nk.net_step)
+"""``controllers.net_kernel.net_step`` compiled (one axis' safety net)."""
+_align = _jit(_lk.align)
+law_net_step = _jit(types.FunctionType(_lk.law_net_step.__code__,
+                                       {**vars(_lk), "law_step": law_step, "net_step": net_step, "align": _align},
+                                       "law_net_step"))
+"""``controllers.law_kernel.law_net_step`` around the compiled step, net and re-alignment (the same
+code-object trick as ``law_step_one``)."""
 
 #: Seconds the first :func:`warm_up` of this process took (compile, or load from the cache); None
 #: before it ran.
@@ -61,6 +70,10 @@ def warm_up() -> float:
             np.zeros((_lk.N_OUT, 1)))
     law_step(*args)
     law_step_one(*args, 0, 0.0, 0.0, 0.0, 0.0)
+    from controllers.passivity import NetParams
+
+    ncoef = _nk.net_coefficients(NetParams(), 4e-4, 60.0, (0.1, 1.0, 1.0))[None]
+    law_net_step(*args, ncoef, _nk.net_rest_state(ncoef))
     dt = time.perf_counter() - t0
     if warm_up_s is None:
         warm_up_s = dt
