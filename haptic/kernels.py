@@ -29,9 +29,12 @@ import numpy as np
 from controllers import law_kernel as _lk
 from controllers import net_kernel as _nk
 
-__all__ = ["law_step", "law_step_one", "law_net_step", "net_step", "warm_up", "warm_up_s"]
+__all__ = ["jit", "law_step", "law_step_one", "law_net_step", "net_step", "warm_up", "warm_up_s"]
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+jit = _jit
+"""The project's compile settings (no fastmath, cached, nogil, numpy's error model): a block whose
+one definition lives elsewhere in ``haptic`` compiles itself with this (``haptic.scaling.limit_rows``)."""
 law_step = _jit(_lk.law_step)
 """``controllers.law_kernel.law_step`` compiled (same arguments)."""
 # law_step_one calls ``law_step`` by its global name: compiled with that name bound to the
@@ -74,6 +77,7 @@ def warm_up() -> float:
 
     ncoef = _nk.net_coefficients(NetParams(), 4e-4, 60.0, (0.1, 1.0, 1.0))[None]
     law_net_step(*args, ncoef, _nk.net_rest_state(ncoef))
+    import haptic.scaling  # noqa: F401 - the slave limiter's kernel compiles (or loads) at its import
     dt = time.perf_counter() - t0
     if warm_up_s is None:
         warm_up_s = dt

@@ -415,8 +415,41 @@ def hold_still(duration_s: float, dt_s: float) -> Trajectory:
     return Trajectory(dt_s, z, z.copy(), z.copy())
 
 
+def hand_rows(kg, bg, nkm, nbm, dtm, dt, drive, xh, vh, pos, vel, f):
+    """The hand's one definition: one period of ``n`` hands, one per row (numba subset;
+    :data:`hand_rows_compiled` is it compiled, what :class:`Operator` and :class:`BatchOperator` run).
+
+    Per axis: the grip ``f = k_g (x_h - x_m) + (v_h - v_m) b_g`` acts on the handle; its reaction and
+    the muscles ``-K_m x_h - B_m v_h + drive`` (drive = ``K_m x_d + B_m v_d + m_h a_d``, the intent)
+    move the hand, integrated semi-implicitly: ``v_h += (...) Ts / m_h``, then ``x_h += v_h Ts``.
+
+    Args:
+        kg, bg, nkm, nbm, dtm: (n, 6) grip stiffness and damping, ``-K_m``, ``-B_m``, ``Ts / m_h``.
+        dt: (n,) periods [s]. drive: (n, 6) the intent of this sample.
+        xh, vh: (n, 6) hand pose and velocity, advanced in place.
+        pos, vel: (n, 6) the handle's pose and velocity. f: (n, 6) out: the grip force on the handle.
+    """
+    for i in range(xh.shape[0]):
+        for j in range(6):
+            fi = kg[i, j] * (xh[i, j] - pos[i, j]) + (vh[i, j] - vel[i, j]) * bg[i, j]
+            f[i, j] = fi
+            vhi = vh[i, j] + (nkm[i, j] * xh[i, j] + nbm[i, j] * vh[i, j] + drive[i, j] - fi) * dtm[i, j]
+            vh[i, j] = vhi
+            xh[i, j] = xh[i, j] + vhi * dt[i]
+
+
+from haptic.kernels import jit as _jit  # noqa: E402 - below the definition it compiles
+
+hand_rows_compiled = _jit(hand_rows)
+""":func:`hand_rows` compiled (``haptic.kernels.jit``), loaded or compiled here at import."""
+_z = np.zeros((1, 6))
+hand_rows_compiled(_z, _z, _z, _z, _z, np.zeros(1), _z, _z.copy(), _z.copy(), _z, _z, _z.copy())
+del _z
+
+
 class Operator:
     """Hand impedance following a ``Trajectory``; ``step`` returns the grip force on the handle.
+    The maths is :func:`hand_rows` (compiled) on a one-row state.
 
     Args:
         trajectory: the intended path (pose relative to ``home``).
@@ -425,7 +458,7 @@ class Operator:
     """
 
     __slots__ = ("traj", "hand", "home", "dt_s", "m", "km", "bm", "kg", "bg", "_xh", "_vh",
-                 "force", "_k", "_drive_l", "_kg", "_bg", "_nkm", "_nbm", "_dtm", "_f_l", "_n", "_intended")
+                 "force", "_k", "_drive", "_n", "_intended", "_pv", "_f2", "_coef")
 
     def __init__(self, trajectory: Trajectory, hand: HandParams = HandParams(), home: np.ndarray | None = None) -> None:
         self.traj = trajectory
@@ -433,44 +466,44 @@ class Operator:
         self.home = np.zeros(6) if home is None else np.asarray(home, dtype=np.float64).copy()
         self.dt_s = trajectory.dt_s
         self.m, self.km, self.bm, self.kg, self.bg = hand.per_axis()
-        self._xh = [0.0] * 6
-        self._vh = [0.0] * 6
+        self._xh = np.zeros((1, 6))
+        self._vh = np.zeros((1, 6))
         self.force = np.zeros(6)
         """(6,) the last grip force/torque on the handle [N, N m], world frame: the felt force."""
-        # Intent-dependent part of the muscle force, precomputed for the whole path (plain floats,
-        # one list per sample): K_m x_d + B_m v_d + m_h a_d.
+        # Intent-dependent part of the muscle force, precomputed for the whole path (one (1, 6) block
+        # per sample): K_m x_d + B_m v_d + m_h a_d.
         tr = trajectory
-        self._drive_l = (self.km * (tr.pos + self.home) + self.bm * tr.vel + self.m * tr.acc).tolist()
+        drive = self.km * (tr.pos + self.home) + self.bm * tr.vel + self.m * tr.acc
+        self._drive = np.ascontiguousarray(drive[:, None, :])
         self._n = tr.n_steps
         self._intended = (tr.pos + self.home).tolist()
-        self._kg, self._bg = self.kg.tolist(), self.bg.tolist()
-        self._nkm, self._nbm = (-self.km).tolist(), (-self.bm).tolist()
-        self._dtm = (self.dt_s / self.m).tolist()
-        self._f_l = [0.0] * 6
+        self._coef = (self.kg[None].copy(), self.bg[None].copy(), -self.km[None], -self.bm[None],
+                      (self.dt_s / self.m)[None], np.array([self.dt_s]))
+        self._pv = np.zeros((2, 1, 6))  # the handle's pose and velocity, as the kernel's rows
+        self._f2 = self.force.reshape(1, 6)  # the same memory as ``force``
         self.reset()
 
     def reset(self) -> None:
         """Hand at the path's first point, at rest."""
-        self._xh = (self.traj.pos[0] + self.home).tolist()
-        self._vh = self.traj.vel[0].tolist()
+        self._xh[0] = self.traj.pos[0] + self.home
+        self._vh[0] = self.traj.vel[0]
         self.force[:] = 0.0
-        self._f_l = [0.0] * 6
         self._k = 0
 
     @property
     def x_h(self) -> np.ndarray:
         """(6,) hand pose [m, rad] (a copy; :meth:`set_hand` sets it)."""
-        return np.array(self._xh)
+        return self._xh[0].copy()
 
     @property
     def x_h_l(self) -> list:
-        """The hand pose as six floats (the live state: do not modify)."""
-        return self._xh
+        """The hand pose as six floats (a new list)."""
+        return self._xh[0].tolist()
 
     @property
     def v_h(self) -> np.ndarray:
         """(6,) hand velocity [m/s, rad/s] (a copy)."""
-        return np.array(self._vh)
+        return self._vh[0].copy()
 
     def set_hand(self, pos, vel=None) -> None:
         """Put the hand at ``pos`` (6,) [m, rad] with velocity ``vel`` (default at rest)."""
@@ -478,8 +511,8 @@ class Operator:
         v = np.zeros(6) if vel is None else np.asarray(vel, dtype=np.float64)
         if p.shape != (6,) or v.shape != (6,) or not (np.isfinite(p).all() and np.isfinite(v).all()):
             raise ValueError(f"hand pose and velocity must be six finite values, got {pos!r}, {vel!r}")
-        self._xh = p.tolist()
-        self._vh = v.tolist()
+        self._xh[0] = p
+        self._vh[0] = v
 
     @property
     def step_index(self) -> int:
@@ -497,37 +530,27 @@ class Operator:
     def step_l(self, pos: list, vel: list) -> list:
         """Advance one period: handle pose ``pos`` and velocity ``vel`` (six floats each) -> grip force.
 
-        The returned force (a list of six floats, reused by the next call) acts on the handle
-        (apply it as the operator wrench); its reaction acts on the hand, which is then
-        integrated to the next sample (semi-implicit Euler). Plain floats: for one 6-vector the
-        arithmetic is cheaper than a dozen numpy calls.
+        The returned force (a new list of six floats; ``force`` holds it as an array) acts on the
+        handle (apply it as the operator wrench); its reaction acts on the hand, which is then
+        integrated to the next sample (semi-implicit Euler, :func:`hand_rows`).
         """
         k = self._k if self._k < self._n else self._n - 1
-        d = self._drive_l[k]
-        xh, vh = self._xh, self._vh
-        f = self._f_l
-        kg, bg, nkm, nbm, dtm, dt = self._kg, self._bg, self._nkm, self._nbm, self._dtm, self.dt_s
-        for i in range(6):
-            # grip: k_g (x_h - x_m) + b_g (v_h - v_m)
-            fi = kg[i] * (xh[i] - pos[i]) + (vh[i] - vel[i]) * bg[i]
-            f[i] = fi
-            # muscles: K_m (x_d - x_h) + B_m (v_d - v_h) + m_h a_d, minus the grip reaction
-            vhi = vh[i] + (nkm[i] * xh[i] + nbm[i] * vh[i] + d[i] - fi) * dtm[i]
-            vh[i] = vhi
-            xh[i] = xh[i] + vhi * dt
+        pv = self._pv
+        pv[:, 0] = (pos, vel)
+        kg, bg, nkm, nbm, dtm, dt = self._coef
+        hand_rows_compiled(kg, bg, nkm, nbm, dtm, dt, self._drive[k], self._xh, self._vh, pv[0], pv[1], self._f2)
         self._k += 1
-        return f
+        return self.force.tolist()
 
     def step(self, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
         """``step_l`` for (6,) arrays; returns ``self.force`` (updated in place)."""
-        self.force[:] = self.step_l(np.asarray(pos, dtype=np.float64).tolist(), np.asarray(vel, dtype=np.float64).tolist())
+        self.step_l(np.asarray(pos, dtype=np.float64).tolist(), np.asarray(vel, dtype=np.float64).tolist())
         return self.force
 
 
 class BatchOperator:
-    """N ``Operator``s stepped together on (N, 6) arrays: :meth:`Operator.step_l`'s arithmetic in
-    its order (``haptic.batch``; tests compare the two bit for bit). Paths of different lengths
-    hold their last sample, as ``Operator`` does.
+    """N ``Operator``s stepped together on (N, 6) arrays: the same :func:`hand_rows`, one row per
+    hand (``haptic.batch``). Paths of different lengths hold their last sample, as ``Operator`` does.
 
     Args:
         operators: the N hands (their paths, impedances and homes; their own state is not used).
@@ -545,18 +568,14 @@ class BatchOperator:
         self._intended = np.empty((nmax, n, 6))
         for i, h in enumerate(hands):
             tr, k = h.traj, h.traj.n_steps
-            self._drive[:k, i] = h.km * (tr.pos + h.home) + h.bm * tr.vel + h.m * tr.acc
+            self._drive[:k, i] = h._drive[:, 0]
             self._intended[:k, i] = tr.pos + h.home
             self._drive[k:, i] = self._drive[k - 1, i]
             self._intended[k:, i] = self._intended[k - 1, i]
         self._x0 = np.array([h.traj.pos[0] + h.home for h in hands])
         self._v0 = np.array([h.traj.vel[0] for h in hands])
-        self._kg = np.array([h.kg for h in hands])
-        self._bg = np.array([h.bg for h in hands])
-        self._nkm = -np.array([h.km for h in hands])
-        self._nbm = -np.array([h.bm for h in hands])
-        self._dtm = np.array([h.dt_s / h.m for h in hands])
-        self._dt = np.array([h.dt_s for h in hands])[:, None]
+        self._coef = tuple(np.ascontiguousarray(np.concatenate([h._coef[j] for h in hands])) for j in range(6))
+        self._f = np.zeros((n, 6))
         self.reset()
 
     def reset(self) -> None:
@@ -565,11 +584,12 @@ class BatchOperator:
         self._vh = self._v0.copy()
 
     def step(self, k: int, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
-        """Sample ``k``: handle poses and velocities (N, 6) -> grip forces (N, 6) on the handles."""
-        xh, vh = self._xh, self._vh
-        f = self._kg * (xh - pos) + (vh - vel) * self._bg
-        vh = vh + (self._nkm * xh + self._nbm * vh + self._drive[min(k, self._drive.shape[0] - 1)] - f) * self._dtm
-        self._xh, self._vh = xh + vh * self._dt, vh
+        """Sample ``k``: handle poses and velocities (N, 6) -> grip forces (N, 6) on the handles (a
+        new array each sample)."""
+        f = np.empty((self.n, 6))
+        kg, bg, nkm, nbm, dtm, dt = self._coef
+        hand_rows_compiled(kg, bg, nkm, nbm, dtm, dt, self._drive[min(k, self._drive.shape[0] - 1)], self._xh,
+                           self._vh, np.ascontiguousarray(pos), np.ascontiguousarray(vel), f)
         return f
 
     def intended(self, k: int) -> np.ndarray:

@@ -256,6 +256,52 @@ class SafetyLimits:
                 raise ValueError(f"SafetyLimits.{name} must be > 0 (inf disables), got {v!r}")
 
 
+def limit_rows(lim, stp, rate_on, y, u, hit):
+    """The limiter's one definition: one step of ``n`` limiters, one per row (numba subset;
+    :data:`limit_rows_compiled` is it compiled, what :class:`SafetyLimiter` and
+    :class:`BatchSafetyLimiter` run).
+
+    Per row and 3-vector group: ``d = u - y``; if any |d_i| > the group's step, d is scaled by the
+    largest ratio (rate); then if any |y + d| > the group's limit, the sum is scaled likewise
+    (magnitude), so the output keeps its direction.
+
+    Args:
+        lim: (n, 2) magnitude limits (translation, rotation group).
+        stp: (n, 2) largest change per step (1e300 where a rate is unlimited).
+        rate_on: (n,) 1.0 where any rate limit acts.
+        y: (n, 6) the last outputs, replaced by the new ones.
+        u: (n, 6) the requests.
+        hit: (n, 2) out: 1.0 where the rate / the magnitude limit acted this step.
+    """
+    for i in range(y.shape[0]):
+        hit_rate = 0.0
+        hit_mag = 0.0
+        for grp in range(2):
+            g = 3 * grp
+            d0, d1, d2 = u[i, g] - y[i, g], u[i, g + 1] - y[i, g + 1], u[i, g + 2] - y[i, g + 2]
+            if rate_on[i] != 0.0:
+                r = max(abs(d0), abs(d1), abs(d2)) / stp[i, grp]
+                if r > 1.0:
+                    d0, d1, d2 = d0 / r, d1 / r, d2 / r
+                    hit_rate = 1.0
+            n0, n1, n2 = y[i, g] + d0, y[i, g + 1] + d1, y[i, g + 2] + d2
+            r = max(abs(n0), abs(n1), abs(n2)) / lim[i, grp]
+            if r > 1.0:
+                n0, n1, n2 = n0 / r, n1 / r, n2 / r
+                hit_mag = 1.0
+            y[i, g], y[i, g + 1], y[i, g + 2] = n0, n1, n2
+        hit[i, 0] = hit_rate
+        hit[i, 1] = hit_mag
+
+
+from haptic.kernels import jit as _jit  # noqa: E402 - below the definition it compiles
+
+limit_rows_compiled = _jit(limit_rows)
+""":func:`limit_rows` compiled (``haptic.kernels.jit``: no fastmath, cached); compiled or loaded from
+numba's cache here, at import, so that no loop's first tick carries it (``haptic.kernels.warm_up``)."""
+limit_rows_compiled(np.ones((1, 2)), np.ones((1, 2)), np.zeros(1), np.zeros((1, 6)), np.zeros((1, 6)), np.zeros((1, 2)))
+
+
 class SafetyLimiter:
     """Clamp a 6-vector in magnitude and rate, keeping the direction of each 3-vector group.
 
@@ -265,6 +311,7 @@ class SafetyLimiter:
     ``rate Ts`` per step along the requested change, the magnitude stage then only shrinks it
     towards the origin, so with the rate limit idle the output is parallel to the input. ``magnitude_clamps`` and ``rate_clamps``
     count the steps where a limit acted; ``clamped`` says whether the last step was clamped.
+    The maths is :func:`limit_rows` (compiled) on a one-row state.
 
     Args:
         limits: the limits.
@@ -272,20 +319,23 @@ class SafetyLimiter:
         initial: (6,) starting output (default zeros).
     """
 
-    __slots__ = ("limits", "dt_s", "_lim", "_step", "_rate_on", "y", "y_l", "magnitude_clamps", "rate_clamps",
-                 "clamped")
+    __slots__ = ("limits", "dt_s", "_lim", "_step", "_rate_on", "_k", "_y2", "_u2", "_hit", "y", "y_l",
+                 "magnitude_clamps", "rate_clamps", "clamped")
 
     def __init__(self, limits: SafetyLimits, dt_s: float, initial: np.ndarray | None = None) -> None:
         check_positive("dt_s", dt_s)
         self.limits = limits
         self.dt_s = dt_s
-        # Plain floats: for one 6-vector, Python arithmetic is ~5x cheaper than a dozen numpy calls.
         self._lim = (limits.max_translation, limits.max_rotation)
         rt, rr = limits.max_translation_rate_per_s, limits.max_rotation_rate_per_s
         self._rate_on = math.isfinite(rt) or math.isfinite(rr)
         self._step = (rt * dt_s if math.isfinite(rt) else 1e300, rr * dt_s if math.isfinite(rr) else 1e300)
         self.y = np.zeros(6)
         """(6,) the last output (the array ``step`` returns)."""
+        self._y2 = self.y.reshape(1, 6)  # the same memory, as the kernel's one row
+        self._u2 = np.zeros((1, 6))
+        self._hit = np.zeros((1, 2))
+        self._k = (np.array([self._lim]), np.array([self._step]), np.array([1.0 if self._rate_on else 0.0]))
         self.y_l = [0.0] * 6
         """The last output as six floats (the same values as ``y``; the spine's tick reads it)."""
         self.reset(initial)
@@ -305,11 +355,12 @@ class SafetyLimiter:
         self.rate_clamps = 0
         self.clamped = False
 
-    def step(self, u: np.ndarray) -> np.ndarray:
-        """Limit the requested (6,) value ``u``; return the output (an internal buffer).
+    def step(self, u) -> np.ndarray:
+        """Limit the requested (6,) value ``u`` (an array or six floats); return the output (an
+        internal buffer; ``y_l`` holds it as floats).
 
         Raises:
-            ValueError: ``u`` contains NaN or an infinity.
+            ValueError: ``u`` contains NaN or an infinity, or has not six entries.
         """
         v = u.tolist() if isinstance(u, np.ndarray) else (u if type(u) is list else [float(x) for x in u])
         if len(v) != 6:
@@ -317,33 +368,21 @@ class SafetyLimiter:
         s = sum(v)
         if s - s != 0.0 and not all(math.isfinite(x) for x in v):  # NaN/inf anywhere makes s - s NaN
             raise ValueError(f"safety limiter input must be finite, got {v!r}")
-        y = self.y_l
-        hit_rate = hit_mag = False
-        for g in (0, 3):
-            grp = 0 if g == 0 else 1
-            d0, d1, d2 = v[g] - y[g], v[g + 1] - y[g + 1], v[g + 2] - y[g + 2]
-            if self._rate_on:
-                st = self._step[grp]
-                r = max(abs(d0), abs(d1), abs(d2)) / st
-                if r > 1.0:
-                    d0, d1, d2 = d0 / r, d1 / r, d2 / r
-                    hit_rate = True
-            n0, n1, n2 = y[g] + d0, y[g + 1] + d1, y[g + 2] + d2
-            r = max(abs(n0), abs(n1), abs(n2)) / self._lim[grp]
-            if r > 1.0:
-                n0, n1, n2 = n0 / r, n1 / r, n2 / r
-                hit_mag = True
-            y[g], y[g + 1], y[g + 2] = n0, n1, n2
-        self.rate_clamps += hit_rate
-        self.magnitude_clamps += hit_mag
-        self.clamped = hit_rate or hit_mag
-        self.y[:] = y
+        self._u2[0] = v
+        lim, stp, rate = self._k
+        hit = self._hit
+        limit_rows_compiled(lim, stp, rate, self._y2, self._u2, hit)
+        hr, hm = hit[0].tolist()
+        self.rate_clamps += hr != 0.0
+        self.magnitude_clamps += hm != 0.0
+        self.clamped = hr != 0.0 or hm != 0.0
+        self.y_l = self.y.tolist()
         return self.y
 
 
 class BatchSafetyLimiter:
-    """N ``SafetyLimiter``s stepped together on (N, 6) arrays: :meth:`SafetyLimiter.step`'s
-    arithmetic in its order (``haptic.batch``; tests compare the two bit for bit).
+    """N ``SafetyLimiter``s stepped together on (N, 6) arrays: the same :func:`limit_rows`, one
+    row per limiter (``haptic.batch``).
 
     Args:
         limiters: the N limiters whose limits (and period) it runs; their own state is not used.
@@ -354,11 +393,8 @@ class BatchSafetyLimiter:
         n = len(b)
         self._lim = np.array([[x[0], x[1]] for x in b])  # (N, 2): translation, rotation group
         self._step = np.array([[x[2], x[3]] for x in b])
-        self._rate = np.array([x[4] for x in b])
-        self._any_rate = bool(self._rate.any())
-        self._step_cols = np.repeat(self._step, 3, axis=1)
-        self._lim_cols = np.repeat(self._lim, 3, axis=1)
-        self._no_hit = np.zeros(n, dtype=bool)
+        self._rate = np.array([1.0 if x[4] else 0.0 for x in b])
+        self._hit = np.zeros((n, 2))
         self.n = n
         self.reset()
 
@@ -371,35 +407,11 @@ class BatchSafetyLimiter:
 
     def step(self, u: np.ndarray, count: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Limit the (N, 6) requests ``u``; return (outputs, clamped per row). ``count`` (N,) bools:
-        which rows' clamps are counted (default all)."""
-        y = self.y
-        d = u - y
-        ng = y + d
-        if (np.abs(d) / self._step_cols).max() <= 1.0 and (np.abs(ng) / self._lim_cols).max() <= 1.0:
-            # no group reaches a limit (|d_i| / step and |n_i| / limit are the group maxima's ratios
-            # element by element): the output is y + d, as the full path gives
-            self.y = ng
-            return ng, self._no_hit
-        n = self.n
-        ynew = np.empty((n, 6))
-        hit_rate = np.zeros(n, dtype=bool)
-        hit_mag = np.zeros(n, dtype=bool)
-        for g, grp in ((0, 0), (3, 1)):
-            dg = d[:, g: g + 3]
-            if self._any_rate:
-                r = np.abs(dg).max(axis=1) / self._step[:, grp]
-                big = (r > 1.0) & self._rate
-                if big.any():
-                    dg = np.where(big[:, None], dg / np.where(big, r, 1.0)[:, None], dg)
-                    hit_rate |= big
-            ng = y[:, g: g + 3] + dg
-            r = np.abs(ng).max(axis=1) / self._lim[:, grp]
-            big = r > 1.0
-            if big.any():
-                ng = np.where(big[:, None], ng / np.where(big, r, 1.0)[:, None], ng)
-                hit_mag |= big
-            ynew[:, g: g + 3] = ng
-        self.y = ynew
-        inc = hit_rate.astype(np.int64) + hit_mag
+        which rows' clamps are counted (default all). The outputs are a new array each step."""
+        y = self.y.copy()
+        hit = self._hit
+        limit_rows_compiled(self._lim, self._step, self._rate, y, np.ascontiguousarray(u, dtype=np.float64), hit)
+        self.y = y
+        inc = (hit[:, 0] != 0.0).astype(np.int64) + (hit[:, 1] != 0.0)
         self.clamps += inc if count is None else inc * count
-        return ynew, hit_rate | hit_mag
+        return y, inc > 0
