@@ -39,6 +39,7 @@ import numpy as np
 
 from controllers import CompensatorParams, PDParams
 from controllers import design as rules
+from haptic.kernels import law_step
 from haptic.operator import HandParams, SpiralPath
 from haptic.params import (
     AXIS_NAMES,
@@ -433,7 +434,7 @@ def _floor_check(design: Design, i: int, rig, grip_scale_max: float) -> float:
             hand_mass_kg=h.mass_kg, muscle_stiffness_n_per_m=h.muscle_stiffness_n_per_m,
             muscle_damping_n_s_per_m=h.muscle_damping_n_s_per_m, grip_stiffness_n_per_m=kg * g,
             grip_damping_n_s_per_m=bg * g, delay_samples=rig.delay_samples() + RIG_DELAY_MARGIN_SAMPLES,
-            amplifier_pole=amp, sensor_pole=sen)
+            amplifier_pole=amp, sensor_pole=sen, step=law_step)
         worst = max(worst, rho)
     return worst
 

@@ -28,6 +28,11 @@ __all__ = ["ForceLaw"]
 # collector's permanent generation: a real-time loop collects once before its first tick, with the
 # device already open, and that collection went from 15 to 200 ms with them (LATE_STATE faults in
 # tests/test_drivers_udp.py's lossy-link run); frozen, it walks only what came after (3 ms).
+# The slave limiter's and the hand's kernels compile (or load) at their modules' import: imported
+# here so that they too come before the device opens and before the freeze.
+from haptic import operator as _operator  # noqa: E402,F401
+from haptic import scaling as _scaling  # noqa: E402,F401
+
 warm_up()
 gc.freeze()
 

@@ -77,7 +77,6 @@ def warm_up() -> float:
 
     ncoef = _nk.net_coefficients(NetParams(), 4e-4, 60.0, (0.1, 1.0, 1.0))[None]
     law_net_step(*args, ncoef, _nk.net_rest_state(ncoef))
-    import haptic.scaling  # noqa: F401 - the slave limiter's kernel compiles (or loads) at its import
     dt = time.perf_counter() - t0
     if warm_up_s is None:
         warm_up_s = dt

@@ -29,6 +29,7 @@ import math
 
 from controllers.design import linearised_loop_spectral_radius
 from haptic.design import Design, calibrated_mass_offsets
+from haptic.kernels import law_step
 from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S, MASTER_AXES
 
 __all__ = ["GRIP_RANGE", "axis_rho", "design_margins", "verify_onset", "verify_encoder", "print_margins"]
@@ -53,17 +54,16 @@ def axis_rho(design: Design, i: int, rig, *, extra_samples: float = 0.0, kv_scal
     amp, sen = _poles(rig)
     h = design.hand
     nu = p.damping_n_s_per_m - (0.65 * p.stribeck_n / p.stribeck_velocity_m_per_s if stribeck else 0.0)
-    if True:
-        r = linearised_loop_spectral_radius(
-            mass_kg=m, damping_n_s_per_m=nu, pd=design.pd[i], compensator=design.compensator[i],
-            reference_mass_kg=design.reference[i].mass_kg,
-            reference_damping_n_s_per_m=design.reference[i].damping_n_s_per_m,
-            dt_s=CONTROL_PERIOD_S, hand_mass_kg=h.mass_kg, muscle_stiffness_n_per_m=h.muscle_stiffness_n_per_m,
-            muscle_damping_n_s_per_m=h.muscle_damping_n_s_per_m,
-            grip_stiffness_n_per_m=h.grip_stiffness_n_per_m * grip_scale,
-            grip_damping_n_s_per_m=h.grip_damping_n_s_per_m * grip_scale,
-            delay_samples=rig.delay_samples() + extra_samples, amplifier_pole=amp, sensor_pole=sen, kv_scale=kv_scale)
-    return r
+    return linearised_loop_spectral_radius(
+        mass_kg=m, damping_n_s_per_m=nu, pd=design.pd[i], compensator=design.compensator[i],
+        reference_mass_kg=design.reference[i].mass_kg,
+        reference_damping_n_s_per_m=design.reference[i].damping_n_s_per_m,
+        dt_s=CONTROL_PERIOD_S, hand_mass_kg=h.mass_kg, muscle_stiffness_n_per_m=h.muscle_stiffness_n_per_m,
+        muscle_damping_n_s_per_m=h.muscle_damping_n_s_per_m,
+        grip_stiffness_n_per_m=h.grip_stiffness_n_per_m * grip_scale,
+        grip_damping_n_s_per_m=h.grip_damping_n_s_per_m * grip_scale,
+        delay_samples=rig.delay_samples() + extra_samples, amplifier_pole=amp, sensor_pole=sen, kv_scale=kv_scale,
+        step=law_step)
 
 
 def _edge(stable, lo: float, hi: float, step: float, *, iters: int = 8) -> float:
