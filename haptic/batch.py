@@ -15,7 +15,8 @@ hand and path, its own force law -- and runs them in lockstep. Per tick it does 
 4. the slave's position scaling and its safety limiter (per 3-vector group, as
    ``haptic.scaling.SafetyLimiter.step``);
 5. the hand (``haptic.operator.Operator.step_l``);
-6. motor offset and clipping, the Stribeck friction level of the period, then the physics.
+6. motor offset and clipping, the Stribeck friction level of the period (``MasterSim``'s own
+   compiled ``actuate_rows`` / ``stribeck_rows`` over N rows), then the physics.
 
 The physics stays MuJoCo's own and per environment: each environment's ``mj_step(model, data,
 n_substeps)`` on its own ``MjData``, exactly the calls the single loop makes, inside one loop that
@@ -54,6 +55,7 @@ from controllers import law_kernel as _lk
 from haptic import mj_native
 from haptic.kernels import law_step, warm_up
 from haptic.loop import FLAG_SLAVE_CLAMP, MODES, SIGNALS, RunRecord
+from haptic.master import actuate_rows_compiled, stribeck_rows_compiled
 from haptic.operator import BatchOperator
 from haptic.scaling import BatchSafetyLimiter
 
@@ -174,12 +176,12 @@ class BatchLoop:
         arr = np.array
         self._off = arr([la.offset_n for la in lay])
         self._lim = arr([la.motor_limit for la in lay])
-        self._nlim = -self._lim
         self._ig = arr([la.inv_gear for la in lay])
         self._gw = arr([la.grip_weight_n for la in lay])
         self._fc = arr([la.coulomb_n for la in lay])
         self._fsv = arr([la.fs_vs2 for la in lay])
         self._vs2 = arr([la.vs2 for la in lay])
+        self._flev_buf = np.zeros((n, 6))
         self._pg = arr([sl["position_gain"] for sl in s_lay])
         self._limiter = BatchSafetyLimiter([sl["limiter"] for sl in s_lay])
         # the force law: every loop's own six kernel rows (its law's coefficients), one kernel call
@@ -278,8 +280,10 @@ class BatchLoop:
         # 5. hand (Operator.step_l, batched)
         grip = self._hands.step(k, x, v)
         xd = self._hands.intended(k + 1)
-        # 6. actuate (MasterSim.actuate): offset, clip, gear
-        mot = np.minimum(np.maximum(fmot + self._off, self._nlim), self._lim)
+        # 6. actuate (MasterSim.actuate's kernel): offset, clip, gear; the masters' ctrl written after the check
+        mot = np.empty((n, 6))
+        mctrl = np.empty((n, 6))
+        actuate_rows_compiled(np.ascontiguousarray(fmot), self._off, self._lim, self._ig, mot, mctrl)
         chk = fmot.sum() + grip.sum()
         if chk - chk != 0.0:  # a NaN or infinity somewhere (cheaper than isfinite on every tick)
             bad = ~(np.isfinite(fmot).all(axis=1) & np.isfinite(grip).all(axis=1)) & self.active
@@ -289,7 +293,7 @@ class BatchLoop:
                                   else f"ValueError: wrench must be finite, got {grip[i].tolist()!r}")
                 self.active[i] = False
         ctrl = self._ctrl
-        ctrl[:, self._c0: self._c0 + 6] = mot * self._ig
+        ctrl[:, self._c0: self._c0 + 6] = mctrl
         ctrl[:, self._sc0: self._sc0 + 6] = ynew
         self._grip_in[:] = grip
         # publish (every signal of sample k, before the physics)
@@ -308,7 +312,9 @@ class BatchLoop:
                 buf[k] = values[name]
         # Stribeck level of the period from the velocity at its start (MasterSim.step)
         if self._stiction:
-            self._flev = self._fc + self._fsv / (v * v + self._vs2)
+            flev = self._flev_buf
+            stribeck_rows_compiled(v, self._fc, self._fsv, self._vs2, flev)
+            self._flev = flev
         self.k = k + 1
         if k + 1 >= self._stop_at:
             self.active &= self.n_ticks > k + 1

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 import operator
-import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,7 +42,6 @@ from haptic.params import AXIS_NAMES, CONTROL_PERIOD_S, MASTER_AXES, AxisPlantPa
 __all__ = ["MasterSim", "MasterLayout", "DEFAULT_TIMESTEP_S", "STICTION_SOLIMP"]
 
 _ZERO6 = (0.0,) * 6  # the wrench of an unread grip sensor
-_PACK6 = struct.Struct("6d").pack_into
 
 #: Largest default physics timestep per friction law: 0.1 ms (4 substeps at Ts = 0.4 ms) with
 #: frictionloss, whose result does not depend on h; 40 us (10 substeps) for the explicit smooth law,
@@ -56,6 +54,43 @@ STICTION_SOLIMP: tuple[float, ...] = (0.9999, 0.9999, 0.001, 0.5, 2.0)
 
 _LAW_STICTION, _LAW_SMOOTH, _LAW_NONE = 0, 1, 2
 _LAW_CODE = {"stiction": _LAW_STICTION, "smooth": _LAW_SMOOTH, "none": _LAW_NONE}
+
+
+def actuate_rows(effort, offset, limit, inv_gear, motor, ctrl):
+    """Actuation, written once (numba subset; :data:`actuate_rows_compiled`, what ``MasterSim`` runs
+    on one row and ``haptic.batch`` on N): per axis the motor force ``F + F_off`` clipped to
+    +-``limit`` (``motor``, at the joint [N, N m]) and the motor's control ``motor / gear``
+    (``ctrl``). All (n, 6); ``motor`` and ``ctrl`` are written."""
+    for i in range(effort.shape[0]):
+        for j in range(6):
+            f = effort[i, j] + offset[i, j]
+            lim = limit[i, j]
+            f = lim if f > lim else (-lim if f < -lim else f)
+            motor[i, j] = f
+            ctrl[i, j] = f * inv_gear[i, j]
+
+
+def stribeck_rows(v, coulomb, fs_vs2, vs2, level):
+    """The Stribeck friction level of a period, written once (numba subset;
+    :data:`stribeck_rows_compiled`): ``F_C + (F_S v_s^2) / (v^2 + v_s^2)`` (Eq. 42) from the velocity
+    at the period's start, held as the ``frictionloss`` of its substeps. All (n, 6); ``level`` is
+    written."""
+    for i in range(v.shape[0]):
+        for j in range(6):
+            w = v[i, j]
+            level[i, j] = coulomb[i, j] + fs_vs2[i, j] / (w * w + vs2[i, j])
+
+
+from haptic.kernels import jit as _jit  # noqa: E402 - below the definitions it compiles
+
+actuate_rows_compiled = _jit(actuate_rows)
+""":func:`actuate_rows` compiled (``haptic.kernels.jit``; compiled or loaded here, at import)."""
+stribeck_rows_compiled = _jit(stribeck_rows)
+""":func:`stribeck_rows` compiled (``haptic.kernels.jit``; compiled or loaded here, at import)."""
+_z = np.zeros((1, 6))
+actuate_rows_compiled(_z, _z, _z, _z, _z.copy(), _z.copy())
+stribeck_rows_compiled(_z, _z, _z, np.ones((1, 6)), _z.copy())
+del _z
 
 
 def _find_id(model, obj: mujoco.mjtObj, name: str, what: str, source: str) -> int:
@@ -212,10 +247,6 @@ class MasterSim:
         a0 = int(act[0])
         self._ctrl = d.ctrl[a0 : a0 + 6]
         self._ctrl_start = a0
-        # six doubles packed straight into MuJoCo's buffers (the hot path's writes, ~1/3 of a
-        # list assignment through numpy; the same IEEE values)
-        self._ctrl_buf = memoryview(self._ctrl)
-        self._fl_buf = memoryview(self._frictionloss_block)
         self._qpos_index = [q_lo + int(i) for i in self._axis_to_qpos]
         self._qvel_index = [lo + int(i) for i in self._axis_to_dof]
         self._xfrc_grip = d.xfrc_applied[self._grip_id]
@@ -242,7 +273,6 @@ class MasterSim:
                 lim[i] = min(lim[i], -model.actuator_ctrlrange[a, 0], model.actuator_ctrlrange[a, 1])
         self.motor_limit = lim * gear
         self.motor_limit.flags.writeable = False
-        self._neg_motor_limit = -self.motor_limit
         self._inv_gear = 1.0 / gear
         self._offset_n = np.array([p.offset_n for p in axes])
 
@@ -258,8 +288,6 @@ class MasterSim:
         self._vs2 = per_dof([p.stribeck_velocity_m_per_s**2 for p in axes])
         self._fs_vs2 = self._stribeck_n * self._vs2
         self._neg_fs_vs2 = -self._fs_vs2
-        # F_C, F_S v_s^2 and v_s^2 per dof in one tuple: step() unpacks it once (18 indexings less)
-        self._stribeck_k = tuple(self._coulomb_n.tolist() + self._fs_vs2.tolist() + self._vs2.tolist())
         model.dof_damping[lo : lo + 6] = per_dof([p.damping_n_s_per_m for p in axes])
         self._law = _LAW_CODE[friction]
         if self._law == _LAW_STICTION:
@@ -281,6 +309,12 @@ class MasterSim:
         self._tmp_b = np.empty(6)
         self._cmd_n = np.zeros(6)
         self._motor_n = np.zeros(6)
+        # the kernels' one-row views: effort, constants and outputs (motor force, MuJoCo's ctrl)
+        self._eff2 = np.zeros((1, 6))
+        self._act_k = (self._offset_n[None].copy(), np.asarray(self.motor_limit)[None].copy(), self._inv_gear[None].copy(),
+                       self._motor_n.reshape(1, 6), self._ctrl.reshape(1, 6))
+        self._str_k = (self._qvel_block.reshape(1, 6), self._coulomb_n[None].copy(), self._fs_vs2[None].copy(),
+                       self._vs2[None].copy(), self._frictionloss_block.reshape(1, 6))
         # The loop spine's MasterSide interface (haptic.loop): plain-float views of the state.
         self.dt_s = self.control_period_s
         self.use_grip_sensor = True
@@ -356,11 +390,8 @@ class MasterSim:
             raise ValueError(f"force_n must have shape (6,), got {f.shape}")
         if not np.isfinite(f).all():
             raise ValueError(f"force_n must be finite, got {f!r}")
-        np.add(f, self._offset_n, out=self._motor_n)
-        # minimum + maximum: np.clip costs ~3x more on a 6-vector.
-        np.minimum(self._motor_n, self.motor_limit, out=self._motor_n)
-        np.maximum(self._motor_n, self._neg_motor_limit, out=self._motor_n)
-        np.multiply(self._motor_n, self._inv_gear, out=self._ctrl)
+        self._eff2[0] = f
+        actuate_rows_compiled(self._eff2, *self._act_k)
         self._motor_l = self._motor_n.tolist()
 
     def set_operator_wrench(self, wrench) -> None:
@@ -387,12 +418,8 @@ class MasterSim:
         law = self._law
         if law == _LAW_STICTION:
             # Stribeck level from the velocity at the start of the period, held for its substeps
-            # (once per control step; the notes' breakaway/creep numbers were measured this way).
-            # Plain floats, F_C + (F_S v_s^2) / (v^2 + v_s^2) in numpy's order (bit-identical).
-            w0, w1, w2, w3, w4, w5 = self._qvel_block.tolist()
-            c0, c1, c2, c3, c4, c5, f0, f1, f2, f3, f4, f5, s0, s1, s2, s3, s4, s5 = self._stribeck_k
-            _PACK6(self._fl_buf, 0, c0 + f0 / (w0 * w0 + s0), c1 + f1 / (w1 * w1 + s1), c2 + f2 / (w2 * w2 + s2),
-                   c3 + f3 / (w3 * w3 + s3), c4 + f4 / (w4 * w4 + s4), c5 + f5 / (w5 * w5 + s5))
+            # (once per control step; the notes' breakaway/creep numbers were measured this way)
+            stribeck_rows_compiled(*self._str_k)
             mujoco.mj_step(m, d, self.n_substeps)
         elif law == _LAW_NONE:
             mujoco.mj_step(m, d, self.n_substeps)
@@ -429,12 +456,9 @@ class MasterSim:
         """
         if not math.isfinite(force_n):
             raise ValueError(f"force_n must be finite, got {force_n!r}")
-        f = force_n + self._offset_n[axis_index]
-        lim = self.motor_limit[axis_index]
-        f = lim if f > lim else (-lim if f < -lim else f)
-        self._motor_n[axis_index] = f
-        self._motor_l = [*self._motor_l[:axis_index], f, *self._motor_l[axis_index + 1:]]
-        self._ctrl[axis_index] = f * self._inv_gear[axis_index]
+        self._eff2[0, axis_index] = force_n
+        actuate_rows_compiled(self._eff2, *self._act_k)
+        self._motor_l = self._motor_n.tolist()
         self.step()
         return self.data.qpos[self._qpos_index[axis_index]]
 
@@ -509,19 +533,9 @@ class MasterSim:
         t = e0 + e1 + e2 + e3 + e4 + e5
         if t - t != 0.0:
             raise ValueError(f"force_n must be finite, got {effort!r}")
-        o0, o1, o2, o3, o4, o5 = self._offset_l
-        l0, l1, l2, l3, l4, l5 = self._lim_l
-        # F + F_off clipped to +-limit, unrolled (the same comparisons as a loop, a third of its cost)
-        f0, f1, f2, f3, f4, f5 = e0 + o0, e1 + o1, e2 + o2, e3 + o3, e4 + o4, e5 + o5
-        f0 = l0 if f0 > l0 else (-l0 if f0 < -l0 else f0)
-        f1 = l1 if f1 > l1 else (-l1 if f1 < -l1 else f1)
-        f2 = l2 if f2 > l2 else (-l2 if f2 < -l2 else f2)
-        f3 = l3 if f3 > l3 else (-l3 if f3 < -l3 else f3)
-        f4 = l4 if f4 > l4 else (-l4 if f4 < -l4 else f4)
-        f5 = l5 if f5 > l5 else (-l5 if f5 < -l5 else f5)
-        self._motor_l = [f0, f1, f2, f3, f4, f5]
-        g0, g1, g2, g3, g4, g5 = self._inv_gear_l
-        _PACK6(self._ctrl_buf, 0, f0 * g0, f1 * g1, f2 * g2, f3 * g3, f4 * g4, f5 * g5)
+        self._eff2[0] = effort
+        actuate_rows_compiled(self._eff2, *self._act_k)
+        self._motor_l = self._motor_n.tolist()
         if hand_wrench is not None:
             t = sum(hand_wrench)
             if t - t != 0.0:

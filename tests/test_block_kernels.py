@@ -114,3 +114,35 @@ def test_hand_oracle_one_step():
     v1 = v0 + (-km * x0 - bm * v0 + drive - f_ref) * DT / m
     np.testing.assert_allclose(op.v_h, v1, rtol=1e-12)
     np.testing.assert_allclose(op.x_h, x0 + v1 * DT, rtol=1e-12, atol=1e-18)
+
+
+def test_actuation_and_stribeck_compiled_equal_interpreted_and_their_oracles():
+    from haptic.master import MasterSim, actuate_rows, actuate_rows_compiled, stribeck_rows, stribeck_rows_compiled
+
+    rng = np.random.default_rng(4)
+    n = 5
+    off = rng.normal(scale=0.1, size=(n, 6))
+    lim = rng.uniform(1.0, 60.0, size=(n, 6))
+    ig = 1.0 / rng.uniform(5.0, 50.0, size=(n, 6))
+    eff = rng.normal(scale=40.0, size=(n, 6))
+    outs = [np.zeros((n, 6)) for _ in range(4)]
+    actuate_rows(eff, off, lim, ig, outs[0], outs[1])
+    actuate_rows_compiled(eff, off, lim, ig, outs[2], outs[3])
+    assert _bits(outs[0]) == _bits(outs[2]) and _bits(outs[1]) == _bits(outs[3])
+    np.testing.assert_array_equal(outs[0], np.clip(eff + off, -lim, lim))  # oracle: offset, then clip
+    np.testing.assert_array_equal(outs[1], outs[0] * ig)
+    assert (np.abs(eff + off) > lim).any() and (np.abs(eff + off) < lim).any()  # both branches ran
+    v = rng.normal(scale=0.01, size=(n, 6))
+    fc, fsv, vs2 = rng.uniform(0.1, 1.0, (n, 6)), rng.uniform(1e-6, 1e-5, (n, 6)), rng.uniform(1e-6, 1e-5, (n, 6))
+    a, b = np.zeros((n, 6)), np.zeros((n, 6))
+    stribeck_rows(v, fc, fsv, vs2, a)
+    stribeck_rows_compiled(v, fc, fsv, vs2, b)
+    assert _bits(a) == _bits(b)
+    np.testing.assert_array_equal(a, fc + fsv / (v * v + vs2))  # Eq. 42 in numpy's order
+    # MasterSim runs them: its frictionloss after a step from rest is F_C + F_S, its motor force clipped
+    sim = MasterSim(friction="stiction")
+    sim.reset()
+    sim.set_motor_force(np.array([1e4, -1e4, 0.0, 0.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(sim.motor_force()[:2], [sim.motor_limit[0], -sim.motor_limit[1]])
+    sim.step_axis(2, 0.5)
+    assert sim.motor_force()[2] == 0.5 + sim.axes[2].offset_n and sim.motor_force()[0] == sim.motor_limit[0]
