@@ -44,7 +44,7 @@ import math
 from dataclasses import dataclass
 
 from controllers._checks import check_finite, check_positive
-from controllers.linearised import kernel_loop_spectral_radius
+from controllers.linearised import linearised_loop_spectral_radius  # noqa: F401 - part of the design rules' API
 from controllers.pd import PDParams
 from controllers.sliding_mode import COMPENSATOR_VARIANTS, CompensatorParams
 from controllers.velocity import VELOCITY_FILTER_FORMS, velocity_filter_coefficients
@@ -417,59 +417,3 @@ def compensator_for_axis(
             model_offset_n=offset_n if feedforward else 0.0,
         )
     return CompensatorParams(**kw)
-
-
-def linearised_loop_spectral_radius(
-    *,
-    mass_kg: float,
-    damping_n_s_per_m: float,
-    pd: PDParams,
-    compensator: CompensatorParams,
-    reference_mass_kg: float,
-    reference_damping_n_s_per_m: float,
-    dt_s: float,
-    hand_mass_kg: float = 0.5,
-    muscle_stiffness_n_per_m: float = 400.0,
-    muscle_damping_n_s_per_m: float = 40.0,
-    grip_stiffness_n_per_m: float = 500.0,
-    grip_damping_n_s_per_m: float = 10.0,
-    delay_samples: float = 0.0,
-    amplifier_pole: float = 0.0,
-    sensor_pole: float = 0.0,
-    kv_scale: float = 1.0,
-    step=None,
-) -> tuple[float, float]:
-    """Largest |eigenvalue| of the sampled loop hand - grip - PD - compensator - mechanism, and its frequency.
-
-    The whole PD + SM loop of one axis, linearised (friction replaced by ``damping_n_s_per_m``, which
-    may be negative to model the Stribeck slope; the boundary law inside its layer, i.e. the PI
-    ``-(Gamma/phi)(1 + 1/(T_f s)) s``; no feed-forward). Same sample timing as the simulation: the
-    mechanism integrates ``F_mot + F_grip`` exactly over the period (ZOH); the hand is advanced by
-    semi-implicit Euler; the grip force the sensor reports at k is the one applied over the previous
-    period; velocity by backward difference and the configured filter stages; PD with its
-    derivative and proportional filters; ``F_in = F_e + PD``, ``F_mot = F_in + F_comp - F_o``.
-
-    A rig (``haptic.rig``) adds, as in its simulation: ``delay_samples`` of extra latency on the
-    motor command (fractional: linear interpolation between neighbouring commands), a first-order
-    amplifier ``f = a f + (1 - a) f_cmd`` (``amplifier_pole`` a, 0: none) and a first-order F/T
-    sensor on the grip force the law reads (``sensor_pole``). ``kv_scale`` multiplies the
-    compensator's gain inside its layer (gain margins).
-
-    The law in this loop is the law's one definition, ``controllers.law_kernel.law_step``, linearised
-    (``controllers.linearised``: feed-forward off, the observer's model linear, the boundary law
-    inside its layer); ``step`` is that step compiled (``haptic.kernels.law_step``, same numbers,
-    faster) or None for the interpreted one. ``tests/test_linearised.py`` checks it against a
-    hand-written model of the same loop (``tests/oracle_linear_loop.py``).
-
-    Returns:
-        ``(rho, f_hz)``: spectral radius (< 1: stable) and the frequency of that eigenvalue [Hz].
-    """
-    check_positive("mass_kg", mass_kg)
-    check_finite("damping_n_s_per_m", damping_n_s_per_m)
-    return kernel_loop_spectral_radius(
-        mass_kg=mass_kg, damping_n_s_per_m=damping_n_s_per_m, pd=pd, compensator=compensator,
-        reference_mass_kg=reference_mass_kg, reference_damping_n_s_per_m=reference_damping_n_s_per_m, dt_s=dt_s,
-        hand_mass_kg=hand_mass_kg, muscle_stiffness_n_per_m=muscle_stiffness_n_per_m,
-        muscle_damping_n_s_per_m=muscle_damping_n_s_per_m, grip_stiffness_n_per_m=grip_stiffness_n_per_m,
-        grip_damping_n_s_per_m=grip_damping_n_s_per_m, delay_samples=delay_samples, amplifier_pole=amplifier_pole,
-        sensor_pole=sensor_pole, kv_scale=kv_scale, step=step)

@@ -1,8 +1,8 @@
 """The linearised loop of one axis around the force law's own kernel: the stability check runs the
 law's one definition (``controllers.law_kernel.law_step``), not a model of it.
 
-``controllers.design.linearised_loop_spectral_radius`` (what the design rules, ``haptic margins``
-and ``design_for_rig`` call) is this loop's spectral radius. The sample timing is the
+:func:`linearised_loop_spectral_radius` (what the design rules, ``haptic analyze --design`` and
+``design_for_rig`` call; ``controllers.design`` re-exports it) is this loop's spectral radius. The sample timing is the
 simulation's: the hand (a mass on muscles, semi-implicit Euler) holds the grip (a spring and
 damper) on the mechanism (a mass with linear damping, integrated exactly over the period, ZOH);
 the F/T sensor reports the grip force applied over the previous period (through an optional
@@ -40,7 +40,7 @@ from controllers.pd import PDParams
 from controllers.reference_model import ReferenceModelParams
 from controllers.sliding_mode import CompensatorParams
 
-__all__ = ["EPS", "kernel_loop_matrix", "kernel_loop_spectral_radius"]
+__all__ = ["EPS", "kernel_loop_matrix", "linearised_loop_spectral_radius"]
 
 #: Perturbation of each state for the central differences (SI units of the state it perturbs).
 EPS: float = 1e-7
@@ -70,9 +70,8 @@ def kernel_loop_matrix(
     kv_scale: float = 1.0,
     step=None,
 ) -> np.ndarray:
-    """The closed loop's matrix (module docstring); arguments as
-    ``controllers.design.linearised_loop_spectral_radius`` (``step``: ``law_step`` compiled, or None
-    for the interpreted one).
+    """The closed loop's matrix (module docstring); arguments as :func:`linearised_loop_spectral_radius`
+    says (``step``: ``law_step`` compiled, or None for the interpreted one).
 
     Raises:
         ValueError: a variant other than ``boundary`` (no linear form inside a layer), or an
@@ -155,8 +154,23 @@ def kernel_loop_matrix(
     return a[np.ix_(keep, keep)]
 
 
-def kernel_loop_spectral_radius(**kw) -> tuple[float, float]:
-    """Largest |eigenvalue| of :func:`kernel_loop_matrix` (same arguments) and its frequency [Hz]."""
+def linearised_loop_spectral_radius(**kw) -> tuple[float, float]:
+    """Largest |eigenvalue| of the sampled loop hand - grip - PD - compensator - mechanism of one
+    axis, and its frequency: :func:`kernel_loop_matrix`'s eigenvalues (same keyword arguments; the
+    module docstring says what the loop is and where it is linearised). What the design rules
+    (``controllers.design``, re-exported there), ``haptic.design.design_for_rig`` and ``haptic
+    analyze --design`` call.
+
+    Keyword arguments: the mechanism (``mass_kg``, ``damping_n_s_per_m``: negative models the
+    Stribeck slope), the law (``pd``, ``compensator``, ``reference_mass_kg``,
+    ``reference_damping_n_s_per_m``, ``dt_s``), the hand (``hand_mass_kg``, ``muscle_*``, ``grip_*``),
+    the rig (``delay_samples`` of extra latency on the motor command, fractional; ``amplifier_pole``
+    and ``sensor_pole``, first-order poles in [0, 1)), ``kv_scale`` (the compensator's gain inside its
+    layer, for gain margins) and ``step`` (``haptic.kernels.law_step``, or None: interpreted).
+
+    Returns:
+        ``(rho, f_hz)``: spectral radius (< 1: stable) and the frequency of that eigenvalue [Hz].
+    """
     a = kernel_loop_matrix(**kw)
     ev = np.linalg.eigvals(a)
     k = int(np.argmax(np.abs(ev)))
