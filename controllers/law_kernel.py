@@ -22,7 +22,7 @@ Layout (one row per axis, all float64):
 * ``out`` (``N_OUT``, n): rows of ``OUT_FIELDS``; field-major so that a row is one axis' list.
 
 The step keeps the historical float code's order of floating-point operations (``ForceLaw.step``
-and ``AxisModelFollowing.step`` before issue 18): ``(a*b)*c`` where it wrote ``a*b*c``,
+and ``AxisModelFollowing.step`` before the law became this kernel): ``(a*b)*c`` where it wrote ``a*b*c``,
 ``math.tanh`` (``np.tanh`` differs by an ulp now and then, and the sliding loop amplifies an ulp
 to 1e-7 of ``s`` over a Table 1 run), the first-sample rules (PD filters and position history
 start at the first sample's values). ``tests/test_spine.py``'s golden pins hold unchanged.

@@ -15,8 +15,7 @@ both see the same states and the same machine load (this machine is shared and n
   ``serve --backend master`` configuration; 4 substeps of 0.1 ms);
 * ``bilateral_*``: master + slave on ``scene.xml`` with the hand (``haptic table1``, ``serve``);
 * ``controller_us_per_step`` / ``axis_controller_us_per_step``: the force law's compiled kernel
-  alone, called as ``ForceLaw.step`` calls it (lists in and out), six axes and one axis (until
-  issue 18: the 6-axis numpy compensator and the single-axis float twin);
+  alone, called as ``ForceLaw.step`` calls it (lists in and out), six axes and one axis;
   ``table1_wall_s``: a whole ``haptic table1`` (three runs);
 * ``kernel_warm_up_s``: the first call of the compiled force-law kernel in this process
   (``haptic.kernels.warm_up``: a compile, or a load from numba's cache, ``kernel_cache_hit``),

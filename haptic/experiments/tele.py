@@ -1,4 +1,4 @@
-"""``haptic tele-study``: the contact experiment across a delayed, lossy channel (issue 20).
+"""``haptic tele-study``: the contact experiment across a delayed, lossy channel (docs/teleoperation.md).
 
 Each run is ``haptic contact``'s pd_sm push (``haptic.experiments.contact.run_contact``) with the
 slave on its own scene behind an in-process channel (``haptic.tele.channel``: the round-trip delay

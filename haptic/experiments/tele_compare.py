@@ -1,4 +1,4 @@
-"""``python -m haptic.experiments.tele_compare``: issue 20's two UDP must-shows, each printed by one command.
+"""``python -m haptic.experiments.tele_compare``: the slave's two UDP checks (docs/teleoperation.md), each printed by one command.
 
 * (a) ``python -m haptic.experiments.tele_compare --delay-ms 0 10``: for each round-trip delay, the contact run
   (``haptic contact``'s ``run_contact``) with ``haptic slave --delay-ms D`` in another process

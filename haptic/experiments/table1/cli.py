@@ -266,7 +266,7 @@ spiral with the motors off (no controller), with PD force control, and with PD +
 compensation; reported per axis: the max felt force |F_o| (the paper's "maximum sensed force")
 beside the paper's row, p99 / RMS, chatter (RMS above 50 Hz of the felt and of the motor force),
 and, beyond the paper, the felt roll / pitch / yaw torque; then ratios, motor peaks, saturation,
-the limit-cycle flag, the acceptance bands and issue 9's targets.
+the limit-cycle flag, the acceptance bands and the design targets (``evaluate_targets``).
 
 Each 0.4 ms control tick runs the one control loop of haptic/loop.py (ControlLoop.tick), in this
 order: read the master (pose, velocity, grip F/T sensor F_o); the slave's force back (contact

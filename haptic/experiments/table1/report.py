@@ -97,7 +97,7 @@ def _print_table(res: dict, out=None) -> None:
     if res.get("targets"):
         t = res["targets"]
         failed = [k for k, v in t.items() if not v]
-        say(f"issue 9 targets held ({len(t) - len(failed)}/{len(t)}); FAILED: {', '.join(failed) if failed else 'none'}")
+        say(f"design targets held ({len(t) - len(failed)}/{len(t)}); FAILED: {', '.join(failed) if failed else 'none'}")
     rig = res.get("rig")
     if rig is not None:
         from haptic.rig import RigParams

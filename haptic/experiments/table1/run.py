@@ -119,7 +119,7 @@ def evaluate_bands(configs: dict) -> dict[str, bool]:
 
 
 def evaluate_targets(configs: dict, *, rotates: bool = False, translations: bool = True) -> dict[str, bool]:
-    """Issue 9's must-shows for PD + SM (meant for the default spiral): felt max <= the paper's row,
+    """The design targets for PD + SM (meant for the default spiral): felt max <= the paper's row,
     felt chatter <= 5 mN and motor chatter <= 0.5 N per translation, no saturation, no limit cycle;
     with a rotating grip (``rotates``) also felt torque none > PD > PD + SM on roll, pitch, yaw;
     without ``translations`` (a wrist-only path) the X/Y/Z felt-max targets are left out."""
