@@ -38,9 +38,10 @@ Scope (anything else raises ``ValueError`` naming it): ``MasterSim`` masters wit
 ``stiction`` or ``none`` friction law and the grip sensor on, a slave in free space with linear
 position scaling, an ``Operator`` hand, no input force, one force-law mode for the whole batch
 (``haptic.sweep`` groups its points by :func:`batch_key`; variants and filters may differ), and no
-realism model (``haptic.rig``). The runtime safety net (``controllers.passivity``) is not run by the
-batch: a sweep measures the law itself, as ``table1 --no-net`` does (the net would show the PD row
-wherever the law fails, hiding where it fails).
+realism model (``haptic.rig``). The runtime safety net (``controllers.net_kernel``) runs where the
+loops carry one (all of them or none): the force law is then ``law_net_step`` over each loop's own
+net rows, as ``ForceLaw`` runs it. A sweep builds its loops without it (``haptic.sweep.build_params``:
+a sweep measures the law itself, as ``table1 --no-net`` does).
 """
 
 from __future__ import annotations
@@ -52,8 +53,9 @@ import mujoco
 import numpy as np
 
 from controllers import law_kernel as _lk
+from controllers import net_kernel as _nk
 from haptic import mj_native
-from haptic.kernels import law_step, warm_up
+from haptic.kernels import law_net_step, law_step, warm_up
 from haptic.loop import FLAG_SLAVE_CLAMP, MODES, SIGNALS, RunRecord
 from haptic.master import actuate_rows_compiled, stribeck_rows_compiled
 from haptic.operator import BatchOperator
@@ -191,6 +193,16 @@ class BatchLoop:
         self._kaxes = np.arange(6 * n, dtype=np.int64)
         self._kin = np.zeros((_lk.N_IN, 6 * n))  # rows f_rm and f_ext stay zero (free space, no input force)
         self._kout = np.zeros((_lk.N_OUT, 6 * n))
+        nets = [lp.law.ncoef is not None for lp in loops]
+        if any(nets) and not all(nets):
+            raise ValueError(f"batch loops {[i for i, x in enumerate(nets) if not x]} run without the safety net and "
+                             "others with it: a batch runs it for all or none")
+        self.net = all(nets)
+        """Whether the batch runs the loops' safety net (their ``ForceLaw.ncoef`` rows)."""
+        if self.net:
+            self._ncoef = np.ascontiguousarray(np.concatenate([lp.law.ncoef for lp in loops]))
+            self._nrest = _nk.net_rest_state(self._ncoef)
+            self._nstate = self._nrest.copy()
         warm_up()
         self._hands = BatchOperator([lp.hand for lp in loops])
         self.path_ticks = self._hands.n_ticks.copy()
@@ -241,6 +253,8 @@ class BatchLoop:
         ]
         self._x0 = np.array([lp.x0 for lp in self.loops])
         np.copyto(self._kstate, self._krest)
+        if self.net:
+            np.copyto(self._nstate, self._nrest)
         self._kout[...] = 0.0
         self._limiter.reset()
         self._hands.reset()
@@ -268,7 +282,10 @@ class BatchLoop:
         kin, kout = self._kin, self._kout
         kin[_lk.I_F_O] = fo.reshape(-1)
         kin[_lk.I_X] = x.reshape(-1)
-        law_step(self._kcoef, self._kstate, self._kaxes, kin, self._mode, kout)
+        if self.net:
+            law_net_step(self._kcoef, self._kstate, self._kaxes, kin, self._mode, kout, self._ncoef, self._nstate)
+        else:
+            law_step(self._kcoef, self._kstate, self._kaxes, kin, self._mode, kout)
         e = fo  # F_e = F_o - F_rm with F_rm = 0: x - 0.0 is x, -0.0 included
         fin = kout[_lk.O_F_IN].reshape(n, 6)
         fmot = kout[_lk.O_F_MOT].reshape(n, 6)
@@ -301,7 +318,7 @@ class BatchLoop:
         if rec is not None and k < self._rec_len:
             flags = None
             if "flags" in rec:  # the only signal with work of its own: computed when it is kept
-                flags = kout[_lk.O_SLIDING].reshape(n, 6)  # 1.0 / 0.0, zero outside pd_sm
+                flags = kout[_lk.O_FLAGS].reshape(n, 6)  # sliding 1.0 / 0.0 (zero outside pd_sm), the net's levels
                 if hit.any():
                     flags = flags + np.where(hit, FLAG_SLAVE_CLAMP, 0.0)[:, None]
             values = {"f_o": fo, "f_in": fin, "f_rm": 0.0, "f_e": e, "f_comp": fcomp, "f_sys": fsys, "f_mot": fmot,

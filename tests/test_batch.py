@@ -139,6 +139,29 @@ def test_one_batch_runs_different_variants_like_single_loops():
         _same(a, b)
 
 
+def test_the_batch_runs_the_loops_safety_net_like_the_single_loop():
+    """Loops that carry the net (default_params' own) run it in the batch too (law_net_step over their
+    rows): a 2.4 Hz spiral that saturates Y trips it, and every signal (flags with the net's levels
+    included) equals the single runs; mixing loops with and without a net is refused."""
+    fast = SpiralPath(turns=2.0, frequency_hz=2.4).sample(CONTROL_PERIOD_S)
+    slow = SpiralPath(turns=1.0).sample(CONTROL_PERIOD_S)
+    p = default_params("pd_sm")
+    loops = lambda: [BilateralLoop(p, tr, environment=FREE_SPACE) for tr in (fast, slow)]  # noqa: E731
+    single = []
+    for lp in loops():
+        single.append(lp.run(3000))
+        single[-1].net = lp.law.net_summary()
+    assert single[0].net["fell_back"] and not single[1].net["fell_back"]
+    b = BatchLoop(loops())
+    assert b.net
+    for a, r in zip(single, b.run(n_ticks=3000)):
+        _same(a, r)
+    assert (single[0].flags >= 16.0).any()  # the net's level flag (FLAG_NET_PD) was recorded
+    with pytest.raises(ValueError, match="safety net"):
+        BatchLoop([BilateralLoop(p, slow, environment=FREE_SPACE),
+                   BilateralLoop(p.replace(net=None), slow, environment=FREE_SPACE)])
+
+
 def test_batch_slave_limiter_clamps_like_the_single_loop():
     traj = SpiralPath(turns=1.0).sample(CONTROL_PERIOD_S)
     p = default_params("pd_sm")
@@ -152,8 +175,9 @@ def test_batch_slave_limiter_clamps_like_the_single_loop():
 
 
 def _unstable_loop():
-    """A grip spring far too stiff for the period: the tick's forces blow up within ~100 ticks."""
-    p = default_params("pd_sm")
+    """A grip spring far too stiff for the period: the tick's forces blow up within ~100 ticks (no
+    safety net, as the sweep's loops it runs beside)."""
+    p = default_params("pd_sm").replace(net=None)
     hand = dataclasses.replace(p.hand, grip_stiffness_n_per_m=1e9)
     return BilateralLoop(p.replace(hand=hand), SpiralPath(turns=1.0).sample(CONTROL_PERIOD_S),
                          environment=FREE_SPACE)

@@ -155,11 +155,12 @@ def test_cli_json_and_errors(tmp_path, capsys):
 
 
 def test_nominal_point_is_the_table1_run():
-    """The sweep's own loop builder (perturbed MasterSim axes) at nominal values = table1.run_config."""
+    """The sweep's own loop builder (perturbed MasterSim axes) at nominal values = table1.run_config
+    (the sweep runs without the safety net, which never acts on the nominal run)."""
     from haptic.experiments.table1 import default_params, run_config
 
     point = sweep.expand_points(_spec(grid={}, monte_carlo={}, runs=0))[0]
-    assert sweep.build_params(point) == default_params("pd_sm")
+    assert sweep.build_params(point) == default_params("pd_sm").replace(net=None)
     rec = sweep.run_point(point)
     met, _ = run_config("pd_sm", sweep.build_trajectory(point), default_params("pd_sm"))
     for i, a in enumerate("xyz"):

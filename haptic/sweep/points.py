@@ -67,6 +67,10 @@ def build_params(point: dict, mode: str = "pd_sm"):
 
     # K_d from the design's rule for this K_p (default_params computes it when only kp is given).
     p = default_params(mode) if point["kp"] is None else default_params(mode, kp=(point["kp"],) * 6)
+    # A sweep measures the law itself, as ``table1 --no-net`` does: with the runtime safety net a
+    # failing point would show the PD row the net falls back to, hiding where the law fails. Off for
+    # the single and the batched runs alike (the batch runs a net when its loops carry one).
+    p = p.replace(net=None)
     if point["kd_scale"] != 1.0:
         p = p.replace(pd=tuple(dataclasses.replace(q, kd_s=q.kd_s * point["kd_scale"]) for q in p.pd))
     comp = tuple(PAPER_COMPENSATOR for _ in range(6)) if point["design"] == "paper" else p.compensator
