@@ -55,7 +55,7 @@ import numpy as np
 from controllers import law_kernel as _lk
 from controllers import net_kernel as _nk
 from haptic import mj_native
-from haptic.kernels import law_net_step, law_step, warm_up
+from haptic.kernels import first_call, law_net_step, law_step, warm_up
 from haptic.loop import FLAG_SLAVE_CLAMP, MODES, SIGNALS, RunRecord
 from haptic.master import actuate_rows_compiled, stribeck_rows_compiled
 from haptic.operator import BatchOperator
@@ -214,7 +214,7 @@ class BatchLoop:
         self.reset()
         if self.native:  # compile or load the physics loop now (an empty range), not in the first tick
             self._flev = np.zeros((n, 6))
-            self._physics(0, 0)
+            first_call("physics_chunk", self._physics, 0, 0, dispatcher=mj_native.physics_chunk)
             self._flev = None
 
     # ------------------------------------------------------------------ lifecycle

@@ -19,7 +19,10 @@ both see the same states and the same machine load (this machine is shared and n
   ``table1_wall_s``: a whole ``haptic table1`` (three runs);
 * ``kernel_warm_up_s``: the first call of the compiled force-law kernel in this process
   (``haptic.kernels.warm_up``: a compile, or a load from numba's cache, ``kernel_cache_hit``),
-  measured before everything else so that no figure above carries it.
+  measured before everything else so that no figure above carries it; ``kernels_first_call``:
+  every compiled block's first call (``haptic.kernels.first_calls``: seconds and cache hit per
+  block; the limiter, hand, actuation and Stribeck kernels at their modules' import, the batch's
+  physics loop when a batch is built), and their sum ``kernels_first_call_s``.
 
 * ``batch_*`` (``--batch N``): ``haptic.batch.BatchLoop`` over N bilateral loops (the sweep's
   configuration, recording what a sweep records) against bare ``mj_step`` of the same N datas,
@@ -260,7 +263,9 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
 
     out: dict = {"control_period_s": CONTROL_PERIOD_S, "n_steps": n_steps, "rounds": rounds,
                  "kernel_warm_up_s": kernels.warm_up_s,
-                 "kernel_cache_hit": bool(kernels.law_step.stats.cache_hits)}
+                 "kernel_cache_hit": bool(kernels.law_step.stats.cache_hits),
+                 "kernels_first_call": {k: {"s": v[0], "cache_hit": v[1]} for k, v in kernels.first_calls.items()},
+                 "kernels_first_call_s": sum(v[0] for v in kernels.first_calls.values())}
     if batch:
         out.update({
             "batch_envs": batch,
@@ -361,6 +366,11 @@ def _cmd(args) -> int:
     if r.get("kernel_warm_up_s") is not None:
         how = "loaded from numba's cache" if r["kernel_cache_hit"] else "compiled (numba; cached for the next process)"
         say(f"force-law kernel {how} in {r['kernel_warm_up_s']:.2f} s (its first call, in no figure below)")
+    if r.get("kernels_first_call_s") is not None:
+        fc = r["kernels_first_call"]
+        hits = sum(1 for v in fc.values() if v["cache_hit"])
+        say(f"compiled blocks: {len(fc)}, {hits} loaded from numba's cache, {len(fc) - hits} compiled; first calls "
+            f"{r['kernels_first_call_s']:.2f} s in all (at import or construction, in no figure below)")
     say(f"per 0.4 ms control tick, median of {r['rounds']} rounds of {r['n_steps']} ticks (chunks of {CHUNK} ticks "
         "interleaved with bare physics):")
     if "batch_us_per_env_step" in r:

@@ -29,7 +29,8 @@ import numpy as np
 from controllers import law_kernel as _lk
 from controllers import net_kernel as _nk
 
-__all__ = ["jit", "law_step", "law_step_one", "law_net_step", "net_step", "warm_up", "warm_up_s"]
+__all__ = ["jit", "first_call", "first_calls", "law_step", "law_step_one", "law_net_step", "net_step", "warm_up",
+           "warm_up_s"]
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 jit = _jit
@@ -56,6 +57,21 @@ code-object trick as ``law_step_one``)."""
 #: before it ran.
 warm_up_s: float | None = None
 
+#: Every compiled block's first call in this process: name -> (seconds, loaded from numba's cache).
+#: Filled by :func:`first_call` (the blocks' modules call it at import, ``BatchLoop`` when built);
+#: ``haptic bench`` prints the sum on its own line, so that no figure carries a compile.
+first_calls: dict[str, tuple[float, bool]] = {}
+
+
+def first_call(name: str, fn, *args, dispatcher=None) -> None:
+    """Call ``fn`` once on ``args`` (a tiny input), compiling the numba ``dispatcher`` it runs
+    (default: ``fn`` itself) or loading it from numba's cache, and note the time and which of the two
+    in :data:`first_calls` (once per name)."""
+    t0 = time.perf_counter()
+    fn(*args)
+    if name not in first_calls:
+        first_calls[name] = (time.perf_counter() - t0, bool((dispatcher or fn).stats.cache_hits))
+
 
 def warm_up() -> float:
     """Compile (or load from numba's cache) :data:`law_step` on a one-axis input; returns the
@@ -80,4 +96,5 @@ def warm_up() -> float:
     dt = time.perf_counter() - t0
     if warm_up_s is None:
         warm_up_s = dt
+        first_calls.setdefault("law_step, law_step_one, law_net_step", (dt, bool(law_step.stats.cache_hits)))
     return dt

@@ -81,15 +81,16 @@ def stribeck_rows(v, coulomb, fs_vs2, vs2, level):
             level[i, j] = coulomb[i, j] + fs_vs2[i, j] / (w * w + vs2[i, j])
 
 
-from haptic.kernels import jit as _jit  # noqa: E402 - below the definitions it compiles
+from haptic.kernels import first_call as _first_call  # noqa: E402 - below the definitions it compiles
+from haptic.kernels import jit as _jit  # noqa: E402
 
 actuate_rows_compiled = _jit(actuate_rows)
 """:func:`actuate_rows` compiled (``haptic.kernels.jit``; compiled or loaded here, at import)."""
 stribeck_rows_compiled = _jit(stribeck_rows)
 """:func:`stribeck_rows` compiled (``haptic.kernels.jit``; compiled or loaded here, at import)."""
 _z = np.zeros((1, 6))
-actuate_rows_compiled(_z, _z, _z, _z, _z.copy(), _z.copy())
-stribeck_rows_compiled(_z, _z, _z, np.ones((1, 6)), _z.copy())
+_first_call("actuate_rows", actuate_rows_compiled, _z, _z, _z, _z, _z.copy(), _z.copy())
+_first_call("stribeck_rows", stribeck_rows_compiled, _z, _z, _z, np.ones((1, 6)), _z.copy())
 del _z
 
 

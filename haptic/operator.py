@@ -438,12 +438,13 @@ def hand_rows(kg, bg, nkm, nbm, dtm, dt, drive, xh, vh, pos, vel, f):
             xh[i, j] = xh[i, j] + vhi * dt[i]
 
 
-from haptic.kernels import jit as _jit  # noqa: E402 - below the definition it compiles
+from haptic.kernels import first_call as _first_call  # noqa: E402 - below the definition it compiles
+from haptic.kernels import jit as _jit  # noqa: E402
 
 hand_rows_compiled = _jit(hand_rows)
 """:func:`hand_rows` compiled (``haptic.kernels.jit``), loaded or compiled here at import."""
 _z = np.zeros((1, 6))
-hand_rows_compiled(_z, _z, _z, _z, _z, np.zeros(1), _z, _z.copy(), _z.copy(), _z, _z, _z.copy())
+_first_call("hand_rows", hand_rows_compiled, _z, _z, _z, _z, _z, np.zeros(1), _z, _z.copy(), _z.copy(), _z, _z, _z.copy())
 del _z
 
 

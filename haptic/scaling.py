@@ -294,12 +294,14 @@ def limit_rows(lim, stp, rate_on, y, u, hit):
         hit[i, 1] = hit_mag
 
 
-from haptic.kernels import jit as _jit  # noqa: E402 - below the definition it compiles
+from haptic.kernels import first_call as _first_call  # noqa: E402 - below the definition it compiles
+from haptic.kernels import jit as _jit  # noqa: E402
 
 limit_rows_compiled = _jit(limit_rows)
 """:func:`limit_rows` compiled (``haptic.kernels.jit``: no fastmath, cached); compiled or loaded from
 numba's cache here, at import, so that no loop's first tick carries it (``haptic.kernels.warm_up``)."""
-limit_rows_compiled(np.ones((1, 2)), np.ones((1, 2)), np.zeros(1), np.zeros((1, 6)), np.zeros((1, 6)), np.zeros((1, 2)))
+_first_call("limit_rows", limit_rows_compiled, np.ones((1, 2)), np.ones((1, 2)), np.zeros(1), np.zeros((1, 6)),
+            np.zeros((1, 6)), np.zeros((1, 2)))
 
 
 class SafetyLimiter:

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from haptic.cli import main
 
 
@@ -32,9 +34,15 @@ def test_bench_batch_and_pacing_floor_keys(tmp_path, capsys):
     from haptic import mj_native
 
     assert data["batch_native_physics"] is mj_native.available
+    # every compiled block's first call is reported (compiled or loaded), none hidden in a figure
+    fc = data["kernels_first_call"]
+    assert {"limit_rows", "hand_rows", "actuate_rows", "stribeck_rows"} <= set(fc), fc
+    assert ("physics_chunk" in fc) is mj_native.available
+    assert data["kernels_first_call_s"] == pytest.approx(sum(v["s"] for v in fc.values()))
+    printed = capsys.readouterr().out
+    assert "compiled blocks:" in printed and "per env step" in printed
     if mj_native.available:  # the bindings' path timed in the same round, for comparison
         assert data["batch_bindings_us_per_env_step"] > 0 and data["batch_bindings_over_physics"] > 0
-    assert "per env step" in capsys.readouterr().out
     assert main(["bench", "--pacing-floor", "0.2", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["pacing_floor_ticks"] >= 400 and 0.0 <= data["pacing_floor_miss_fraction"] <= 1.0
