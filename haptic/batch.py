@@ -169,9 +169,14 @@ class BatchLoop:
         self._stiction = l0.friction == "stiction"
         self.native = bool(native) and mj_native.available
         """Whether the physics loop runs compiled (``haptic.mj_native``), else through the bindings."""
+        self.native_why_not = None if self.native else (mj_native.why_not if native else "native=False")
+        """Why the physics loop runs through the bindings (None: it runs compiled)."""
         if self.native:
-            self._ptr = mj_native.address_table(self.models, self.datas, ft_force_adr=fa, ft_torque_adr=ta,
-                                                site=l0.site, dof_start=l0.dof_start)
+            try:
+                self._ptr = mj_native.address_table(self.models, self.datas, ft_force_adr=fa, ft_torque_adr=ta,
+                                                    site=l0.site, dof_start=l0.dof_start)
+            except (AttributeError, ValueError) as exc:  # another mujoco: no _address, other buffer layout
+                self.native, self.native_why_not = False, f"{type(exc).__name__}: {exc}"
             self._a2d64 = self._a2d.astype(np.int64)
             self._no_flev = np.zeros((0, 6))
         # ---- constants, (N, 6)
@@ -214,7 +219,10 @@ class BatchLoop:
         self.reset()
         if self.native:  # compile or load the physics loop now (an empty range), not in the first tick
             self._flev = np.zeros((n, 6))
-            first_call("physics_chunk", self._physics, 0, 0, dispatcher=mj_native.physics_chunk)
+            try:
+                first_call("physics_chunk", self._physics, 0, 0, dispatcher=mj_native.physics_chunk)
+            except Exception as exc:  # noqa: BLE001 - a numba/llvmlite that cannot build it: the bindings' loop
+                self.native, self.native_why_not = False, f"{type(exc).__name__}: {exc}"
             self._flev = None
 
     # ------------------------------------------------------------------ lifecycle

@@ -160,6 +160,7 @@ def _batch_config(n_env: int, n_steps: int, threads: int, *, native: bool = True
 
     try:
         out = _interleaved_fn(batch.tick, bare_chunk_tick, min(n_steps, traj.n_steps - 1))
+        out["native"] = batch.native
     finally:
         batch.close()
     out["tick_us"] /= n_env
@@ -272,7 +273,7 @@ def run_bench(n_steps: int = 10000, rounds: int = 3, *, with_bilateral: bool = T
             "batch_us_per_env_step": pick(bat, "tick_us"),
             "batch_physics_us_per_env_step": pick(bat, "physics_us"),
             "batch_over_physics": pick(bat, "ratio"),
-            "batch_native_physics": bool(bat and mj_native.available),
+            "batch_native_physics": all(r["native"] for r in bat),
         })
         if bat_b:
             out.update({

@@ -81,12 +81,12 @@ def test_compiled_physics_loop_equals_the_bindings(mode, tmp_path, monkeypatch):
         return out
 
     ref = BatchLoop(loops(), native=False)
-    assert not ref.native
+    assert not ref.native and ref.native_why_not == "native=False"
     want = ref.run(n_ticks=900)
     for threads in (1, 2):
         b = BatchLoop(loops(), native=True, threads=threads)
         try:
-            assert b.native
+            assert b.native and b.native_why_not is None
             for a, r in zip(want, b.run(n_ticks=900)):
                 if isinstance(a, Exception):
                     assert type(r) is type(a) and str(r) == str(a)
@@ -96,6 +96,25 @@ def test_compiled_physics_loop_equals_the_bindings(mode, tmp_path, monkeypatch):
             b.close()
     if mode == "pd_sm":
         assert isinstance(want[2], Exception)  # the diverging one did diverge
+
+
+def test_a_mujoco_without_buffer_addresses_keeps_the_bindings_loop(monkeypatch):
+    """Where the compiled loop cannot be built (here: a mujoco whose objects have no ``_address``),
+    the batch says why and steps through the bindings, with the same numbers."""
+    from haptic import mj_native
+
+    if not mj_native.available:
+        pytest.skip(f"no native mj_step here: {mj_native.why_not}")
+    pts = _points()[:1]
+    want = BatchLoop([_loop(pts[0], "pd_sm")], native=False).run(n_ticks=300)
+
+    def no_address(*a, **k):
+        raise AttributeError("'MjModel' object has no attribute '_address'")
+
+    monkeypatch.setattr(mj_native, "address_table", no_address)
+    b = BatchLoop([_loop(pts[0], "pd_sm")])
+    assert not b.native and "_address" in b.native_why_not
+    _same(want[0], b.run(n_ticks=300)[0])
 
 
 def test_batch_paths_of_different_lengths_and_threads():
